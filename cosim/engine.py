@@ -1,0 +1,339 @@
+"""The engine binds a :class:`~cosim.diagram.Diagram` (structure) to one context per block (state)
+and offers the primitive operations that master algorithms compose: pull inputs, evaluate outputs
+in dependency order (solving algebraic loops), step one block or all blocks, save/restore, and ask
+for the next time event. Masters (:mod:`cosim.masters`) decide *when* to call what.
+
+Inputs are pulled by small closures built once, at engine creation: the common case (one whole-port
+connection, no conversion, hold) is a single dict assignment, so the per-step overhead stays near
+that of a hand-written loop.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .block import Context
+from .errors import LoopConvergenceError, ParameterError, SimulationError
+
+
+class EarlyReturn(Exception):
+    """Raised inside a macro step when a block's ``step`` stopped before the step's end."""
+
+    def __init__(self, block: str, t_reached: float):
+        super().__init__(block, t_reached)
+        self.block, self.t_reached = block, t_reached
+
+
+class Engine:
+    """Run-time state of one diagram: contexts, input pulls, source histories."""
+
+    def __init__(self, diagram, n: int = 1, values: dict | None = None, path: str | None = None,
+                 master=None):
+        self.diagram = diagram
+        self.n = int(n)
+        self.path = path or diagram.name
+        self.master = master
+        values = values or {}
+        unknown = set(values) - set(diagram.blocks)
+        if unknown:
+            raise ParameterError(f"diagram {diagram.name!r} has no block(s) {sorted(unknown)}")
+        self.contexts: dict[str, Context] = {}
+        for name, block in diagram.blocks.items():
+            merged = dict(diagram.values.get(name, {}))
+            merged.update(values.get(name, {}))
+            self.contexts[name] = block.create_context(self.n, path=f"{self.path}.{name}", **merged)
+        self._blocks = diagram.blocks
+        self._exported_in: dict[str, np.ndarray] = {
+            k: ex.var.initial(self.n) for k, ex in diagram.exported_inputs.items()}
+        self._hist: dict[tuple[str, str], list] = {}   # (block, port) -> [t_prev, y_prev, t_last, y_last]
+        self._pulls = {name: self._make_pulls(name) for name in diagram.blocks}
+        self._hist_ports: dict[str, list[str]] = {}
+        for (b, p) in self._hist:
+            self._hist_ports.setdefault(b, []).append(p)
+        self.event_blocks = [b for b, blk in diagram.blocks.items() if blk.has_events]
+        self.t = None
+        self.loop_tol = (1e-10, 1e-8)   # (atol, rtol)
+        self.loop_max_iter = 50
+        self.loop_method = "newton"
+        self.stats = {"block_steps": 0, "loop_iterations": 0}
+
+    # ------------------------------------------------------------------ input pulls
+    def _make_pulls(self, name: str):
+        """Closures that set every connected input of block ``name`` for a step starting at t."""
+        d = self.diagram
+        ctx = self.contexts[name]
+        dd = ctx.__dict__
+        by_port: dict[str, list] = {}
+        for c in d.connections:
+            if c.dst.block == name:
+                by_port.setdefault(c.dst.port, []).append(("conn", c))
+        for ex in d.exported_inputs.values():
+            for t in ex.targets:
+                if t.block == name:
+                    by_port.setdefault(t.port, []).append(("export", ex.name, t))
+        pulls = []
+        for port, sources in by_port.items():
+            var = self._blocks[name].inputs[port]
+            simple = (len(sources) == 1 and sources[0][0] == "conn")
+            if simple:
+                c = sources[0][1]
+                sd = self.contexts[c.src.block].__dict__
+                sp = c.src.port
+                whole = c.src.index is None and c.dst.index is None
+                if whole and c.extrapolation == "hold" and c.scale == 1.0 and c.offset == 0.0:
+                    pulls.append(_pull_ref(dd, port, sd, sp))
+                    continue
+                if whole and c.extrapolation == "hold":
+                    pulls.append(_pull_scaled(dd, port, sd, sp, c.scale, c.offset))
+                    continue
+            pulls.append(self._general_pull(ctx, port, var, sources))
+        return pulls
+
+    def _general_pull(self, ctx, port, var, sources):
+        dd = ctx.__dict__
+        base = var.initial(self.n)
+        full = (slice(None),)
+        parts = []
+        for src in sources:
+            if src[0] == "conn":
+                c = src[1]
+                sd = self.contexts[c.src.block].__dict__
+                sidx = full + (c.src.index or ())
+                didx = full + (c.dst.index or ())
+                hist = None
+                if c.extrapolation == "linear":
+                    hist = self._hist.setdefault((c.src.block, c.src.port), [None, None, None, None])
+                parts.append((sd, c.src.port, sidx, didx, c.scale, c.offset, hist))
+            else:
+                _, ename, t = src
+                parts.append((self._exported_in, ename, full, full + (t.index or ()), 1.0, 0.0, None))
+        has_slope = any(p[6] is not None for p in parts)
+        slopes = ctx._slopes
+
+        def pull(t):
+            val = base.copy()
+            slope = np.zeros_like(base) if has_slope else None
+            for sd, sp, sidx, didx, scale, offset, hist in parts:
+                y = sd[sp]
+                if hist is not None and hist[0] is not None and hist[2] != hist[0]:
+                    dy = (hist[3] - hist[1]) / (hist[2] - hist[0])
+                    yv = hist[3] + dy * (t - hist[2])
+                    val[didx] = scale * yv[sidx] + offset
+                    slope[didx] = scale * dy[sidx]
+                else:
+                    val[didx] = scale * np.asarray(y)[sidx] + offset
+            dd[port] = val
+            if has_slope:
+                slopes[port] = slope
+        return pull
+
+    def _note_outputs(self, name: str, t: float):
+        """Keep the last two samples of outputs that feed linear-extrapolating connections."""
+        dd = self.contexts[name].__dict__
+        for p in self._hist_ports.get(name, ()):
+            h = self._hist[(name, p)]
+            y = np.array(dd[p], dtype=float)
+            if h[2] is None or h[2] != t:
+                h[0], h[1], h[2], h[3] = h[2], h[3], t, y
+            else:
+                h[3] = y
+
+    def pull(self, name: str, t: float):
+        for p in self._pulls[name]:
+            p(t)
+
+    # ------------------------------------------------------------------ exported ports
+    def set_exported_input(self, name: str, value):
+        self._exported_in[name] = value
+
+    def exported_output(self, name: str):
+        ex = self.diagram.exported_outputs[name]
+        y = self.contexts[ex.src.block].__dict__[ex.src.port]
+        return y if ex.src.index is None else y[(slice(None),) + ex.src.index]
+
+    def set(self, block: str, var: str, value):
+        if block not in self.contexts:
+            raise ParameterError(f"diagram {self.path!r} has no block {block!r}")
+        self._blocks[block].set(self.contexts[block], var, value)
+
+    # ------------------------------------------------------------------ primitive operations
+    def initialize(self, t0: float):
+        for name, block in self._blocks.items():
+            ctx = self.contexts[name]
+            self.pull(name, t0)
+            block.init(ctx, t0)
+            ctx._initialized = True
+        self.evaluate_outputs(t0)
+        self.t = t0
+
+    def evaluate_outputs(self, t: float):
+        """Pull inputs and compute outputs of every block at ``t``, in dependency order."""
+        for entry in self.diagram.output_plan:
+            if entry[0] == "block":
+                name = entry[1]
+                self.pull(name, t)
+                self._blocks[name].output(self.contexts[name], t)
+                if name in self._hist_ports:
+                    self._note_outputs(name, t)
+            else:
+                self._solve_loop(entry[1], entry[2], t)
+
+    def step_block(self, name: str, t: float, h: float, with_output: bool = True):
+        """Pull inputs, step one block from t over h, then compute its outputs at t + h."""
+        self.pull(name, t)
+        ctx = self.contexts[name]
+        block = self._blocks[name]
+        reached = block.step(ctx, t, h)
+        self.stats["block_steps"] += 1
+        if reached is not None and reached < t + h:
+            raise EarlyReturn(name, float(reached))
+        if with_output:
+            block.output(ctx, t + h)
+            if name in self._hist_ports:
+                self._note_outputs(name, t + h)
+
+    def gauss_seidel_step(self, t: float, h: float):
+        """One macro step: blocks in signal-flow order, each seeing its upstream at t + h."""
+        for name in self.diagram.step_order:
+            self.step_block(name, t, h)
+        if not self.diagram.gs_outputs_final:
+            self.evaluate_outputs(t + h)
+        self.t = t + h
+
+    def jacobi_step(self, t: float, h: float):
+        """One macro step: every block sees its inputs at t, then outputs are evaluated at t + h."""
+        for name in self._blocks:
+            self.pull(name, t)
+        for name, block in self._blocks.items():
+            reached = block.step(self.contexts[name], t, h)
+            self.stats["block_steps"] += 1
+            if reached is not None and reached < t + h:
+                raise EarlyReturn(name, float(reached))
+        self.evaluate_outputs(t + h)
+        self.t = t + h
+
+    def next_event_time(self, t: float | None = None) -> float | None:
+        """Earliest announced time event strictly after ``t`` over all blocks, or None."""
+        t = self.t if t is None else t
+        best = None
+        for name in self.event_blocks:
+            te = self._blocks[name].next_event(self.contexts[name], t)
+            if te is not None and (best is None or te < best):
+                best = float(te)
+        return best
+
+    def advance(self, t_end: float) -> float:
+        """Advance all blocks to ``t_end`` with this engine's master (used by nested diagrams)."""
+        from .masters import GaussSeidel
+        master = self.master or GaussSeidel()
+        return master.advance(self, t_end)
+
+    # ------------------------------------------------------------------ rollback
+    def save(self):
+        snap = {}
+        for name, block in self._blocks.items():
+            if not block.can_save_state:
+                raise SimulationError(f"block {name!r} ({block.type_name}) cannot save its state, "
+                                      f"so this master cannot roll it back", block=name)
+            snap[name] = block.save(self.contexts[name])
+        hist = {k: list(v) for k, v in self._hist.items()}
+        return {"blocks": snap, "hist": hist, "t": self.t, "in": dict(self._exported_in)}
+
+    def restore(self, snap):
+        for name, s in snap["blocks"].items():
+            self._blocks[name].restore(self.contexts[name], s)
+        for k, v in snap["hist"].items():
+            self._hist[k][:] = v
+        self.t = snap["t"]
+        self._exported_in.update(snap["in"])
+
+    def terminate(self):
+        for name, block in self._blocks.items():
+            block.terminate(self.contexts[name])
+
+    # ------------------------------------------------------------------ algebraic loops
+    def _solve_loop(self, blocks: list[str], tear: list[tuple[str, str]], t: float):
+        """Solve u = g(u) on the tear inputs of one loop (Newton with a finite-difference Jacobian,
+        batched over instances, or plain fixed-point iteration)."""
+        ctxs = self.contexts
+        n = self.n
+
+        def evaluate():
+            for name in blocks:
+                self.pull(name, t)
+                for b, p in tear:
+                    if b == name:
+                        ctxs[b].__dict__[p] = current[(b, p)]
+                self._blocks[name].output(ctxs[name], t)
+
+        def g():
+            out = []
+            for b, p in tear:
+                keep = ctxs[b].__dict__[p]
+                for pull in self._pulls[b]:
+                    pull(t)
+                out.append(np.asarray(ctxs[b].__dict__[p], float).reshape(n, -1))
+                ctxs[b].__dict__[p] = keep
+            return np.concatenate(out, axis=1)
+
+        sizes = [max(1, int(np.prod(self._blocks[b].inputs[p].shape, dtype=int))) for b, p in tear]
+        shapes = [(n,) + self._blocks[b].inputs[p].shape for b, p in tear]
+
+        def unpack(u):
+            cur, i = {}, 0
+            for (key, sz, shp) in zip(tear, sizes, shapes):
+                cur[key] = u[:, i:i + sz].reshape(shp).copy()
+                i += sz
+            return cur
+
+        u = np.concatenate([np.asarray(ctxs[b].__dict__[p], float).reshape(n, -1) for b, p in tear], axis=1)
+        atol, rtol = self.loop_tol
+        m = u.shape[1]
+        current = unpack(u)
+        res = np.inf
+        for it in range(1, self.loop_max_iter + 1):
+            self.stats["loop_iterations"] += 1
+            evaluate()
+            gu = g()
+            r = gu - u
+            res = float(np.max(np.abs(r) / (atol + rtol * np.abs(u)))) if r.size else 0.0
+            if not np.isfinite(res):
+                break
+            if res <= 1.0:
+                current = unpack(gu)
+                evaluate()
+                return
+            if self.loop_method == "fixed-point":
+                u = gu
+            else:
+                J = np.empty((n, m, m))
+                for j in range(m):
+                    du = 1e-7 * np.maximum(1.0, np.abs(u[:, j]))
+                    up = u.copy()
+                    up[:, j] += du
+                    current = unpack(up)
+                    evaluate()
+                    J[:, :, j] = (g() - gu) / du[:, None]
+                A = J - np.eye(m)[None]
+                try:
+                    u = u - np.linalg.solve(A, r[..., None])[..., 0]
+                except np.linalg.LinAlgError:
+                    u = gu
+            current = unpack(u)
+        ports = ", ".join(f"{b}.{p}" for b, p in tear)
+        raise LoopConvergenceError(
+            f"algebraic loop through blocks {blocks} did not converge at t={t:.9g} s after "
+            f"{self.loop_max_iter} iterations: scaled residual {res:.3g} on tear input(s) {ports} "
+            f"(value {u.ravel()[:4].tolist()})", block=blocks[0], port=ports, time=t)
+
+
+def _pull_ref(dd, port, sd, sp):
+    def pull(t):
+        dd[port] = sd[sp]
+    return pull
+
+
+def _pull_scaled(dd, port, sd, sp, scale, offset):
+    def pull(t):
+        dd[port] = sd[sp] * scale + offset
+    return pull

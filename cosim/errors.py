@@ -1,0 +1,57 @@
+"""Errors raised by microcosim. Every message names the block, the port and the offending value."""
+
+from __future__ import annotations
+
+
+class MicrocosimError(Exception):
+    """Base class of all microcosim errors."""
+
+
+class ParameterError(MicrocosimError, ValueError):
+    """A parameter or start value that is unknown, of the wrong shape, out of range or not finite."""
+
+
+class DiagramError(MicrocosimError, ValueError):
+    """A diagram that cannot be built: unknown or duplicate names, unconnected inputs, unit or shape
+    mismatches, algebraic loops."""
+
+
+class UnitMismatchError(DiagramError):
+    pass
+
+
+class ShapeMismatchError(DiagramError):
+    pass
+
+
+class UnconnectedInputError(DiagramError):
+    pass
+
+
+class AlgebraicLoopError(DiagramError):
+    """A cycle of direct feed-through; ``cycle`` lists the ports ``block.port`` around it."""
+
+    def __init__(self, msg, cycle=()):
+        super().__init__(msg)
+        self.cycle = list(cycle)
+
+
+class SimulationError(MicrocosimError, RuntimeError):
+    """A run that stopped early. ``result`` holds everything recorded up to the failure;
+    ``block``, ``port``, ``time`` say where it happened."""
+
+    def __init__(self, msg, *, block=None, port=None, time=None, result=None):
+        super().__init__(msg)
+        self.block, self.port, self.time, self.result = block, port, time, result
+
+
+class NonFiniteError(SimulationError):
+    """NaN or Inf appeared in a signal."""
+
+
+class LoopConvergenceError(SimulationError):
+    """The algebraic-loop solver did not converge."""
+
+
+class StepRejectedError(SimulationError):
+    """A step could not be completed (error control gave up, or rollback is impossible)."""

@@ -1,0 +1,270 @@
+"""General-purpose blocks: sources, gains, sums, and linear systems propagated exactly.
+
+Linear blocks (:class:`FirstOrder`, :class:`StateSpace`, :class:`TransferFunction`) use the exact
+discretization for an input that is held over the step, or that ramps with the slope the master
+provides on linearly extrapolating connections (first-order hold): no integration error at any
+step size, so the only error in a diagram of them is the co-simulation coupling error.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.linalg import expm
+
+from .block import Block
+from .timebase import HALF_TICK
+from .variables import Input, Output, Parameter, State
+
+
+class Constant(Block):
+    """y = value."""
+
+    value = Parameter(0.0, variability="tunable", description="output value")
+    y = Output(depends_on=())
+
+    def __init__(self, value=None, unit: str = "1", shape=()):
+        if value is not None or unit != "1" or shape != ():
+            start = 0.0 if value is None else value
+            self.declare("value", Parameter(start, unit, shape=shape, variability="tunable"))
+            self.declare("y", Output(unit, shape=shape, depends_on=()))
+
+    def output(self, s, t):
+        s.y = s.value
+
+
+class Step(Block):
+    """y = initial before t_step, final after (a time event at t_step)."""
+
+    t_step = Parameter(0.0, "s")
+    initial = Parameter(0.0)
+    final = Parameter(1.0)
+    y = Output(depends_on=())
+
+    def __init__(self, unit: str = "1"):
+        if unit != "1":
+            self.declare("initial", Parameter(0.0, unit))
+            self.declare("final", Parameter(1.0, unit))
+            self.declare("y", Output(unit, depends_on=()))
+
+    def output(self, s, t):
+        s.y = np.where(t + HALF_TICK >= s.t_step, s.final, s.initial)
+
+    def next_event(self, s, t):
+        later = s.t_step[s.t_step > t + HALF_TICK]
+        return float(later.min()) if later.size else None
+
+
+class Sine(Block):
+    """y = offset + amplitude * sin(2 pi f t + phase)."""
+
+    amplitude = Parameter(1.0)
+    frequency = Parameter(1.0, "Hz", min=0.0)
+    phase = Parameter(0.0, "rad")
+    offset = Parameter(0.0)
+    y = Output(depends_on=())
+
+    def output(self, s, t):
+        s.y = s.offset + s.amplitude * np.sin(2 * np.pi * s.frequency * t + s.phase)
+
+
+class Gain(Block):
+    """y = k * u (direct feed-through)."""
+
+    k = Parameter(1.0, variability="tunable")
+    u = Input()
+    y = Output(depends_on=("u",))
+
+    def __init__(self, k=None, unit_in: str = "1", unit_out: str | None = None):
+        if k is not None:
+            self.declare("k", Parameter(k, variability="tunable"))
+        if unit_in != "1" or unit_out is not None:
+            self.declare("u", Input(None, unit_in))
+            self.declare("y", Output(unit_out or unit_in, depends_on=("u",)))
+
+    def output(self, s, t):
+        s.y = s.k * s.u
+
+
+class Sum(Block):
+    """y = sum_i sign_i * u_i for inputs ``u0, u1, ...`` (direct feed-through)."""
+
+    def __init__(self, signs=(1, 1), unit: str = "1"):
+        self.signs = tuple(float(x) for x in signs)
+        names = []
+        for i, _ in enumerate(self.signs):
+            self.declare(f"u{i}", Input(None, unit))
+            names.append(f"u{i}")
+        self.declare("y", Output(unit, depends_on=tuple(names)))
+        self._names = names
+
+    def output(self, s, t):
+        d = s.__dict__
+        y = self.signs[0] * d[self._names[0]]
+        for sign, name in zip(self.signs[1:], self._names[1:]):
+            y = y + sign * d[name]
+        s.y = y
+
+
+class Integrator(Block):
+    """x' = u, y = x; exact for held or ramping inputs."""
+
+    u = Input()
+    x = State(0.0)
+    y = Output(depends_on=())
+
+    def output(self, s, t):
+        s.y = s.x
+
+    def step(self, s, t, h):
+        s.x = s.x + h * s.u + 0.5 * h * h * s.slope("u")
+
+
+class FirstOrder(Block):
+    """y' = (K u - y) / tau with per-instance K and tau; exact for held or ramping inputs."""
+
+    K = Parameter(1.0, description="static gain")
+    tau = Parameter(1.0, "s", min=0.0, description="time constant")
+    u = Input()
+    x = State(0.0)
+    y = Output(depends_on=())
+
+    def __init__(self, unit_in: str = "1", unit_out: str = "1"):
+        if unit_in != "1" or unit_out != "1":
+            self.declare("K", Parameter(1.0, f"{unit_out}/{unit_in}" if unit_in != "1" else unit_out))
+            self.declare("u", Input(None, unit_in))
+            self.declare("x", State(0.0, unit_out))
+            self.declare("y", Output(unit_out, depends_on=()))
+
+    def output(self, s, t):
+        s.y = s.x
+
+    def step(self, s, t, h):
+        a = np.exp(-h / s.tau)
+        du = s.slope("u")
+        # exact response to u(t + r) = u + du * r over the step
+        s.x = a * s.x + (1 - a) * s.K * s.u + s.K * du * (h - s.tau * (1 - a))
+
+
+class StateSpace(Block):
+    """x' = A x + B u, y = C x + D u (vector ports), exact ZOH/FOH discretization per step size.
+
+    The matrices are structural (shared by the batch). ``u`` has shape (m,), ``y`` (p,), ``x`` (nx,).
+    """
+
+    def __init__(self, A, B, C, D=None, x0=None, unit_in: str = "1", unit_out: str = "1"):
+        self.A, self.B, self.C = (np.atleast_2d(np.asarray(M, float)) for M in (A, B, C))
+        nx, m = self.B.shape
+        p = self.C.shape[0]
+        self.D = np.zeros((p, m)) if D is None else np.atleast_2d(np.asarray(D, float))
+        if self.A.shape != (nx, nx) or self.C.shape[1] != nx or self.D.shape != (p, m):
+            raise ValueError(f"StateSpace: inconsistent shapes A{self.A.shape} B{self.B.shape} "
+                             f"C{self.C.shape} D{self.D.shape}")
+        feed = tuple(["u"]) if np.any(self.D) else ()
+        self.declare("u", Input(None, unit_in, shape=(m,)))
+        self.declare("x", State(np.zeros(nx) if x0 is None else np.asarray(x0, float), shape=(nx,)))
+        self.declare("y", Output(unit_out, shape=(p,), depends_on=feed))
+        self._disc: dict[float, tuple] = {}
+
+    def discretize(self, h: float):
+        """(Phi, Gamma0, Gamma1) with x+ = Phi x + Gamma0 u + Gamma1 du for u(t+r) = u + du r."""
+        key = float(h)
+        d = self._disc.get(key)
+        if d is None:
+            nx, m = self.B.shape
+            M = np.zeros((nx + 2 * m, nx + 2 * m))
+            M[:nx, :nx] = self.A * h
+            M[:nx, nx:nx + m] = self.B * h
+            M[nx:nx + m, nx + m:] = np.eye(m)
+            E = expm(M)
+            d = (E[:nx, :nx].T.copy(), E[:nx, nx:nx + m].T.copy(), (h * E[:nx, nx + m:]).T.copy())
+            if len(self._disc) > 64:
+                self._disc.clear()
+            self._disc[key] = d
+        return d
+
+    def output(self, s, t):
+        s.y = s.x @ self.C.T + s.u @ self.D.T
+
+    def step(self, s, t, h):
+        Phi, G0, G1 = self.discretize(h)
+        x = s.x @ Phi + s.u @ G0
+        du = s.slope("u")
+        if not np.isscalar(du):
+            x = x + du @ G1
+        s.x = x
+
+
+class TransferFunction(StateSpace):
+    """A SISO transfer function num(s)/den(s) (python-control ``TransferFunction`` or coefficient
+    lists, highest power first), realized in controllable canonical form and propagated exactly."""
+
+    def __init__(self, num, den=None, unit_in: str = "1", unit_out: str = "1", delay: float = 0.0):
+        import control
+        sys = num if den is None else control.tf(num, den)
+        if isinstance(sys, control.TransferFunction):
+            if sys.ninputs != 1 or sys.noutputs != 1:
+                raise ValueError("TransferFunction block is SISO; use StateSpace for MIMO systems")
+            self.tf = sys
+            ss = control.tf2ss(sys)
+        else:
+            ss = control.ss(sys)
+            self.tf = control.ss2tf(ss)
+        super().__init__(ss.A, ss.B, ss.C, ss.D, unit_in=unit_in, unit_out=unit_out)
+        # scalar ports instead of 1-vectors: wrap the vector block
+        self.declare("u", Input(None, unit_in))
+        feed = ("u",) if np.any(self.D) else ()
+        self.declare("y", Output(unit_out, depends_on=feed))
+        if delay:
+            raise ValueError("TransferFunction: pure input delays are modelled by a Delay block "
+                             "in front of the transfer function")
+
+    def output(self, s, t):
+        s.y = (s.x @ self.C.T)[:, 0] + self.D[0, 0] * s.u
+
+    def step(self, s, t, h):
+        Phi, G0, G1 = self.discretize(h)
+        du = s.slope("u")
+        x = s.x @ Phi + s.u[:, None] * G0[0]
+        if not np.isscalar(du):
+            x = x + du[:, None] * G1[0]
+        s.x = x
+
+
+class Delay(Block):
+    """y(t) = u(t - delay): a transport delay sampled at the communication points (linear
+    interpolation in a ring of past samples). ``capacity`` bounds the samples kept."""
+
+    delay = Parameter(0.0, "s", min=0.0)
+    u = Input(0.0)
+    y = Output(depends_on=())
+
+    def __init__(self, unit: str = "1", capacity: int = 4096):
+        self.capacity = int(capacity)
+        if unit != "1":
+            self.declare("u", Input(0.0, unit))
+            self.declare("y", Output(unit, depends_on=()))
+
+    def init(self, s, t0):
+        s.hist_t = np.full(self.capacity, -np.inf)
+        s.hist_u = np.repeat(np.asarray(s.u, float)[None], self.capacity, axis=0)
+        s.t_now = t0
+
+    def output(self, s, t):
+        target = s.t_now - s.delay    # (n,)
+        ht, hu = s.hist_t, s.hist_u
+        j = np.searchsorted(ht, target, side="right")
+        j = np.clip(j, 1, self.capacity - 1)
+        t0, t1 = ht[j - 1], ht[j]
+        u0 = hu[j - 1, np.arange(s.n)]
+        u1 = hu[j, np.arange(s.n)]
+        w = np.where(np.isfinite(t0) & (t1 > t0), (target - t0) / np.where(t1 > t0, t1 - t0, 1.0), 1.0)
+        w = np.clip(w, 0.0, 1.0)
+        y = u0 + w * (u1 - u0)
+        s.y = np.where(target <= ht[-1], np.where(target >= ht[0], y, hu[0, np.arange(s.n)]), hu[-1])
+
+    def step(self, s, t, h):
+        s.hist_t = np.roll(s.hist_t, -1)
+        s.hist_u = np.roll(s.hist_u, -1, axis=0)
+        s.hist_t[-1] = t          # the input held over [t, t + h)
+        s.hist_u[-1] = s.u
+        s.t_now = t + h
