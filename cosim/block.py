@@ -301,11 +301,11 @@ class Block:
 def check_value(path: str, var: Variable, arr: np.ndarray) -> None:
     """Range and finiteness check of a parameter value; raises naming block, variable and value."""
     if var.type == "float" and not np.all(np.isfinite(arr)):
-        bad = arr[~np.isfinite(arr)].ravel()[0]
+        bad = arr[~np.isfinite(arr)].ravel()[0].item()
         raise ParameterError(f"block {path!r}: parameter {var.name!r} = {bad!r} is not finite")
     if var.min is not None and np.any(arr < var.min):
-        raise ParameterError(f"block {path!r}: parameter {var.name!r} = {arr[arr < var.min].ravel()[0]!r}"
+        raise ParameterError(f"block {path!r}: parameter {var.name!r} = {arr[arr < var.min].ravel()[0].item()!r}"
                              f" [{var.unit}] is below its minimum {var.min!r}")
     if var.max is not None and np.any(arr > var.max):
-        raise ParameterError(f"block {path!r}: parameter {var.name!r} = {arr[arr > var.max].ravel()[0]!r}"
+        raise ParameterError(f"block {path!r}: parameter {var.name!r} = {arr[arr > var.max].ravel()[0].item()!r}"
                              f" [{var.unit}] is above its maximum {var.max!r}")

@@ -137,9 +137,13 @@ class Connection:
     extrapolation: str = "hold"
 
     def __str__(self):
-        conv = "" if (self.scale == 1.0 and self.offset == 0.0) else f" (×{self.scale:g}{self.offset:+g})"
-        ext = "" if self.extrapolation == "hold" else f" [{self.extrapolation}]"
-        return f"{self.src} -> {self.dst}{conv}{ext}"
+        return f"{self.src} -> {self.dst}{self.annotation()}"
+
+    def annotation(self) -> str:
+        conv = ""
+        if self.scale != 1.0 or self.offset != 0.0:
+            conv = f" (×{self.scale:g}" + (f" {self.offset:+g})" if self.offset else ")")
+        return conv + ("" if self.extrapolation == "hold" else f" [{self.extrapolation}]")
 
 
 @dataclass
@@ -201,10 +205,12 @@ class DiagramBuilder:
         self._values[blk][var] = value
 
     def replace(self, name: str, block: Block) -> None:
-        """Swap the block called ``name`` for another one; connections and values are kept and
-        re-validated at :meth:`build` (ports the connections use must exist on the new block)."""
+        """Swap the block called ``name`` for another one; connections are kept and re-validated at
+        :meth:`build` (the ports they use must exist on the new block), values are kept for the
+        variables the new block also has."""
         self._block(name)
         self._blocks[name] = block
+        self._values[name] = {k: v for k, v in self._values[name].items() if k in block.variables}
 
     # ---- wiring
     def connect(self, src, dst, *, scale: float | None = None, offset: float = 0.0,
@@ -220,6 +226,8 @@ class DiagramBuilder:
             raise DiagramError(f"extrapolation must be one of {EXTRAPOLATIONS}, got {extrapolation!r}")
         c = Connection(PortRef.parse(src), PortRef.parse(dst), 1.0 if scale is None else float(scale),
                        float(offset), extrapolation)
+        self._port(c.src, "output")   # fail now on unknown names (checked again at build)
+        self._port(c.dst, "input")
         c._auto_units = bool(convert_units)  # type: ignore[attr-defined]
         c._explicit = scale is not None or offset != 0.0  # type: ignore[attr-defined]
         self._connections.append(c)
@@ -478,11 +486,7 @@ class Diagram(Block):
                 if i in done_loops:
                     continue
                 done_loops.add(i)
-                members = set(comp)
-                tear = sorted({(c.dst.block, c.dst.port) for c in self.connections
-                               if (c.dst.block, "in", c.dst.port) in members
-                               and (c.src.block, "out", c.src.port) in members})
-                plan.append(("loop", self.loops[i], tear))
+                plan.append(("loop",) + self._tear(comp, edges))
                 continue
             b, kind, _ = comp[0]
             if kind == "out" and not (plan and plan[-1] == ("block", b)):
@@ -519,6 +523,35 @@ class Diagram(Block):
         self.gs_outputs_final = not self.loops and all(
             pos[c.src.block] < pos[c.dst.block] or not self._feeds_through(c.dst)
             for c in self.connections)
+
+    @staticmethod
+    def _tear(comp, edges):
+        """A small set of tear inputs that cuts every cycle of a loop component (greedy feedback
+        edge set), and the block order that evaluates the torn loop in one pass."""
+        members = set(comp)
+        removed, tear = set(), []
+        while True:
+            sub = {n: [w for w in edges.get(n, ()) if w in members and (n, w) not in removed]
+                   for n in members}
+            comps = _tarjan(sorted(members), sub)
+            cyclic = [c for c in comps if len(c) > 1 or c[0] in sub.get(c[0], ())]
+            if not cyclic:
+                break
+            cyc = _find_cycle(cyclic[0], sub)
+            for a, b in zip(cyc, cyc[1:]):
+                if a[1] == "out" and b[1] == "in":   # a connection edge
+                    removed.add((a, b))
+                    tear.append((b[0], b[2]))
+                    break
+        seq: list[str] = []
+        for c in reversed(comps):
+            b = c[0][0]
+            if c[0][1] == "out" and (not seq or seq[-1] != b):
+                seq.append(b)
+        for b, _, _ in sorted(members):
+            if b not in seq:
+                seq.append(b)
+        return seq, tear
 
     def _feeds_through(self, ref: PortRef) -> bool:
         return any(ref.port in deps for deps in self.blocks[ref.block].feedthrough().values())
@@ -567,7 +600,8 @@ class Diagram(Block):
             vs = ", ".join(f"{k}={_short(v)}" for k, v in vals.items())
             lines.append(f"  [{name}] {block.type_name}" + (f"  ({vs})" if vs else ""))
             for p, v in block.inputs.items():
-                src = [str(c.src) for c in self.connections if c.dst.block == name and c.dst.port == p]
+                src = [f"{c.src}{c.annotation()}" for c in self.connections
+                       if c.dst.block == name and c.dst.port == p]
                 src += [f"<{e.name}>" for e in self.exported_inputs.values()
                         if any(t.block == name and t.port == p for t in e.targets)]
                 lines.append(f"      in  {p:16s} [{v.unit}] <- {', '.join(src) if src else 'default ' + _short(v.start)}")

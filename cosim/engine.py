@@ -31,17 +31,18 @@ class Engine:
                  master=None):
         self.diagram = diagram
         self.n = int(n)
-        self.path = path or diagram.name
+        self.path = path or ""     # top level: contexts are named by block; nested: "sub.block"
         self.master = master
         values = values or {}
         unknown = set(values) - set(diagram.blocks)
         if unknown:
-            raise ParameterError(f"diagram {diagram.name!r} has no block(s) {sorted(unknown)}")
+            raise ParameterError(_unknown_blocks(diagram, unknown))
         self.contexts: dict[str, Context] = {}
         for name, block in diagram.blocks.items():
             merged = dict(diagram.values.get(name, {}))
             merged.update(values.get(name, {}))
-            self.contexts[name] = block.create_context(self.n, path=f"{self.path}.{name}", **merged)
+            self.contexts[name] = block.create_context(
+                self.n, path=f"{self.path}.{name}" if self.path else name, **merged)
         self._blocks = diagram.blocks
         self._exported_in: dict[str, np.ndarray] = {
             k: ex.var.initial(self.n) for k, ex in diagram.exported_inputs.items()}
@@ -153,7 +154,7 @@ class Engine:
 
     def set(self, block: str, var: str, value):
         if block not in self.contexts:
-            raise ParameterError(f"diagram {self.path!r} has no block {block!r}")
+            raise ParameterError(_unknown_blocks(self.diagram, {block}))
         self._blocks[block].set(self.contexts[block], var, value)
 
     # ------------------------------------------------------------------ primitive operations
@@ -178,9 +179,10 @@ class Engine:
             else:
                 self._solve_loop(entry[1], entry[2], t)
 
-    def step_block(self, name: str, t: float, h: float, with_output: bool = True):
+    def step_block(self, name: str, t: float, h: float, with_output: bool = True, pull: bool = True):
         """Pull inputs, step one block from t over h, then compute its outputs at t + h."""
-        self.pull(name, t)
+        if pull:
+            self.pull(name, t)
         ctx = self.contexts[name]
         block = self._blocks[name]
         reached = block.step(ctx, t, h)
@@ -315,10 +317,19 @@ class Engine:
                     evaluate()
                     J[:, :, j] = (g() - gu) / du[:, None]
                 A = J - np.eye(m)[None]
-                try:
-                    u = u - np.linalg.solve(A, r[..., None])[..., 0]
-                except np.linalg.LinAlgError:
-                    u = gu
+                # I - dg/du singular (loop gain 1 in some direction): no unique solution
+                smin = np.linalg.svd(A, compute_uv=False)[:, -1]
+                gain = np.linalg.svd(J, compute_uv=False)[:, 0]
+                bad = ~np.isfinite(smin) | (smin < 1e-7 * np.maximum(1.0, gain))
+                if np.any(bad):
+                    i = int(np.argmax(bad))
+                    ports = ", ".join(f"{b}.{p}" for b, p in tear)
+                    raise LoopConvergenceError(
+                        f"algebraic loop through blocks {blocks} is singular at t={t:.9g} s (loop gain "
+                        f"{gain[i]:.6g}, smallest singular value of I - dg/du {smin[i]:.3g}, instance {i}) "
+                        f"on tear input(s) {ports}: it has no unique solution",
+                        block=blocks[0], port=ports, time=t)
+                u = u - np.linalg.solve(A, r[..., None])[..., 0]
             current = unpack(u)
         ports = ", ".join(f"{b}.{p}" for b, p in tear)
         raise LoopConvergenceError(
@@ -337,3 +348,8 @@ def _pull_scaled(dd, port, sd, sp, scale, offset):
     def pull(t):
         dd[port] = sd[sp] * scale + offset
     return pull
+
+
+def _unknown_blocks(diagram, names) -> str:
+    return (f"diagram {diagram.name!r} has no block(s) {sorted(names)} to set values on; "
+            f"its blocks are {sorted(diagram.blocks)}")

@@ -45,14 +45,15 @@ class Master:
         if self.loop_method not in ("newton", "fixed-point"):
             raise ValueError(f"loop_method must be 'newton' or 'fixed-point', got {self.loop_method!r}")
 
-    def _event_cap(self, engine: Engine, k: int, k_next: int) -> int:
+    def _event_cap(self, engine: Engine, k: int, k_next: int) -> tuple[int, bool]:
+        """(end of the step, whether it ends on an announced event)."""
         if engine.event_blocks:
             te = engine.next_event_time(to_seconds(k))
             if te is not None:
                 kt = to_ticks(te)
-                if k < kt < k_next:
-                    return kt
-        return k_next
+                if k < kt <= k_next:
+                    return kt, True
+        return k_next, False
 
     # fixed-step masters share this loop; subclasses give the macro step
     def advance(self, engine: Engine, t_end: float) -> float:
@@ -66,16 +67,16 @@ class Master:
         k_grid = getattr(engine, "_grid_origin", k)
         while k < k_end:
             k_next = min(k_end, k_grid + ((k - k_grid) // H + 1) * H)
-            k_next = self._event_cap(engine, k, k_next)
-            k = self._macro(engine, k, k_next, may_return_early)
+            k_next, at_event = self._event_cap(engine, k, k_next)
+            k = self._macro(engine, k, k_next, may_return_early, at_event)
         return to_seconds(k)
 
-    def _macro(self, engine, k, k_next, may_return_early) -> int:
+    def _macro(self, engine, k, k_next, may_return_early, at_event=False) -> int:
         snap = engine.save() if may_return_early else None
         t = to_seconds(k)
         while True:
             try:
-                self.macro_step(engine, t, to_seconds(k_next) - t)
+                self.macro_step(engine, t, to_seconds(k_next) - t, at_event)
                 return k_next
             except EarlyReturn as er:
                 if snap is None:
@@ -86,20 +87,29 @@ class Master:
                         f"block {er.block!r} returned early at t={er.t_reached!r} s, outside the step "
                         f"[{t!r}, {to_seconds(k_next)!r}]", block=er.block, time=er.t_reached)
                 engine.restore(snap)
-                k_next = kr
+                k_next, at_event = kr, True
 
-    def macro_step(self, engine: Engine, t: float, h: float):
-        raise NotImplementedError  # pragma: no cover - abstract
+    def macro_step(self, engine: Engine, t: float, h: float, at_event: bool = False):
+        """One communication step of every block from t over h."""
+        engine.jacobi_step(t, h)
 
 
 @dataclass
 class GaussSeidel(Master):
-    """Fixed-step Gauss-Seidel: blocks stepped one after another in signal-flow order."""
+    """Fixed-step Gauss-Seidel: blocks stepped one after another in signal-flow order.
+
+    A step that ends on an event is taken Jacobi-style (every block sees its inputs at the step
+    start): the sources' values at the end of such a step are already the values *after* the edge,
+    and using them over the step would smear the event (a 20 ns laser pulse would vanish).
+    """
 
     name = "gauss-seidel"
 
-    def macro_step(self, engine, t, h):
-        engine.gauss_seidel_step(t, h)
+    def macro_step(self, engine, t, h, at_event=False):
+        if at_event:
+            engine.jacobi_step(t, h)
+        else:
+            engine.gauss_seidel_step(t, h)
 
 
 @dataclass
@@ -107,9 +117,6 @@ class Jacobi(Master):
     """Fixed-step Jacobi: all blocks stepped with their inputs at the start of the step."""
 
     name = "jacobi"
-
-    def macro_step(self, engine, t, h):
-        engine.jacobi_step(t, h)
 
 
 @dataclass
@@ -146,23 +153,34 @@ class MultiRate(Master):
         # so that recording does not change the grids; only the run's final time caps them.
         k_final = max(k_end, getattr(engine, "_k_final", k_end))
         order = d.step_order
+        pending = None
         while True:
             k = min(local.values())
             if k >= k_end:
                 break
-            k_ev = self._event_cap(engine, k, k_final + 1)
-            for name in order:
-                if local[name] != k:
-                    continue
+            k_ev, is_event = self._event_cap(engine, k, k_final)
+            due = [name for name in order if local[name] == k]
+            t = to_seconds(k)
+            for name in due:          # blocks at the same time see each other's values at t
+                engine.pull(name, t)
+            for name in due:
                 k_next = min(k_final, origin + ((k - origin) // H[name] + 1) * H[name], k_ev)
-                t = to_seconds(k)
+                # a block that lands on an event keeps showing its value from before the edge
+                # until every block has reached the event (then all outputs update together)
+                on_event = is_event and k_next == k_ev
+                if on_event:
+                    pending = k_ev
                 try:
-                    engine.step_block(name, t, to_seconds(k_next) - t)
+                    engine.step_block(name, t, to_seconds(k_next) - t, pull=False,
+                                      with_output=not on_event)
                 except EarlyReturn as er:
                     raise StepRejectedError(f"multi-rate master cannot roll back block {er.block!r}, which "
                                             f"returned early at t={er.t_reached!r} s; use GaussSeidel",
                                             block=er.block, time=er.t_reached) from None
                 local[name] = k_next
+            if pending is not None and min(local.values()) >= pending:
+                engine.evaluate_outputs(to_seconds(pending))
+                pending = None
         engine._local_ticks = local
         engine.t = to_seconds(k_end)
         return engine.t
@@ -174,8 +192,9 @@ class VariableStep(Master):
     over H/2 from the same saved state; the difference of the observed outputs estimates the local
     error. Accepted steps keep the two half steps; rejected ones are rolled back and retried smaller.
 
-    ``signals`` restricts the error estimate to some outputs (``"block.port"``); by default all
-    connected outputs count. ``step`` is the initial step.
+    ``signals`` restricts the error estimate to some outputs (``"block.port"``); by default every
+    float output counts. ``step`` is the initial step. Record points end steps, so record sparsely
+    (the simulator's default interval for this master is 1/1000 of the run).
     """
 
     rtol: float = 1e-4
@@ -194,11 +213,8 @@ class VariableStep(Master):
         self.configure(engine)
         d = engine.diagram
         macro = engine.gauss_seidel_step if self.base == "gauss-seidel" else engine.jacobi_step
-        sig = [tuple(s.split(".", 1)) for s in self.signals] or sorted(
-            {(c.src.block, c.src.port) for c in d.connections} |
-            {(e.src.block, e.src.port) for e in d.exported_outputs.values()})
-        if not sig:
-            sig = [(b, p) for b, blk in d.blocks.items() for p in blk.outputs]
+        sig = [tuple(s.split(".", 1)) for s in self.signals] or [
+            (b, p) for b, blk in d.blocks.items() for p, v in blk.outputs.items() if v.type == "float"]
 
         def observe():
             return [np.asarray(engine.contexts[b].__dict__[p], float) for b, p in sig]
@@ -210,16 +226,17 @@ class VariableStep(Master):
         hmin, hmax = max(2, to_ticks(self.min_step)), to_ticks(min(self.max_step, 1e6))
         while k < k_end:
             H = min(H, hmax)
-            k_next = self._event_cap(engine, k, min(k + H, k_end))
+            k_next, at_event = self._event_cap(engine, k, min(k + H, k_end))
             h_ticks = k_next - k
             t, h = to_seconds(k), to_seconds(h_ticks)
             snap = engine.save()
-            macro(t, h)
+            last = engine.jacobi_step if at_event else macro   # see GaussSeidel on events
+            last(t, h)
             y_big = observe()
             engine.restore(snap)
             half = h_ticks // 2
             macro(t, to_seconds(half))
-            macro(to_seconds(k + half), to_seconds(h_ticks - half))
+            last(to_seconds(k + half), to_seconds(h_ticks - half))
             y_small = observe()
             err = 0.0
             for a, b in zip(y_big, y_small):

@@ -199,6 +199,10 @@ class StreamWriter:
             self._k = 0
         self._f.flush()
 
+    @property
+    def closed(self) -> bool:
+        return self._f.closed
+
     def close(self):
         if not self._f.closed:
             self.flush()

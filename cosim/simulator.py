@@ -27,7 +27,7 @@ from .block import Block
 from .diagram import Diagram, DiagramBuilder
 from .engine import Engine
 from .errors import NonFiniteError, SimulationError
-from .masters import Master, make_master
+from .masters import Master, VariableStep, make_master
 from .recording import Recorder, Result, SignalSpec
 from .timebase import to_seconds, to_ticks
 
@@ -75,7 +75,7 @@ class Simulator:
         self.output_dir = Path(output_dir) if output_dir else None
         self.stream_name = stream_name
         self._record_names = self._resolve_record(record)
-        base = self.master.step
+        base = None if isinstance(self.master, VariableStep) else self.master.step
         if interval is None and base:
             interval = base * max(1, int(decimation))
         self.interval = interval
@@ -133,9 +133,15 @@ class Simulator:
         path = self.output_dir / f"{self.stream_name}.mcr" if self.output_dir else None
         self.recorder = Recorder(getters, specs, self.n, path,
                                  meta={"diagram": self.diagram.name, "master": self.master.name})
-        with _fp_guard():
-            self.engine.initialize(t0)
-        self._check(t0)
+        self.master.configure(self.engine)
+        try:
+            with _fp_guard():
+                self.engine.initialize(t0)
+            self._check(t0)
+        except SimulationError as exc:
+            self.recorder.close()
+            exc.result = self.recorder.result()
+            raise
         self.recorder.record(t0)
         return self
 
@@ -151,7 +157,7 @@ class Simulator:
                     continue
                 idx = np.argwhere(bad)[0]
                 raise NonFiniteError(
-                    f"non-finite value {np.asarray(v)[tuple(idx)]!r} in output {b}.{p} "
+                    f"non-finite value {np.asarray(v)[tuple(idx)].item()!r} in output {b}.{p} "
                     f"(block {b!r}, {self.diagram.blocks[b].type_name}) at t={t:.12g} s, instance "
                     f"{int(idx[0])}{'' if len(idx) == 1 else ', element ' + str(tuple(int(i) for i in idx[1:]))}",
                     block=b, port=p, time=t)
@@ -195,7 +201,7 @@ class Simulator:
             if bar is not None:
                 bar.n = bar.total
                 bar.close()
-            if self.recorder.writer:
+            if self.recorder.writer and not self.recorder.writer.closed:
                 self.recorder.writer.flush()
         return self
 
@@ -207,7 +213,7 @@ class Simulator:
         return self.result()
 
     def result(self) -> Result:
-        if self.recorder.writer:
+        if self.recorder.writer and not self.recorder.writer.closed:
             self.recorder.writer.flush()
         res = self.recorder.result(meta={"diagram": self.diagram.name, "master": self.master.name,
                                          "n": self.n, "block_steps": self.engine.stats["block_steps"]})

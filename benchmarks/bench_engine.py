@@ -1,0 +1,153 @@
+"""Master overhead per block-step, measured side by side in one run.
+
+A chain of M trivial blocks (each copies its input into a state and outputs it) is stepped for K
+communication steps by
+  (a) a plain Python loop calling the same ``step``/``output`` functions and passing values, and
+  (b) the microcosim Gauss-Seidel master (``Simulator.run``, recording only at the end),
+at batch 1 and batch 10,000. Overhead per block-step = (t_master - t_plain) / (M K).
+With ``--fmu`` it also steps an equivalent FMU (the same chain exported natively to C) with FMPy's
+own Python loop, the reference the issue names.
+
+    python benchmarks/bench_engine.py            # prints a table, medians of 5 repeats
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from cosim import Block, DiagramBuilder, Input, Output, Simulator, State  # noqa: E402
+
+
+class Pass(Block):
+    """x <- u each step; y = x (no feed-through): the cheapest possible stateful block."""
+
+    u = Input(0.0)
+    x = State(1.0)
+    y = Output(depends_on=())
+
+    def output(self, s, t):
+        s.y = s.x
+
+    def step(self, s, t, h):
+        s.x = s.u
+
+
+def chain(M):
+    b = DiagramBuilder("chain")
+    for i in range(M):
+        b.add(f"b{i}", Pass())
+        if i:
+            b.connect(f"b{i - 1}.y", f"b{i}.u")
+    return b.build()
+
+
+def plain_loop(M, K, n, h=1e-3):
+    blocks = [Pass() for _ in range(M)]
+    ctxs = [blk.create_context(n) for blk in blocks]
+    for blk, c in zip(blocks, ctxs):
+        blk.output(c, 0.0)
+    t0 = time.perf_counter()
+    t = 0.0
+    for k in range(K):
+        prev = None
+        for blk, c in zip(blocks, ctxs):
+            if prev is not None:
+                c.u = prev.y
+            blk.step(c, t, h)
+            blk.output(c, t + h)
+            prev = c
+        t += h
+    return time.perf_counter() - t0, ctxs[-1].y
+
+
+def master_run(M, K, n, h=1e-3, check_finite=True):
+    sim = Simulator(chain(M), step=h, n=n, record=[f"b{M - 1}.y"], interval=K * h, check_finite=check_finite,
+                    progress=False)
+    sim.initialize(0.0)
+    t0 = time.perf_counter()
+    sim.advance_to(K * h)
+    dt = time.perf_counter() - t0
+    return dt, sim.result()[f"b{M - 1}.y"][-1]
+
+
+def fmpy_loop(fmu_path, K, h=1e-3):
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+    md = read_model_description(fmu_path)
+    unzipdir = extract(fmu_path)
+    fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir, modelIdentifier=md.coSimulation.modelIdentifier,
+                    instanceName="bench")
+    fmu.instantiate()
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    fmu.exitInitializationMode()
+    vr_out = [v.valueReference for v in md.modelVariables if v.causality == "output"]
+    vr_in = [v.valueReference for v in md.modelVariables if v.causality == "input"]
+    t0 = time.perf_counter()
+    t = 0.0
+    for k in range(K):
+        if vr_in:
+            fmu.setReal(vr_in, [0.0] * len(vr_in))
+        fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
+        fmu.getReal(vr_out)
+        t += h
+    dt = time.perf_counter() - t0
+    fmu.terminate()
+    fmu.freeInstance()
+    return dt
+
+
+def median(f, repeats):
+    times, out = [], None
+    for _ in range(repeats):
+        dt, out = f()
+        times.append(dt)
+    return statistics.median(times), out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--blocks", type=int, default=10)
+    ap.add_argument("--steps", type=int, default=20000, help="steps at batch 1")
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--fmu", action="store_true", help="also step an equivalent C FMU with FMPy")
+    args = ap.parse_args(argv)
+    M = args.blocks
+    rows = []
+    for n, K in ((1, args.steps), (10_000, max(50, args.steps // 100))):
+        tp, yp = median(lambda: plain_loop(M, K, n), args.repeats)
+        tm, ym = median(lambda: master_run(M, K, n), args.repeats)
+        tm0, _ = median(lambda: master_run(M, K, n, check_finite=False), args.repeats)
+        assert np.allclose(yp, ym), "master and plain loop disagree"
+        bs = M * K
+        rows.append((n, K, tp / bs, tm / bs, tm0 / bs))
+    print(f"chain of {M} trivial blocks, Gauss-Seidel, medians of {args.repeats} repeats")
+    print(f"{'batch':>7} {'steps':>7} {'plain µs/blk-step':>18} {'master µs/blk-step':>19} "
+          f"{'overhead µs':>12} {'(no NaN check)':>15} {'per-instance ns':>16}")
+    for n, K, p, m, m0 in rows:
+        print(f"{n:>7} {K:>7} {p * 1e6:>18.3f} {m * 1e6:>19.3f} {(m - p) * 1e6:>12.3f} {(m0 - p) * 1e6:>15.3f} "
+              f"{m / n * 1e9:>16.3f}")
+    per1, per10k = rows[0][3], rows[1][3] / 10_000
+    print(f"overhead at batch 1: {(rows[0][3] - rows[0][2]) * 1e6:.3f} µs per block-step (target <= 1 µs)")
+    print(f"per-instance cost, batch 1 / batch 10,000: {per1 / per10k:.0f}x (target >= 100x)")
+    if args.fmu:
+        from fmus.export import export_native_fmu_for_bench
+        path = export_native_fmu_for_bench(M)
+        K = args.steps
+        tf = statistics.median(fmpy_loop(path, K) for _ in range(args.repeats))
+        print(f"FMPy Python loop over an equivalent C FMU ({M}-block chain inside): {tf / K * 1e6:.3f} µs "
+              f"per FMU step = {tf / (K * M) * 1e6:.3f} µs per block-step; microcosim master / FMPy: "
+              f"{rows[0][3] * M / (tf / K):.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,195 @@
+"""Handling FMU and SSP archives as untrusted input.
+
+An FMU is a zip archive of native code plus XML. Before anything in it is loaded:
+
+* :func:`safe_extract` unpacks into a fresh folder and refuses members that would land outside it
+  (absolute paths, ``..``, drive letters, backslash tricks), symbolic links and other special
+  files, and absurd sizes (total uncompressed bytes, member count, compression ratio: zip bombs).
+  A refused archive leaves nothing behind: the partially written folder is removed.
+* :func:`parse_xml` parses with ``defusedxml`` (no DTDs, no entity expansion, no external
+  references), so a hostile ``modelDescription.xml`` cannot read files or exhaust memory.
+* :func:`origin_of` records where loaded code came from (path, SHA-256, generation tool).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import stat
+import tempfile
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path, PurePosixPath
+
+from cosim.errors import MicrocosimError
+
+#: limits on what one archive may unpack to (override per call)
+MAX_TOTAL_BYTES = 2 * 1024 ** 3
+MAX_MEMBERS = 20000
+MAX_RATIO = 1000.0
+MAX_XML_BYTES = 64 * 1024 ** 2
+
+
+class FmuError(MicrocosimError, ValueError):
+    """An FMU (or SSP) that cannot be used; the message names the file and the reason."""
+
+
+class UnsafeArchiveError(FmuError):
+    """An archive member that would escape the extraction folder, a link, or a zip bomb."""
+
+
+class ModelDescriptionError(FmuError):
+    """Missing or malformed modelDescription.xml / SystemStructure.ssd."""
+
+
+class PlatformError(FmuError):
+    """The FMU has no binary for this platform."""
+
+
+class UnsupportedFmuError(FmuError):
+    """The FMU uses a feature this importer does not support."""
+
+
+def _check_member(info: zipfile.ZipInfo, archive: str) -> PurePosixPath | None:
+    name = info.filename
+    if "\x00" in name:
+        raise UnsafeArchiveError(f"{archive}: member name {name!r} contains a NUL byte")
+    norm = name.replace("\\", "/")
+    p = PurePosixPath(norm)
+    if norm.startswith("/") or (len(norm) > 1 and norm[1] == ":") or p.is_absolute():
+        raise UnsafeArchiveError(f"{archive}: member {name!r} has an absolute path; refusing to extract")
+    if any(part == ".." for part in p.parts):
+        raise UnsafeArchiveError(f"{archive}: member {name!r} points outside the extraction folder "
+                                 f"(path traversal); refusing to extract")
+    mode = (info.external_attr >> 16) & 0xFFFF
+    if mode and (stat.S_ISLNK(mode) or not (stat.S_ISREG(mode) or stat.S_ISDIR(mode))):
+        kind = "a symbolic link" if stat.S_ISLNK(mode) else "a special file"
+        raise UnsafeArchiveError(f"{archive}: member {name!r} is {kind}; refusing to extract")
+    parts = [q for q in p.parts if q not in ("", ".")]
+    return PurePosixPath(*parts) if parts else None
+
+
+def check_archive(path, *, max_total: int = MAX_TOTAL_BYTES, max_members: int = MAX_MEMBERS,
+                  max_ratio: float = MAX_RATIO) -> list[zipfile.ZipInfo]:
+    """Open ``path`` as a zip and check every member (names, types, sizes) without extracting."""
+    path = str(path)
+    if not os.path.isfile(path):
+        raise FmuError(f"{path}: no such file")
+    try:
+        zf = zipfile.ZipFile(path)
+    except zipfile.BadZipFile as e:
+        raise FmuError(f"{path}: not a valid zip archive ({e}); an FMU/SSP must be a zip file") from None
+    with zf:
+        infos = zf.infolist()
+        if len(infos) > max_members:
+            raise UnsafeArchiveError(f"{path}: {len(infos)} members exceed the limit of {max_members}")
+        total = 0
+        for info in infos:
+            _check_member(info, path)
+            total += info.file_size
+            if total > max_total:
+                raise UnsafeArchiveError(f"{path}: uncompressed size exceeds {max_total} bytes "
+                                         f"(member {info.filename!r}); refusing to extract")
+            if info.compress_size and info.file_size / info.compress_size > max_ratio \
+                    and info.file_size > 1024 ** 2:
+                raise UnsafeArchiveError(f"{path}: member {info.filename!r} expands {info.file_size} / "
+                                         f"{info.compress_size} bytes (ratio above {max_ratio:g}): "
+                                         f"looks like a zip bomb; refusing to extract")
+        return infos
+
+
+def safe_extract(path, target_dir=None, **limits) -> Path:
+    """Extract archive ``path`` into a new folder (under ``target_dir`` or the system temp folder)
+    and return it. Raises :class:`UnsafeArchiveError` / :class:`FmuError`; on error nothing remains.
+    """
+    path = str(path)
+    check_archive(path, **limits)
+    max_total = limits.get("max_total", MAX_TOTAL_BYTES)
+    base = Path(target_dir) if target_dir else None
+    if base is not None:
+        base.mkdir(parents=True, exist_ok=True)
+    out = Path(tempfile.mkdtemp(prefix="fmu_", dir=base)).resolve()
+    try:
+        written = 0
+        with zipfile.ZipFile(path) as zf:
+            for info in zf.infolist():
+                rel = _check_member(info, path)
+                if rel is None:
+                    continue
+                dest = (out / rel).resolve()
+                if dest != out and out not in dest.parents:
+                    raise UnsafeArchiveError(f"{path}: member {info.filename!r} resolves outside the "
+                                             f"extraction folder; refusing to extract")
+                if info.is_dir() or info.filename.endswith(("/", "\\")):
+                    dest.mkdir(parents=True, exist_ok=True)
+                    continue
+                dest.parent.mkdir(parents=True, exist_ok=True)
+                with zf.open(info) as src, open(dest, "xb") as dst:
+                    while True:  # count real bytes: the header's file_size may lie
+                        chunk = src.read(1 << 20)
+                        if not chunk:
+                            break
+                        written += len(chunk)
+                        if written > max_total:
+                            raise UnsafeArchiveError(f"{path}: uncompressed data exceeds {max_total} "
+                                                     f"bytes; refusing to extract")
+                        dst.write(chunk)
+    except BaseException:
+        shutil.rmtree(out, ignore_errors=True)
+        raise
+    return out
+
+
+def read_member(path, name: str, max_bytes: int = MAX_XML_BYTES) -> bytes:
+    """Read one member of an archive (e.g. modelDescription.xml) without extracting the rest."""
+    path = str(path)
+    check_archive(path)
+    with zipfile.ZipFile(path) as zf:
+        try:
+            info = zf.getinfo(name)
+        except KeyError:
+            raise ModelDescriptionError(f"{path}: the archive has no {name}") from None
+        if info.file_size > max_bytes:
+            raise ModelDescriptionError(f"{path}: {name} is {info.file_size} bytes (limit {max_bytes})")
+        return zf.read(info)
+
+
+def parse_xml(data: bytes, what: str):
+    """Parse XML safely (defusedxml: no DTD, entities or external references); returns the root
+    element. Raises :class:`ModelDescriptionError` naming ``what``."""
+    import defusedxml.ElementTree as DET
+    from defusedxml import DefusedXmlException
+    try:
+        return DET.fromstring(data, forbid_dtd=True)
+    except DefusedXmlException as e:
+        raise ModelDescriptionError(f"{what}: refused unsafe XML ({type(e).__name__}: {e})") from None
+    except Exception as e:  # ParseError
+        raise ModelDescriptionError(f"{what}: malformed XML: {e}") from None
+
+
+def sha256_file(path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+@dataclass(frozen=True)
+class Origin:
+    """Where a loaded model's code came from."""
+
+    path: str
+    sha256: str
+    fmi_version: str
+    model_name: str
+    generation_tool: str | None
+    generation_date: str | None
+    guid: str | None
+    binary: str | None
+
+    def __str__(self):
+        return (f"{self.model_name} from {self.path} (sha256 {self.sha256[:16]}…, FMI {self.fmi_version}, "
+                f"generated by {self.generation_tool or 'unknown tool'}"
+                f"{' on ' + self.generation_date if self.generation_date else ''}; binary {self.binary})")

@@ -1,0 +1,750 @@
+"""Continuous-time transfer-function identification from sampled input/output data.
+
+Model (output error)::
+
+    y(t_k) = B(s)/A(s) u(t - tau) |_{t = t_k} + e_k,   A = s^n + a_1 s^(n-1) + ... + a_n,
+                                                         B = b_0 s^m + ... + b_m   (m <= n)
+
+with the input's intersample behaviour (zero- or first-order hold) and the delay ``tau`` modelled
+exactly (:mod:`ident._lti`), on uniform or irregular timestamps, over one or several experiments
+(each starting at rest). Estimation:
+
+1. scale: time is normalized by a characteristic rate (from a discrete ARX pre-fit), input and
+   output by their RMS, so the coefficients are O(1) whatever the physical units;
+2. initial estimate by SRIVC (simplified refined instrumental variable, Young): the prefilter
+   ``1/A`` and the instruments (the auxiliary model's noise-free output) remove the bias that plain
+   equation-error least squares has under output noise;
+3. refinement by Gauss-Newton / Levenberg-Marquardt (``scipy.optimize.least_squares``) on the
+   simulated output error, with the exact Jacobian from the sensitivity system
+   (dy/db_j = s^(m-j)/A u, dy/da_i = -s^(n-i)/A y_hat, dy/dtau = -dy_hat/dt), which is one more
+   LTI system propagated with the same hold — the output-error (maximum-likelihood under white
+   Gaussian output noise) estimate;
+4. covariance ``sigma^2 (J^T J)^-1``, standard errors, Student-t confidence intervals, NRMSE fit %
+   as MATLAB's ``compare`` defines it, AIC/BIC, and residual analysis (whiteness, and the
+   input-residual cross-correlation that reveals input/output misalignment, which the fit % does
+   not).
+
+A delay is fixed (``delay=0.002``) or estimated (``delay="estimate"``: a grid of whole samples,
+each fitted, then a joint refinement of the fractional delay with the other parameters).
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import stats
+from scipy.optimize import least_squares
+
+from ._lti import Grid, companion, lsq, make_grid, propagate
+from .data import Experiment, as_experiments
+
+
+# ----------------------------------------------------------------------------------- problem
+class _Problem:
+    """Normalized data, grids and the model's simulation with its exact Jacobian."""
+
+    def __init__(self, exps: list[Experiment], n: int, m: int, hold: str):
+        if hold not in ("zoh", "foh"):
+            raise ValueError(f"hold must be 'zoh' or 'foh', got {hold!r}")
+        if n < 1 or m < 0 or m > n:
+            raise ValueError(f"need poles >= 1 and 0 <= zeros <= poles, got poles={n}, zeros={m}")
+        self.exps, self.n, self.m, self.hold, self.foh = exps, n, m, hold, hold == "foh"
+        self.N = sum(e.n for e in exps)
+        h = np.concatenate([np.diff(e.t) for e in exps])
+        self.h_med = float(np.median(h))
+        self.span = float(max(e.t[-1] - e.t[0] for e in exps))
+        uu = np.concatenate([e.u for e in exps])
+        yy = np.concatenate([e.y for e in exps])
+        self.su = float(np.sqrt(np.mean(uu ** 2)))
+        if self.su == 0.0:
+            raise ValueError("the input is identically zero: nothing to identify")
+        self.sy = float(np.sqrt(np.mean(yy ** 2))) or 1.0
+        self.y_all = yy
+        self.c = None
+        self._grid_cache: dict = {}
+
+    def set_scale(self, c: float):
+        self.c = float(c)
+        self.tn = [(e.t - e.t[0]) * self.c for e in self.exps]
+        self.un = [e.u / self.su for e in self.exps]
+        self.yn = [e.y / self.sy for e in self.exps]
+        self.yn_all = np.concatenate(self.yn)
+        self.h_ref = self.h_med * self.c
+        self.ygrids = [make_grid(t, y, "foh", 0.0, self.h_ref) for t, y in zip(self.tn, self.yn)]
+        self._grid_cache = {}
+
+    def grids(self, tau_n: float) -> list[Grid]:
+        key = int(round(tau_n / (self.h_ref * 1e-9)))
+        g = self._grid_cache.get(key)
+        if g is None:
+            g = [make_grid(t, u, self.hold, max(tau_n, 0.0), self.h_ref) for t, u in zip(self.tn, self.un)]
+            if len(self._grid_cache) > 8:
+                self._grid_cache.clear()
+            self._grid_cache[key] = g
+        return g
+
+    # ---- the model and its sensitivities
+    def _structure(self, a, b):
+        n, m = self.n, self.m
+        Ac = companion(a)
+        Cb = np.zeros(n)
+        for k in range(min(m, n - 1) + 1):
+            Cb[k] = b[m - k]
+        Db = 0.0
+        if m == n:
+            Cb = Cb + b[0] * (-a[::-1])
+            Db = b[0]
+        en = np.zeros(n)
+        en[-1] = 1.0
+        A2 = np.zeros((2 * n, 2 * n))
+        A2[:n, :n] = Ac
+        A2[n:, n:] = Ac
+        A2[n:, :n] = np.outer(en, Cb)
+        B2 = np.concatenate((en, en * Db))
+        return Ac, Cb, Db, A2, B2
+
+    def simulate(self, a, b, tau_n, jac=True, tau_free=False):
+        """Normalized model output (concatenated) and, with ``jac``, the Jacobian with respect to
+        (a, b[, tau]). Also returns the per-experiment pieces SRIVC needs."""
+        n, m = self.n, self.m
+        Ac, Cb, Db, A2, B2 = self._structure(a, b)
+        parts = []
+        for g in self.grids(tau_n):
+            Z = propagate(A2, B2, g, self.foh)
+            xi, eta = Z[:, :n], Z[:, n:]
+            ud = g.u_at
+            yhat = xi @ Cb + Db * ud
+            parts.append((xi, eta, ud, yhat, g))
+        yh = np.concatenate([p[3] for p in parts])
+        if not jac:
+            return yh, None, parts
+        p = n + m + 1 + (1 if tau_free else 0)
+        J = np.empty((yh.size, p))
+        r0 = 0
+        ar = a[::-1]
+        for xi, eta, ud, yhat, g in parts:
+            r1 = r0 + yhat.size
+            for i in range(1, n + 1):
+                J[r0:r1, i - 1] = -eta[:, n - i]
+            for j in range(m + 1):
+                k = m - j
+                J[r0:r1, n + j] = xi[:, k] if k < n else ud - xi @ ar
+            if tau_free:
+                ydot = xi @ (Ac.T @ Cb) + Cb[-1] * ud + Db * g.du_at
+                J[r0:r1, -1] = -ydot
+            r0 = r1
+        return yh, J, parts
+
+    # ---- SRIVC
+    def srivc(self, a0, tau_n, iters=10, tol=1e-7):
+        n, m = self.n, self.m
+        a = _stabilize(np.asarray(a0, float))
+        b = None
+        for it in range(iters + 1):
+            Ac = companion(a)
+            en = np.zeros(n)
+            en[-1] = 1.0
+            ar = a[::-1]
+            if b is None:
+                # state-variable-filter least squares (instruments = regressors)
+                rows_phi, rows_z, rhs = [], [], []
+                for g, yg, y in zip(self.grids(tau_n), self.ygrids, self.yn):
+                    xi = propagate(Ac, en, g, self.foh)
+                    psi = propagate(Ac, en, yg, True)
+                    phi = self._regressor(xi, psi, g.u_at, ar)
+                    rows_phi.append(phi)
+                    rhs.append(y - psi @ ar)
+                Phi = np.vstack(rows_phi)
+                theta = lsq(Phi, np.concatenate(rhs))
+            else:
+                _, _, parts = self.simulate(a, b, tau_n, jac=False)
+                Sz = np.zeros((n + m + 1, n + m + 1))
+                sz = np.zeros(n + m + 1)
+                for (xi, eta, ud, yhat, g), yg, y in zip(parts, self.ygrids, self.yn):
+                    psi = propagate(Ac, en, yg, True)
+                    phi = self._regressor(xi, psi, ud, ar)
+                    zeta = self._regressor(xi, eta, ud, ar)
+                    Sz += zeta.T @ phi
+                    sz += zeta.T @ (y - psi @ ar)
+                try:
+                    theta = np.linalg.solve(Sz, sz)
+                except np.linalg.LinAlgError:
+                    theta = np.linalg.lstsq(Sz, sz, rcond=None)[0]
+            a_new = _stabilize(theta[:n])
+            b_new = theta[n:]
+            done = b is not None and np.max(np.abs(a_new - a) / (np.abs(a) + 1e-12)) < tol
+            a, b = a_new, b_new
+            if done:
+                break
+        return a, b
+
+    def _regressor(self, xi, chain, ud, ar):
+        """[-chain^(n-1) ... -chain^(0), u_f^(m) ... u_f^(0)] with u_f = xi (filtered input)."""
+        n, m = self.n, self.m
+        cols = [-chain[:, n - i] for i in range(1, n + 1)]
+        for j in range(m + 1):
+            k = m - j
+            cols.append(xi[:, k] if k < n else ud - xi @ ar)
+        return np.column_stack(cols)
+
+    # ---- initial time scale: discrete ARX pre-fit
+    def arx_scale(self, delay_samples: int = 0) -> tuple[float, np.ndarray]:
+        n = self.n
+        rows, rhs = [], []
+        d = delay_samples
+        for e in self.exps:
+            u = e.u / self.su
+            y = e.y / self.sy
+            N = y.size
+            k0 = n + d + 1
+            if N <= k0 + 2:
+                continue
+            cols = [-y[k0 - i:N - i] for i in range(1, n + 1)]
+            cols += [u[k0 - d - j:N - d - j] for j in range(1, n + 1)]
+            rows.append(np.column_stack(cols))
+            rhs.append(y[k0:])
+        fallback = 1.0 / (0.1 * self.span) if self.span > 0 else 1.0 / self.h_med
+        if not rows:
+            return fallback, None
+        th = lsq(np.vstack(rows), np.concatenate(rhs))
+        z = np.roots(np.concatenate(([1.0], th[:n])))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            p = np.log(z.astype(complex)) / self.h_med
+        p = p[np.isfinite(p)]
+        lo, hi = 0.3 / max(self.span, self.h_med), 1.0 / self.h_med
+        if p.size == 0:
+            return float(np.clip(fallback, lo, hi)), None
+        mag = np.clip(np.abs(p), lo, hi)
+        c = float(np.exp(np.mean(np.log(mag))))
+        # stable continuous poles with the same magnitudes, as the SRIVC starting denominator
+        pc = -np.abs(p.real) + 1j * p.imag
+        pc = np.where(np.abs(pc) > 0, pc * (mag / np.abs(pc)), -mag)
+        a0 = np.real(np.poly(pc / c))[1:]
+        return c, a0
+
+
+def _stabilize(a: np.ndarray) -> np.ndarray:
+    """Reflect right-half-plane roots of s^n + a_1 s^(n-1) + ... into the left half plane."""
+    r = np.roots(np.concatenate(([1.0], a)))
+    if np.all(r.real < 0):
+        return a
+    r = np.where(r.real >= 0, -np.abs(r.real) - 1e-6 * np.abs(r) - 1e-9 + 1j * r.imag, r)
+    return np.real(np.poly(r))[1:]
+
+
+# ----------------------------------------------------------------------------------- result
+def _nrmse_fit(y, yhat):
+    den = np.linalg.norm(y - np.mean(y))
+    return float(100.0 * (1.0 - np.linalg.norm(y - yhat) / den)) if den > 0 else float("nan")
+
+
+def residual_analysis(exps: list[Experiment], residuals: list[np.ndarray], max_lag: int = 25,
+                      alpha: float = 0.01, prewhiten_order: int = 10) -> dict:
+    """Residual tests, pooled over experiments.
+
+    * whiteness: autocorrelation ``acf[k]`` (k = 0..max_lag) of the residuals with the
+      ``1 - alpha`` bound ``z / sqrt(N)``, and the Ljung-Box portmanteau p-value;
+    * independence of the input: cross-correlation ``ccf[k]`` of the input with the residuals
+      ``k`` samples later (k = -max_lag..max_lag; positive lags: the input leads), with Bartlett's
+      ``1 - alpha`` bound for two independent series, and a chi-square p-value on lags
+      0..max_lag computed after prewhitening the input with an AR(``prewhiten_order``) model.
+
+    A significant cross-correlation at non-negative lags means past inputs still explain the
+    residual: wrong order, wrong delay, or input/output misalignment.
+    """
+    M = int(max_lag)
+    z = stats.norm.ppf(1 - alpha / 2)
+    N = 0
+    Re = np.zeros(M + 1)
+    Ru = np.zeros(M + 1)
+    Rue = np.zeros(2 * M + 1)
+    Rwe = np.zeros(M + 1)
+    Rw0 = 0.0
+    L = 4 * M
+    Re_long = np.zeros(L + 1)
+    Ru_long = np.zeros(L + 1)
+    for e, r in zip(exps, residuals):
+        u = e.u - e.u.mean()
+        r = r - r.mean()
+        n = r.size
+        N += n
+        for k in range(min(L, n - 1) + 1):
+            Re_long[k] += np.dot(r[:n - k], r[k:])
+            Ru_long[k] += np.dot(u[:n - k], u[k:])
+        for k in range(-M, M + 1):
+            if abs(k) >= n:
+                continue
+            Rue[k + M] += np.dot(u[:n - k], r[k:]) if k >= 0 else np.dot(u[-k:], r[:n + k])
+        # prewhitened input
+        p = min(prewhiten_order, max(1, n // 10))
+        X = np.column_stack([u[p - i:n - i] for i in range(1, p + 1)])
+        coef = lsq(X, u[p:])
+        w = u[p:] - X @ coef
+        rr = r[p:]
+        nw = w.size
+        Rw0 += np.dot(w, w)
+        for k in range(M + 1):
+            if k < nw:
+                Rwe[k] += np.dot(w[:nw - k], rr[k:])
+    Re[:] = Re_long[:M + 1]
+    Ru[:] = Ru_long[:M + 1]
+    e0 = Re_long[0] if Re_long[0] > 0 else 1.0
+    u0 = Ru_long[0] if Ru_long[0] > 0 else 1.0
+    acf = Re / e0
+    rho_e = Re_long / e0
+    rho_u = Ru_long / u0
+    ccf = Rue / math.sqrt(e0 * u0)
+    P = rho_u[0] * rho_e[0] + 2 * np.sum(rho_u[1:] * rho_e[1:])
+    ccf_bound = z * math.sqrt(max(P, 1e-12) / N)
+    acf_bound = z / math.sqrt(N)
+    ks = np.arange(1, M + 1)
+    Q = N * (N + 2) * np.sum(acf[1:] ** 2 / (N - ks))
+    p_white = float(stats.chi2.sf(Q, M))
+    rho_we = Rwe / math.sqrt(max(Rw0, 1e-300) * e0)
+    S = N * np.sum(rho_we ** 2)
+    p_indep = float(stats.chi2.sf(S, M + 1))
+    lags = np.arange(-M, M + 1)
+    flagged = [int(k) for k, v in zip(lags, ccf) if k >= 0 and abs(v) > ccf_bound]
+    return {"lags_acf": np.arange(M + 1), "acf": acf, "acf_bound": acf_bound,
+            "lags_ccf": lags, "ccf": ccf, "ccf_bound": ccf_bound,
+            "whiteness_stat": float(Q), "whiteness_p": p_white,
+            "independence_stat": float(S), "independence_p": p_indep,
+            "ccf_flagged_lags": flagged, "alpha": alpha, "N": N}
+
+
+@dataclass
+class TfEstimate:
+    """Result of :func:`tfest`. ``sys`` is a python-control ``TransferFunction`` (without the
+    delay, which is ``delay`` seconds on the input). Parameters are ``a1..an`` (denominator,
+    monic), ``b0..bm`` (numerator, highest power first) and ``delay`` when it was estimated."""
+
+    sys: object
+    num: np.ndarray
+    den: np.ndarray
+    names: list
+    theta: np.ndarray
+    cov: np.ndarray
+    stderr: np.ndarray
+    ci: np.ndarray
+    confidence: float
+    sigma: float
+    delay: float
+    delay_estimated: bool
+    hold: str
+    n_poles: int
+    n_zeros: int
+    fit_percent: float
+    fits: list
+    residuals: list
+    yhat: list
+    aic: float
+    bic: float
+    cost: float
+    n_samples: int
+    residual_test: dict
+    experiments: list = field(repr=False, default_factory=list)
+    info: dict = field(default_factory=dict)
+
+    @property
+    def params(self) -> dict:
+        return dict(zip(self.names, map(float, self.theta)))
+
+    @property
+    def delay_stderr(self) -> float:
+        return float(self.stderr[-1]) if self.delay_estimated else 0.0
+
+    @property
+    def poles(self) -> np.ndarray:
+        return np.roots(self.den)
+
+    @property
+    def zeros(self) -> np.ndarray:
+        return np.roots(self.num) if self.num.size > 1 else np.array([])
+
+    @property
+    def dcgain(self) -> float:
+        return float(self.num[-1] / self.den[-1])
+
+    @property
+    def misalignment_suspected(self) -> bool:
+        """Past inputs still explain the residuals (cross-correlation test at 1 %)."""
+        return self.residual_test["independence_p"] < self.residual_test["alpha"]
+
+    def predict(self, t, u) -> np.ndarray:
+        """Model output at times ``t`` for input samples ``u`` (same hold and delay, from rest)."""
+        return simulate_tf(self.num, self.den, t, u, hold=self.hold, delay=self.delay)
+
+    def tf_with_pade(self, order: int = 5):
+        """``sys`` in series with a Pade approximation of the delay (for control design)."""
+        import control
+        if self.delay == 0:
+            return self.sys
+        return self.sys * control.tf(*control.pade(self.delay, order))
+
+    def report(self) -> str:
+        rt = self.residual_test
+        lines = [f"Continuous-time transfer function estimate ({self.n_poles} poles, {self.n_zeros} zeros,"
+                 f" {self.hold.upper()} input, output-error fit)",
+                 f"  G(s) = ({_poly_str(self.num)}) / ({_poly_str(self.den)})"]
+        if self.delay or self.delay_estimated:
+            lines.append(f"  input delay = {self.delay:.6g} s"
+                         + (f" +- {self.delay_stderr:.2g}" if self.delay_estimated else " (fixed)"))
+        lines.append(f"  poles: {', '.join(_cstr(p) for p in self.poles)}")
+        lines.append(f"  {'parameter':>10s} {'value':>14s} {'std err':>12s} "
+                     f"{'%.0f%% CI' % (100 * self.confidence):>30s}")
+        for nm, v, s, (lo, hi) in zip(self.names, self.theta, self.stderr, self.ci):
+            lines.append(f"  {nm:>10s} {v:14.6g} {s:12.4g}   [{lo:13.6g}, {hi:13.6g}]")
+        lines.append(f"  fit (NRMSE) = {self.fit_percent:.2f} %"
+                     + ("" if len(self.fits) == 1 else "  per experiment: "
+                        + ", ".join(f"{f:.2f}" for f in self.fits)))
+        lines.append(f"  noise std = {self.sigma:.4g}, N = {self.n_samples}, "
+                     f"AIC = {self.aic:.2f}, BIC = {self.bic:.2f}")
+        lines.append(f"  residual whiteness (Ljung-Box, {len(rt['acf']) - 1} lags): p = {rt['whiteness_p']:.3g}")
+        lines.append(f"  input-residual independence (chi2, lags 0..{len(rt['acf']) - 1}): "
+                     f"p = {rt['independence_p']:.3g}"
+                     + (f"; cross-correlation outside bounds at lags {rt['ccf_flagged_lags'][:10]}"
+                        if rt["ccf_flagged_lags"] else ""))
+        if self.misalignment_suspected:
+            lines.append("  WARNING: past inputs still explain the residuals: check the input/output "
+                         "alignment, estimate a delay (delay='estimate') or change the model order. "
+                         "The fit % does not reveal this.")
+        elif rt["whiteness_p"] < rt["alpha"]:
+            lines.append("  note: residuals are not white (coloured noise or unmodelled dynamics); "
+                         "standard errors assume white output noise.")
+        return "\n".join(lines)
+
+    def plot(self, path=None, max_experiments: int = 4):
+        """Data vs model, residuals, residual autocorrelation and input-residual cross-correlation.
+        Saved as PNG when ``path`` is given; returns the matplotlib figure."""
+        import matplotlib
+        if path is not None:
+            matplotlib.use("Agg", force=False)
+        import matplotlib.pyplot as plt
+        exps = self.experiments[:max_experiments]
+        fig, axes = plt.subplots(3, 1, figsize=(9, 9), constrained_layout=True)
+        for i, e in enumerate(exps):
+            axes[0].plot(e.t, e.y, ".", ms=2, alpha=0.5, label=f"data {e.name}".strip())
+            axes[0].plot(e.t, self.yhat[i], "-", lw=1.2, label=f"model ({self.fits[i]:.1f} %)")
+            axes[1].plot(e.t, self.residuals[i], lw=0.6)
+        axes[0].set_ylabel("output")
+        axes[0].legend(fontsize=8)
+        axes[0].set_title(f"{self.n_poles} poles, {self.n_zeros} zeros, delay {self.delay:.3g} s: "
+                          f"fit {self.fit_percent:.2f} %")
+        axes[1].set_ylabel("residual")
+        axes[1].set_xlabel("time [s]")
+        rt = self.residual_test
+        axes[2].stem(rt["lags_acf"], rt["acf"], linefmt="C0-", markerfmt="C0.", basefmt=" ",
+                     label="residual autocorrelation")
+        axes[2].stem(rt["lags_ccf"] + 0.25, rt["ccf"], linefmt="C3-", markerfmt="C3.", basefmt=" ",
+                     label="input-residual cross-correlation")
+        for bnd, col in ((rt["acf_bound"], "C0"), (rt["ccf_bound"], "C3")):
+            axes[2].axhline(bnd, color=col, ls="--", lw=0.8)
+            axes[2].axhline(-bnd, color=col, ls="--", lw=0.8)
+        axes[2].set_ylim(-0.5, 1.05)
+        axes[2].set_xlabel("lag [samples]")
+        axes[2].legend(fontsize=8)
+        if path is not None:
+            fig.savefig(path, dpi=110)
+            plt.close(fig)
+        return fig
+
+    def to_block(self, unit_in: str = "1", unit_out: str = "1", name: str = "identified",
+                 delay_capacity: int = 4096):
+        """The model as one cosim block: a :class:`~cosim.Diagram` with input ``u`` and output
+        ``y`` holding a :class:`cosim.library.TransferFunction` (exact propagation), preceded by
+        a :class:`cosim.library.Delay` when the delay is not zero.
+
+        The delay block samples at the communication points: the diagram reproduces the estimate
+        exactly for held inputs when the delay is a whole number (>= 1) of communication steps;
+        a delay below one step acts as one step.
+        """
+        from cosim import DiagramBuilder
+        from cosim.library import Delay, TransferFunction
+        b = DiagramBuilder(name)
+        b.add("tf", TransferFunction(self.sys, unit_in=unit_in, unit_out=unit_out))
+        if self.delay > 0:
+            b.add("delay", Delay(unit=unit_in, capacity=delay_capacity), delay=self.delay)
+            b.connect("delay.y", "tf.u")
+            b.export_input("u", "delay.u", start=0.0)
+        else:
+            b.export_input("u", "tf.u")
+        b.export_output("y", "tf.y")
+        return b.build()
+
+
+def _poly_str(c) -> str:
+    n = len(c) - 1
+    terms = []
+    for i, v in enumerate(c):
+        p = n - i
+        s = f"{v:.6g}"
+        terms.append(s if p == 0 else (f"{s} s" if p == 1 else f"{s} s^{p}"))
+    return " + ".join(terms).replace("+ -", "- ")
+
+
+def _cstr(z) -> str:
+    return f"{z.real:.6g}" if abs(z.imag) < 1e-12 * max(1.0, abs(z)) else f"{z.real:.6g}{z.imag:+.6g}j"
+
+
+# ----------------------------------------------------------------------------------- API
+def simulate_tf(num, den, t, u, hold: str = "zoh", delay: float = 0.0) -> np.ndarray:
+    """Exact sampled response of num(s)/den(s) to samples ``u`` at times ``t`` held with ``hold``
+    and delayed by ``delay`` seconds, starting at rest."""
+    num = np.atleast_1d(np.asarray(num, float))
+    den = np.atleast_1d(np.asarray(den, float))
+    num = np.trim_zeros(num, "f") if np.any(num) else np.array([0.0])
+    n, m = den.size - 1, num.size - 1
+    if m > n:
+        raise ValueError("improper transfer function")
+    a = den[1:] / den[0]
+    b = num / den[0]
+    t = np.asarray(t, float)
+    exp = Experiment(t, u, np.zeros_like(t))
+    pr = _Problem([exp], n, m, hold)
+    c = 1.0 / pr.h_med
+    pr.su, pr.sy = 1.0, 1.0
+    pr.set_scale(c)
+    an = a / c ** np.arange(1, n + 1)
+    bn = b / c ** (n - m + np.arange(m + 1))
+    yh, _, _ = pr.simulate(an, bn, delay * c, jac=False)
+    return yh
+
+
+def tfest(data, poles: int, zeros: int = 0, *, delay=None, hold: str = "zoh", max_delay=None,
+          confidence: float = 0.95, init: str = "srivc", max_nfev: int = 200, srivc_iters: int = 10,
+          residual_lags: int = 25) -> TfEstimate:
+    """Estimate a continuous-time transfer function with ``poles`` poles and ``zeros`` zeros.
+
+    ``data``: an :class:`~ident.data.Experiment`, ``(t, u, y)``, a DataFrame with ``t, u, y``, or
+    a list of these (several experiments, one model). ``delay``: ``None``/``0`` (none), a number
+    of seconds (fixed) or ``"estimate"`` (searched on whole samples up to ``max_delay`` seconds,
+    default 20 samples, then refined as a continuous parameter). ``hold``: ``"zoh"`` (input held
+    between samples) or ``"foh"`` (linear between samples). ``init``: ``"srivc"`` or ``"svf"``
+    (state-variable-filter least squares only, for comparison).
+    """
+    exps = as_experiments(data)
+    pr = _Problem(exps, int(poles), int(zeros), hold)
+    n, m = pr.n, pr.m
+    p_model = n + m + 1
+    estimate_delay = isinstance(delay, str)
+    if estimate_delay and delay != "estimate":
+        raise ValueError(f"delay must be None, a number of seconds or 'estimate', got {delay!r}")
+    tau_fixed = 0.0 if (delay is None or estimate_delay) else float(delay)
+    if tau_fixed < 0:
+        raise ValueError(f"delay must be >= 0, got {tau_fixed!r}")
+    if pr.N <= p_model + (1 if estimate_delay else 0):
+        raise ValueError(f"{pr.N} samples are too few for {p_model} parameters")
+
+    c, a0 = pr.arx_scale(int(round(tau_fixed / pr.h_med)))
+    pr.set_scale(c)
+    if a0 is None:
+        a0 = np.real(np.poly(-np.ones(n)))[1:]
+
+    def fit_at(tau_n, a_start, nfev):
+        if init == "svf":
+            a, b = pr.srivc(a_start, tau_n, iters=0)
+        else:
+            a, b = pr.srivc(a_start, tau_n, iters=srivc_iters)
+        th0 = np.concatenate((a, b))
+        return _refine(pr, th0, tau_n, False, nfev)
+
+    tau_n = tau_fixed * c
+    if not estimate_delay:
+        res = fit_at(tau_n, a0, max_nfev)
+        # a poor start can leave Gauss-Newton in a local minimum: try other filter poles
+        if _fit_from_cost(pr, res.cost) < 50.0:
+            for lam in (0.1, 0.3, 3.0, 10.0):
+                r2 = fit_at(tau_n, np.real(np.poly(-lam * np.ones(n)))[1:], max_nfev)
+                if r2.cost < res.cost:
+                    res = r2
+        theta_n = res.x
+        tau_free = False
+    else:
+        D = int(round((max_delay if max_delay is not None else 20 * pr.h_med) / pr.h_med))
+        best = None
+        a_start = a0
+        for d in range(0, max(D, 0) + 1):
+            r = fit_at(d * pr.h_ref, a_start, 50)
+            if best is None or r.cost < best[1].cost:
+                best = (d, r)
+        d, r = best
+        tau_max = max(D, 1) * pr.h_ref
+        cands = [r]
+        for start in (d * pr.h_ref + 0.3 * pr.h_ref, max(d - 0.3, 0.0) * pr.h_ref):
+            th0 = np.concatenate((r.x, [min(start, tau_max)]))
+            cands.append(_refine(pr, th0, None, True, max_nfev, tau_max=tau_max))
+        th0 = np.concatenate((r.x, [d * pr.h_ref]))
+        cands.append(_refine(pr, th0, None, True, max_nfev, tau_max=tau_max))
+        rbest = min(cands[1:], key=lambda q: q.cost)
+        theta_n = rbest.x
+        tau_n = float(theta_n[-1])
+        tau_free = True
+
+    return _finish(pr, theta_n, tau_n, tau_free, confidence, residual_lags, tau_fixed)
+
+
+def _fit_from_cost(pr, cost):
+    den = np.linalg.norm(pr.yn_all - np.mean(pr.yn_all))
+    return 100.0 * (1.0 - math.sqrt(2 * cost) / den) if den > 0 else float("nan")
+
+
+def _refine(pr: _Problem, th0, tau_n, tau_free, max_nfev, tau_max=None):
+    n, m = pr.n, pr.m
+    y = pr.yn_all
+    cache = {}
+
+    def evaluate(th):
+        key = th.tobytes()
+        if key not in cache:
+            a, b = th[:n], th[n:n + m + 1]
+            tau = th[-1] if tau_free else tau_n
+            yh, J, _ = pr.simulate(a, b, tau, jac=True, tau_free=tau_free)
+            cache.clear()
+            cache[key] = (yh - y, J)
+        return cache[key]
+
+    fun = lambda th: evaluate(th)[0]
+    jac = lambda th: evaluate(th)[1]
+    with np.errstate(all="ignore"):
+        if tau_free:
+            lb = np.full(th0.size, -np.inf)
+            ub = np.full(th0.size, np.inf)
+            lb[-1], ub[-1] = 0.0, tau_max
+            th0 = th0.copy()
+            th0[-1] = np.clip(th0[-1], 0.0, tau_max)
+            res = least_squares(fun, th0, jac=jac, method="trf", bounds=(lb, ub), x_scale="jac",
+                                ftol=1e-12, xtol=1e-12, gtol=1e-12, max_nfev=max_nfev)
+        else:
+            res = least_squares(fun, th0, jac=jac, method="lm", x_scale="jac", ftol=1e-12,
+                                xtol=1e-10, gtol=1e-12, max_nfev=max_nfev)
+    if not np.isfinite(res.cost):
+        res.cost = np.inf
+    return res
+
+
+def _finish(pr: _Problem, theta_n, tau_n, tau_free, confidence, residual_lags, tau_fixed):
+    n, m, c = pr.n, pr.m, pr.c
+    a_n, b_n = theta_n[:n], theta_n[n:n + m + 1]
+    yh_n, J, _ = pr.simulate(a_n, b_n, tau_n, jac=True, tau_free=tau_free)
+    r_n = pr.yn_all - yh_n
+    p = J.shape[1]
+    N = pr.N
+    ssr_n = float(r_n @ r_n)
+    dof = max(N - p, 1)
+    s2_n = ssr_n / dof
+    # normalized -> physical: a_i = a'_i c^i, b_j = b'_j c^(n-m+j) sy/su, tau = tau'/c
+    scale = np.concatenate((c ** np.arange(1, n + 1), c ** (n - m + np.arange(m + 1)) * pr.sy / pr.su,
+                            [1.0 / c] if tau_free else []))
+    theta = theta_n * scale
+    JtJ = J.T @ J
+    try:
+        cov_n = s2_n * np.linalg.inv(JtJ)
+    except np.linalg.LinAlgError:
+        cov_n = s2_n * np.linalg.pinv(JtJ)
+    cov = cov_n * np.outer(scale, scale)
+    stderr = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    tq = stats.t.ppf(0.5 + confidence / 2, dof)
+    ci = np.column_stack((theta - tq * stderr, theta + tq * stderr))
+    a, b = theta[:n], theta[n:n + m + 1]
+    den = np.concatenate(([1.0], a))
+    num = b.copy()
+    import control
+    sys = control.tf(num, den)
+    names = [f"a{i}" for i in range(1, n + 1)] + [f"b{j}" for j in range(m + 1)] + \
+        (["delay"] if tau_free else [])
+    delay = float(theta[-1]) if tau_free else tau_fixed
+    yhat, residuals, fits = [], [], []
+    r0 = 0
+    for e in pr.exps:
+        yhe = yh_n[r0:r0 + e.n] * pr.sy
+        r0 += e.n
+        yhat.append(yhe)
+        residuals.append(e.y - yhe)
+        fits.append(_nrmse_fit(e.y, yhe))
+    ybar = np.concatenate([e.y - e.y.mean() for e in pr.exps])
+    rr = np.concatenate(residuals)
+    fit_all = float(100.0 * (1.0 - np.linalg.norm(rr) / np.linalg.norm(ybar))) if np.any(ybar) else float("nan")
+    ssr = float(rr @ rr)
+    ll_const = N * (math.log(2 * math.pi) + 1.0)
+    V = max(ssr / N, 1e-300)
+    aic = N * math.log(V) + 2 * p + ll_const
+    bic = N * math.log(V) + p * math.log(N) + ll_const
+    rt = residual_analysis(pr.exps, residuals, max_lag=min(residual_lags, max(2, N // 20)))
+    return TfEstimate(sys=sys, num=num, den=den, names=names, theta=theta, cov=cov, stderr=stderr,
+                      ci=ci, confidence=confidence, sigma=math.sqrt(ssr / dof), delay=delay,
+                      delay_estimated=tau_free, hold=pr.hold, n_poles=n, n_zeros=m,
+                      fit_percent=fit_all, fits=fits, residuals=residuals, yhat=yhat, aic=aic,
+                      bic=bic, cost=0.5 * ssr, n_samples=N, residual_test=rt, experiments=pr.exps,
+                      info={"time_scale": c, "u_scale": pr.su, "y_scale": pr.sy})
+
+
+def arx(data, poles: int, zeros: int = 0, delay_samples: int = 1):
+    """Equation-error (ARX) least squares in discrete time, converted to continuous time with the
+    ZOH inverse (``control.d2c`` equivalent via matrix logarithm). Biased under output noise; kept
+    as the classic comparison for :func:`tfest`. Returns a python-control ``TransferFunction``."""
+    import control
+    exps = as_experiments(data)
+    n = int(poles)
+    nb = int(zeros) + 1
+    rows, rhs = [], []
+    h = float(np.median(np.concatenate([np.diff(e.t) for e in exps])))
+    d = int(delay_samples)
+    for e in exps:
+        u, y = e.u, e.y
+        k0 = max(n, d + nb - 1)
+        N = y.size
+        cols = [-y[k0 - i:N - i] for i in range(1, n + 1)]
+        cols += [u[k0 - d - j:N - d - j] for j in range(nb)]
+        rows.append(np.column_stack(cols))
+        rhs.append(y[k0:])
+    th = lsq(np.vstack(rows), np.concatenate(rhs))
+    den_z = np.concatenate(([1.0], th[:n]))
+    num_z = np.concatenate((np.zeros(d), th[n:]))
+    if num_z.size < den_z.size:
+        num_z = np.concatenate((num_z, np.zeros(den_z.size - num_z.size)))
+    sysd = control.tf(num_z[:den_z.size], den_z, h)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return _d2c_zoh(sysd)
+
+
+def _d2c_zoh(sysd):
+    """Inverse of the ZOH discretization through the matrix logarithm."""
+    import control
+    from scipy.linalg import logm
+    ss = control.tf2ss(sysd)
+    h = sysd.dt
+    nx = ss.A.shape[0]
+    M = np.zeros((nx + 1, nx + 1))
+    M[:nx, :nx] = ss.A
+    M[:nx, nx:] = ss.B
+    M[nx, nx] = 1.0
+    L = logm(M) / h
+    A, B = np.real(L[:nx, :nx]), np.real(L[:nx, nx:])
+    return control.ss2tf(control.ss(A, B, ss.C, ss.D))
+
+
+def select_order(data, poles=(1, 2, 3), zeros=None, criterion: str = "bic", **kw):
+    """Fit every (poles, zeros) pair and pick the one minimizing ``criterion`` (``"aic"`` or
+    ``"bic"``). ``zeros``: an iterable used for every pole count, or None for 0..poles-1.
+    Returns ``(best_estimate, table)`` with one row per candidate (poles, zeros, aic, bic, fit)."""
+    if criterion not in ("aic", "bic"):
+        raise ValueError(f"criterion must be 'aic' or 'bic', got {criterion!r}")
+    rows, best = [], None
+    for n in poles:
+        for m in (range(n) if zeros is None else zeros):
+            if m > n:
+                continue
+            try:
+                est = tfest(data, n, m, **kw)
+            except (ValueError, np.linalg.LinAlgError) as exc:
+                rows.append({"poles": n, "zeros": m, "aic": np.inf, "bic": np.inf, "fit": np.nan,
+                             "error": str(exc)})
+                continue
+            rows.append({"poles": n, "zeros": m, "aic": est.aic, "bic": est.bic, "fit": est.fit_percent})
+            if best is None or getattr(est, criterion) < getattr(best, criterion):
+                best = est
+    return best, rows

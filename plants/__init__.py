@@ -1,0 +1,6 @@
+"""Physics blocks of the microrobots and the rig (one import line per module; extend by adding lines)."""
+
+from .laser import LaserSource, gaussian_rect_power, CW, PULSED, BURST
+from .thermal import OptoThermalLumped, OptoThermalFirstOrder
+from .cta import CTA
+from . import presets

@@ -1,0 +1,386 @@
+"""ChevBot stick-slip bodies: the 1D two-mass model (eqs. 4-6 ... 4-10, Algorithm 4-1) and the 2D
+model (eqs. 4-11 ... 4-16), with the Table III presets.
+
+Both blocks take the chevron thermal actuator (CTA) force on input ``F`` (N), e.g. from a CTA block
+with ``F = k d`` (NOTES item 3), hold it over the master step (or ramp it with the connection's
+slope) and sub-step internally with a fixed ``dt_internal`` (default 5 ns): the actuator mode is
+~141 kHz and the stick/slip switching needs ~10 ns resolution, while the master step is 0.1-1 us.
+The sub-steps are symplectic (semi-implicit) Euler for the spring-damper and the implicit
+stick-slip friction of :mod:`plants.contact` (friction never adds energy); the number of sub-steps
+per master step is ``ceil(h / dt_internal)`` with equal sub-steps.
+
+Table III (Z. Yang, dissertation 2023, "values ... used in 1D and 2D dynamic simulation of
+ChevBots"), SI units here:
+
+=========  ===========================  ==============================  ============
+symbol     meaning                      Table III                       SI
+=========  ===========================  ==============================  ============
+b          CTA damping                  6.8e-5 kg/s                     6.8e-5 kg/s
+k_b        CTA spring constant          645.578 N/m                     645.578 N/m
+m_1        1D mass of feet              1.095 ug                        1.095e-9 kg
+m_2        1D mass of frame             3.3054 ug                       3.3054e-9 kg
+h_d        dimple height                20 um                           2.0e-5 m
+mu_s       static friction              0.4                             0.4
+mu_d       dynamic friction             0.33                            0.33
+k_v        viscous constant             8.5e-7 N s/m                    8.5e-7 N s/m
+l_0        original CTA length          170 um                          1.7e-4 m
+I          angular inertia              5.0957e-2 ug um^2               5.0957e-23 kg m^2
+m_11,m_12  mass on left / right feet    1.1324 ug each                  1.1324e-9 kg
+m_2 (2D)   mass on frame                1.5098 ug                       1.5098e-9 kg
+r_11,r_12  feet distance to centre      50 um                           5.0e-5 m
+th_11/12   feet configuration angle     +/-1.5708 rad                   +/-pi/2
+=========  ===========================  ==============================  ============
+
+NOTES item 8: Table III lists ``m_2`` twice, 3.3054 ug (1D frame) and 1.5098 ug (2D frame): the
+lumpings differ (1D: m1 + m2 = 4.40 ug, 2D: m11 + m12 + m2 = 3.77 ug). Each block uses its own
+row; both are parameters.
+
+NOTES item 5 (damping): with b = 6.8e-5 kg/s and k = 645.578 N/m the actuator mode of the 1D
+body (reduced mass m1 m2/(m1+m2) = 0.8225 ug) has f = 141 kHz and damping ratio
+zeta = b / (2 sqrt(k m_red)) = 0.047 (0.040 with the frame stuck, mass m1 alone): lightly damped,
+not the "overdamped" response the text says b was chosen for. We keep b as printed;
+:func:`damping_ratio_1d` computes zeta for any parameter set.
+
+NOTES item 6: implemented as printed (Table III, no tuning), the 1D body driven by a 5 kHz
+square-wave force moves far slower than the 55.59 um/s of Fig. 4-5; :func:`fig45_velocity`
+computes the number. Friction, damping, gain and contact model are parameters for calibration.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from cosim import Block, Input, Output, Parameter, State
+
+from .contact import (GRAVITY, clamp_normal, clamp_normal_np, point_contact, slip_update,
+                      slip_update_np, stribeck_mu, stribeck_mu_np, two_contact_body)
+
+UG = 1e-9  # kg per microgram
+UM = 1e-6  # m per micrometre
+
+#: Table III preset of the 1D body (SI units)
+TABLE_III_1D = dict(b=6.8e-5, k=645.578, m1=1.095 * UG, m2=3.3054 * UG, h_d=20 * UM, mu_s=0.4,
+                    mu_d=0.33, k_v=8.5e-7, l0=170 * UM)
+#: Table III preset of the 2D body (SI units); I as printed (5.0957e-2 ug um^2)
+TABLE_III_2D = dict(b=6.8e-5, k=645.578, m11=1.1324 * UG, m12=1.1324 * UG, m2=1.5098 * UG,
+                    h_d=20 * UM, mu_s=0.4, mu_d=0.33, k_v=8.5e-7, l0=170 * UM,
+                    I=5.0957e-2 * UG * UM * UM, r11=50 * UM, r12=50 * UM, th11=1.5708,
+                    th12=-1.5708)
+
+
+def damping_ratio_1d(k=TABLE_III_1D["k"], b=TABLE_III_1D["b"], m1=TABLE_III_1D["m1"],
+                     m2=TABLE_III_1D["m2"]):
+    """(zeta, f_n): damping ratio and natural frequency (Hz) of the free two-mass actuator mode
+    (NOTES item 5); pass ``m2=np.inf`` for the frame held fixed."""
+    m_red = m1 if np.isinf(m2) else m1 * m2 / (m1 + m2)
+    return b / (2.0 * math.sqrt(k * m_red)), math.sqrt(k / m_red) / (2.0 * math.pi)
+
+
+def _nsub(h, dt):
+    return max(1, int(math.ceil(h / dt - 1e-9)))
+
+
+# ================================================================================== 1D kernel
+@njit(cache=True)
+def _kernel_1d(u1, u2, v1, v2, F0, dF, m1, m2, k, b, hd, l0, mu_s, mu_d, kv, v_s, eps_v, g,
+               h, dt, printed, out_n, out_f, out_st, out_lift):
+    n = u1.shape[0]
+    for i in range(n):
+        nsub = max(1, int(math.ceil(h / dt[i] - 1e-9)))
+        ds = h / nsub
+        D0 = math.sqrt(l0[i] * l0[i] - hd[i] * hd[i])
+        a1 = u1[i]
+        a2 = u2[i]
+        w1 = v1[i]
+        w2 = v2[i]
+        lift0 = 0.0
+        lift1 = 0.0
+        n1 = 0.0
+        n2 = 0.0
+        f1 = 0.0
+        f2 = 0.0
+        for j in range(nsub):
+            D = D0 + a2 - a1
+            L = math.sqrt(D * D + hd[i] * hd[i])
+            cb = D / L
+            sb = hd[i] / L
+            Fa = F0[i] + dF[i] * (j + 0.5) * ds
+            P = Fa - k[i] * (L - l0[i])            # axial push of the CTA line (eqs. 4-6, 4-7)
+            Fh1 = -P * cb + b[i] * (w2 - w1)
+            Fh2 = P * cb - b[i] * (w2 - w1)
+            if printed:
+                r1 = m1[i] * g[i] - P * sb         # eq. 4-8 as printed
+                r2 = m2[i] * g[i] - P * sb         # eq. 4-9 as printed
+            else:
+                r1 = m1[i] * g[i] - P * sb         # eq. 4-8
+                r2 = m2[i] * g[i] + P * sb         # eq. 4-9 with the statics sign
+            n1, l_a = clamp_normal(r1)
+            n2, l_b = clamp_normal(r2)
+            lift0 = max(lift0, l_a)
+            lift1 = max(lift1, l_b)
+            # contact 0: feet (mass m1)
+            mu = mu_s[i, 0] if w1 == 0.0 else stribeck_mu(abs(w1), mu_s[i, 0], mu_d[i, 0], v_s[i, 0])
+            if printed:
+                vs1 = w1 + ds * (Fh1 + kv[i, 0] * abs(w1)) / m1[i]    # -sign(v)(-k_v v) = +k_v|v|
+                nw1 = slip_update(m1[i], vs1, mu * n1 * ds, 0.0)
+            else:
+                vs1 = w1 + ds * Fh1 / m1[i]
+                nw1 = slip_update(m1[i], vs1, mu * n1 * ds, ds * kv[i, 0])
+            if nw1 != 0.0 and abs(nw1) < eps_v[i, 0] and abs(Fh1) <= mu_s[i, 0] * n1:
+                nw1 = 0.0
+            # contact 1: dimple / frame (mass m2)
+            mu = mu_s[i, 1] if w2 == 0.0 else stribeck_mu(abs(w2), mu_s[i, 1], mu_d[i, 1], v_s[i, 1])
+            if printed:
+                vs2 = w2 + ds * (Fh2 - kv[i, 1] * abs(w2)) / m2[i]    # -sign(v)(+k_v v) = -k_v|v|
+                nw2 = slip_update(m2[i], vs2, mu * n2 * ds, 0.0)
+            else:
+                vs2 = w2 + ds * Fh2 / m2[i]
+                nw2 = slip_update(m2[i], vs2, mu * n2 * ds, ds * kv[i, 1])
+            if nw2 != 0.0 and abs(nw2) < eps_v[i, 1] and abs(Fh2) <= mu_s[i, 1] * n2:
+                nw2 = 0.0
+            f1 = m1[i] * (nw1 - w1) / ds - Fh1
+            f2 = m2[i] * (nw2 - w2) / ds - Fh2
+            w1 = nw1
+            w2 = nw2
+            a1 += ds * w1
+            a2 += ds * w2
+        u1[i] = a1
+        u2[i] = a2
+        v1[i] = w1
+        v2[i] = w2
+        out_n[i, 0] = n1
+        out_n[i, 1] = n2
+        out_f[i, 0] = f1
+        out_f[i, 1] = f2
+        out_st[i, 0] = 1.0 if w1 == 0.0 else 0.0
+        out_st[i, 1] = 1.0 if w2 == 0.0 else 0.0
+        out_lift[i, 0] = lift0
+        out_lift[i, 1] = lift1
+
+
+def kernel_1d_numpy(u1, u2, v1, v2, F0, dF, m1, m2, k, b, hd, l0, mu_s, mu_d, kv, v_s, eps_v, g,
+                    h, dt, printed):
+    """Pure-numpy twin of the numba 1D kernel (vectorized over the batch, Python loop over the
+    sub-steps; all instances must have the same number of sub-steps). Returns the new
+    ``(u1, u2, v1, v2, normal, friction, stuck, liftoff)``. Used by the tests as a second
+    implementation."""
+    nsubs = {_nsub(h, d) for d in np.atleast_1d(dt)}
+    assert len(nsubs) == 1, "numpy reference needs one sub-step count for the batch"
+    nsub = nsubs.pop()
+    ds = h / nsub
+    u1, u2, v1, v2 = (np.array(a, float) for a in (u1, u2, v1, v2))
+    D0 = np.sqrt(l0 ** 2 - hd ** 2)
+    lift = np.zeros((u1.size, 2))
+    for j in range(nsub):
+        D = D0 + u2 - u1
+        L = np.sqrt(D * D + hd * hd)
+        cb, sb = D / L, hd / L
+        P = F0 + dF * (j + 0.5) * ds - k * (L - l0)
+        Fh1 = -P * cb + b * (v2 - v1)
+        Fh2 = P * cb - b * (v2 - v1)
+        n1, la = clamp_normal_np(m1 * g - P * sb)
+        n2, lb = clamp_normal_np(m2 * g + (-1.0 if printed else 1.0) * P * sb)
+        lift = np.maximum(lift, np.stack([la, lb], axis=1))
+        out = []
+        for (m, w, Fh, nn, c) in ((m1, v1, Fh1, n1, 0), (m2, v2, Fh2, n2, 1)):
+            mu = np.where(w == 0.0, mu_s[:, c], stribeck_mu_np(np.abs(w), mu_s[:, c], mu_d[:, c], v_s[:, c]))
+            if printed:
+                sgn = 1.0 if c == 0 else -1.0
+                vs = w + ds * (Fh + sgn * kv[:, c] * np.abs(w)) / m
+                nw = slip_update_np(m, vs, mu * nn * ds, 0.0)
+            else:
+                vs = w + ds * Fh / m
+                nw = slip_update_np(m, vs, mu * nn * ds, ds * kv[:, c])
+            nw = np.where((nw != 0.0) & (np.abs(nw) < eps_v[:, c]) & (np.abs(Fh) <= mu_s[:, c] * nn), 0.0, nw)
+            out.append((nw, m * (nw - w) / ds - Fh))
+        (v1, f1), (v2, f2) = out
+        u1 = u1 + ds * v1
+        u2 = u2 + ds * v2
+    st = np.stack([(v1 == 0.0), (v2 == 0.0)], axis=1).astype(float)
+    return u1, u2, v1, v2, np.stack([n1, n2], 1), np.stack([f1, f2], 1), st, lift
+
+
+class ChevBot1D(Block):
+    """1D two-mass stick-slip model of the ChevBot (eqs. 4-6 ... 4-10, Algorithm 4-1, Table III).
+
+    Masses: ``m1`` = CTA + feet (contact 0, position ``x1``), ``m2`` = frame + dimple (contact 1,
+    position ``x2``), joined by the CTA: a spring ``k`` with rest length ``l0`` along the tilted
+    line of length ``L = sqrt((x2 - x1)^2 + h_d^2)``, tilt ``beta = atan(h_d / (x2 - x1))``
+    (eq. 4-10), a damper ``b`` on ``x2' - x1'`` and the actuator push ``F`` (input) along the line.
+    With the axial push ``P = F - k (L - l0)`` eqs. 4-6, 4-7 read
+    ``m1 x1'' = -P cos(beta) + b (x2' - x1') + f_1``, ``m2 x2'' = P cos(beta) - b (x2' - x1') + f_2``
+    where ``f_i`` is the contact friction (:mod:`plants.contact`).
+
+    Positions: ``x1 = u1``, ``x2 = sqrt(l0^2 - h_d^2) + u2`` with the displacement states
+    ``u1, u2`` starting at 0 (spring at rest). The robot position output ``x`` is the centre-of-
+    mass displacement ``(m1 u1 + m2 u2)/(m1 + m2)`` (over a drive period it has the same mean
+    velocity as the frame; the frame itself is ``x2`` / ``v2``).
+
+    NOTES item 4, decisions (default ``printed_signs=False``):
+
+    * Normal forces: ``N1 = m1 g - P sin(beta)`` (eq. 4-8 as printed) and
+      ``N2 = m2 g + P sin(beta)``: the CTA push is an internal force pair along the line, so its
+      vertical components on the two contacts are opposite (vertical balance
+      ``N1 + N2 = (m1 + m2) g``). This sign assignment is the one that reproduces the locomotion
+      principle of sec. 4.1 (laser on: feet unloaded and slip, dimple loaded and sticks; laser off:
+      the reverse). Printed 4-9 has ``- P sin(beta)`` on both contacts.
+    * Viscous friction: ``-k_v v`` on each contact, resisting the motion (implicit). As printed,
+      ``-sign(x1') f_1`` with ``f_1 = mu N1 - k_v x1'`` gives ``+k_v |x1'|`` (pushes along +x)
+      and ``f_2 = mu N2 + k_v x2'`` gives ``-k_v |x2'|``.
+    * ``printed_signs=True`` (constructor) uses both printed forms (normal signs and viscous terms).
+    * Lift-off: a normal force that would go negative is clamped to 0 (the contact then has no
+      friction) and flagged on ``liftoff`` (1.0 when it happened in any sub-step of the last step).
+
+    Algorithm 4-1 stick/slip: see :mod:`plants.contact` (static test ``|F_applied| <= mu_s N``
+    on a stuck contact, dynamic ``mu_d`` (or Stribeck curve with ``v_stribeck > 0``) plus ``k_v``
+    while slipping, re-stick when the velocity reaches zero; the ``eps`` threshold of Algorithm 4-1
+    is parameter ``eps_v``, default 0). Friction parameters have shape (2,): [feet, dimple].
+
+    Outputs ``normal``, ``friction`` (friction force, mean over the last sub-step), ``stuck`` and
+    ``liftoff`` (shape (2,), [feet, dimple]) describe the last sub-step of the last step (at
+    ``t0``: the unloaded body, F = 0). NOTES items 5, 6, 8: see the module docstring.
+    """
+
+    m1 = Parameter(TABLE_III_1D["m1"], "kg", min=0.0, description="mass of CTA and feet", source="Table III (1.095 ug)")
+    m2 = Parameter(TABLE_III_1D["m2"], "kg", min=0.0, description="mass of frame and dimple (1D lumping)",
+                   source="Table III, 1D row (3.3054 ug)")
+    k = Parameter(TABLE_III_1D["k"], "N/m", min=0.0, description="CTA spring constant k_b", source="Table III")
+    b = Parameter(TABLE_III_1D["b"], "kg/s", min=0.0, description="CTA damping", source="Table III")
+    h_d = Parameter(TABLE_III_1D["h_d"], "m", min=0.0, description="dimple height", source="Table III (20 um)")
+    l0 = Parameter(TABLE_III_1D["l0"], "m", min=0.0, description="CTA rest length", source="Table III (170 um)")
+    mu_s = Parameter(TABLE_III_1D["mu_s"], shape=(2,), min=0.0, description="static friction [feet, dimple]",
+                     source="Table III")
+    mu_d = Parameter(TABLE_III_1D["mu_d"], shape=(2,), min=0.0, description="dynamic friction [feet, dimple]",
+                     source="Table III")
+    k_v = Parameter(TABLE_III_1D["k_v"], "N*s/m", shape=(2,), min=0.0, description="viscous friction [feet, dimple]",
+                    source="Table III")
+    v_stribeck = Parameter(0.0, "m/s", shape=(2,), min=0.0,
+                           description="Stribeck velocity (0: Coulomb, as printed)")
+    eps_v = Parameter(0.0, "m/s", shape=(2,), min=0.0, description="Algorithm 4-1 stick threshold epsilon")
+    g = Parameter(GRAVITY, "m/s^2", description="gravity")
+    dt_internal = Parameter(5e-9, "s", min=1e-15, description="internal sub-step")
+
+    F = Input(None, "N", description="CTA actuator force (push along the CTA line)")
+
+    u1 = State(0.0, "m", description="feet displacement from rest")
+    u2 = State(0.0, "m", description="frame displacement from rest")
+    v1 = State(0.0, "m/s")
+    v2 = State(0.0, "m/s")
+
+    x1 = Output("m", depends_on=(), description="feet position")
+    x2 = Output("m", depends_on=(), description="frame position")
+    x1_dot = Output("m/s", depends_on=())
+    x2_dot = Output("m/s", depends_on=())
+    x = Output("m", depends_on=(), description="robot position: centre-of-mass displacement")
+    v = Output("m/s", depends_on=(), description="robot velocity: centre-of-mass velocity")
+    beta = Output("rad", depends_on=(), description="tilt angle (eq. 4-10)")
+    length = Output("m", depends_on=(), description="CTA line length L")
+    normal = Output("N", shape=(2,), depends_on=(), description="normal force [feet, dimple]")
+    friction = Output("N", shape=(2,), depends_on=(), description="friction force [feet, dimple]")
+    stuck = Output(shape=(2,), depends_on=(), description="1 = stuck, 0 = slipping [feet, dimple]")
+    liftoff = Output(shape=(2,), depends_on=(), description="1 = normal force clamped at 0 in the last step")
+
+    def __init__(self, printed_signs: bool = False):
+        self.printed_signs = bool(printed_signs)
+
+    def init(self, s, t0):
+        if np.any(s.l0 <= s.h_d):
+            raise ValueError("ChevBot1D: l0 must exceed h_d")
+        n = s.n
+        D = np.sqrt(s.l0 ** 2 - s.h_d ** 2) + s.u2 - s.u1
+        L = np.sqrt(D ** 2 + s.h_d ** 2)
+        P = -s.k * (L - s.l0)
+        sb = s.h_d / L
+        n1 = s.m1 * s.g - P * sb
+        n2 = s.m2 * s.g + (-1.0 if self.printed_signs else 1.0) * P * sb
+        s.k_normal = np.stack([np.maximum(n1, 0), np.maximum(n2, 0)], 1)
+        s.k_lift = np.stack([(n1 < 0), (n2 < 0)], 1).astype(float)
+        s.k_fric = np.zeros((n, 2))
+        s.k_stuck = np.stack([(s.v1 == 0), (s.v2 == 0)], 1).astype(float)
+
+    def _arrays(self, s):
+        n = s.n
+        return [np.ascontiguousarray(np.broadcast_to(np.asarray(a, float), shp))
+                for a, shp in ((s.m1, (n,)), (s.m2, (n,)), (s.k, (n,)), (s.b, (n,)), (s.h_d, (n,)),
+                               (s.l0, (n,)), (s.mu_s, (n, 2)), (s.mu_d, (n, 2)), (s.k_v, (n, 2)),
+                               (s.v_stribeck, (n, 2)), (s.eps_v, (n, 2)))]
+
+    def step(self, s, t, h):
+        n = s.n
+        F0 = np.ascontiguousarray(np.broadcast_to(np.asarray(s.F, float), (n,)))
+        dF = np.ascontiguousarray(np.broadcast_to(np.asarray(s.slope("F"), float), (n,)))
+        u1, u2, v1, v2 = (np.array(a, float) for a in (s.u1, s.u2, s.v1, s.v2))
+        on, of, ost, ol = (np.zeros((n, 2)) for _ in range(4))
+        dt = np.ascontiguousarray(np.broadcast_to(np.asarray(s.dt_internal, float), (n,)))
+        _kernel_1d(u1, u2, v1, v2, F0, dF, *self._arrays(s), np.ascontiguousarray(np.broadcast_to(np.asarray(s.g, float), (n,))), float(h),
+                   dt, self.printed_signs, on, of, ost, ol)
+        s.u1, s.u2, s.v1, s.v2 = u1, u2, v1, v2
+        s.k_normal, s.k_fric, s.k_stuck, s.k_lift = on, of, ost, ol
+
+    def output(self, s, t):
+        D0 = np.sqrt(s.l0 ** 2 - s.h_d ** 2)
+        s.x1 = s.u1.copy()
+        s.x2 = D0 + s.u2
+        s.x1_dot = s.v1.copy()
+        s.x2_dot = s.v2.copy()
+        mt = s.m1 + s.m2
+        s.x = (s.m1 * s.u1 + s.m2 * s.u2) / mt
+        s.v = (s.m1 * s.v1 + s.m2 * s.v2) / mt
+        D = D0 + s.u2 - s.u1
+        s.beta = np.arctan2(s.h_d, D)
+        s.length = np.sqrt(D ** 2 + s.h_d ** 2)
+        s.normal = s.k_normal.copy()
+        s.friction = s.k_fric.copy()
+        s.stuck = s.k_stuck.copy()
+        s.liftoff = s.k_lift.copy()
+
+
+def square_force(t, amplitude, frequency, duty=0.5):
+    """Square-wave force: ``amplitude`` during the first ``duty`` of each period, else 0 (an edge
+    belongs to the phase after it)."""
+    ph = np.mod(np.asarray(t, float) * frequency, 1.0)
+    return np.where(ph < duty - 1e-12, amplitude, 0.0)
+
+
+def run_1d(force, t_end, h, n=1, printed_signs=False, record_every=1, **params):
+    """Drive a :class:`ChevBot1D` context directly (no diagram): ``force(t)`` -> (n,) array held
+    over each master step ``h``. Returns (times, dict of recorded outputs, each (T, n[, 2]))."""
+    body = ChevBot1D(printed_signs=printed_signs)
+    s = body.create_context(n, **params)
+    body.init(s, 0.0)
+    body.output(s, 0.0)
+    names = ("x", "v", "x1", "x2", "x1_dot", "x2_dot", "length", "normal", "friction", "stuck", "liftoff")
+    rec = {k: [np.array(s[k])] for k in names}
+    rec["F"] = []
+    times = [0.0]
+    steps = int(round(t_end / h))
+    for i in range(steps):
+        t = i * h
+        s.F = np.broadcast_to(np.asarray(force(t), float), (n,)).copy()
+        body.step(s, t, h)
+        body.output(s, t + h)
+        if (i + 1) % record_every == 0 or i == steps - 1:
+            times.append(t + h)
+            for k in names:
+                rec[k].append(np.array(s[k]))
+        rec["F"].append(np.array(s.F))
+    out = {k: np.array(v) for k, v in rec.items()}
+    return np.array(times), out
+
+
+def fig45_velocity(t_end=20e-3, h=1e-6, irradiance=1.74e7, frequency=5e3, duty=0.5,
+                   printed_signs=False, **params):
+    """Mean robot velocity (m/s, centre of mass and frame) of the faithful 1D model in the Fig. 4-5
+    setting: a 5 kHz, 50 % square-wave actuator force of amplitude ``k * d_ss`` with
+    ``d_ss = 0.094 um * irradiance / 2e7 W/m^2`` (eq. 4-19 read as K/(tau s + 1), NOTES item 1,
+    taken at steady state; k = 645.6 N/m, NOTES item 3). Returns (v_com, v_frame, liftoff_fraction).
+    """
+    amp = 645.6 * 0.094e-6 * irradiance / 2e7
+    times, r = run_1d(lambda t: square_force(t, amp, frequency, duty), t_end, h,
+                      printed_signs=printed_signs, **params)
+    T = times[-1] - times[0]
+    return ((r["x"][-1, 0] - r["x"][0, 0]) / T, (r["x2"][-1, 0] - r["x2"][0, 0]) / T,
+            float(np.mean(r["liftoff"][1:].max(axis=-1))))

@@ -1,0 +1,308 @@
+"""Stick-slip dry friction for lumped MEMS microrobot bodies (Algorithm 4-1, eqs. 4-8, 4-9).
+
+The dissertation (sec. 4.2.3) models each substrate contact with a "Stribeck" law: Coulomb
+friction ``mu N`` (``mu = mu_s`` while stuck, ``mu_d`` while slipping) plus a viscous term
+``k_v v`` (eqs. 4-8, 4-9), switched by Algorithm 4-1:
+
+* a contact whose applied tangential force stays within static friction, ``|F| <= mu_s N``,
+  is stuck: its velocity is zero;
+* otherwise it slips with dynamic friction ``-sign(v) mu_d N - k_v v``;
+* a slipping contact re-sticks when its velocity reaches (or crosses) zero while the force is
+  below static friction (Algorithm 4-1 also sticks it when ``|v| < eps``).
+
+Discretization (used by every body in :mod:`plants.chevbot`): over a sub-step ``dt`` the
+friction impulse is taken *implicitly* (backward Euler, "maximum dissipation"): with the free
+velocity ``v* = v + dt F / m`` (all non-friction forces), the new velocity minimises
+``1/2 m |v - v*|^2 + c |v| + 1/2 dt k_v |v|^2`` with the impulse bound ``c = mu N dt``. In 1D
+this is the soft threshold ``v = sign(v*) max(m|v*| - c, 0) / (m + dt k_v)``:
+
+* stuck (``v = 0`` before) and ``m|v*| <= mu_s N dt``, i.e. ``|F| <= mu_s N``: stays stuck,
+  exactly Algorithm 4-1's static test;
+* slipping: the Coulomb force ``mu_d N`` opposes the motion and can at most bring the velocity to
+  zero within the sub-step (it never reverses it), after which the static test applies;
+* ``|v_new| <= |v*|``: friction never adds kinetic energy, for any ``dt``, ``m``, ``N``.
+
+For a rigid body touching the substrate at two points (the ChevBot feet, eq. 4-13) the same
+minimisation in the body's 3 velocities is solved exactly by :func:`two_contact_body` (cases:
+both stuck / pivot on one / both slipping). Normal forces that would go negative are outside the
+model (the contact lifts off); :func:`clamp_normal` clamps them to 0 and returns a flag
+(NOTES item 4).
+
+"Dynamic (Stribeck/Coulomb)" friction: :func:`stribeck_mu` gives
+``mu(v) = mu_d + (mu_s - mu_d) exp(-(v/v_s)^2)``; ``v_s = 0`` is the pure Coulomb law that the
+text actually prints (its "Stribeck" is Coulomb plus viscous).
+
+Every function here has a numba kernel (``@njit``, scalars) and, where used by tests as a second
+implementation, a vectorized numpy twin with the suffix ``_np``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+GRAVITY = 9.81  #: m/s^2
+
+
+# ------------------------------------------------------------------------------------- scalar laws
+@njit(cache=True)
+def stribeck_mu(speed, mu_s, mu_d, v_s):
+    """Dynamic friction coefficient at slip speed ``speed`` (m/s); ``v_s <= 0``: Coulomb ``mu_d``."""
+    if v_s > 0.0:
+        r = speed / v_s
+        return mu_d + (mu_s - mu_d) * math.exp(-r * r)
+    return mu_d
+
+
+def stribeck_mu_np(speed, mu_s, mu_d, v_s):
+    """Vectorized :func:`stribeck_mu`."""
+    speed, mu_s, mu_d, v_s = np.broadcast_arrays(*(np.asarray(a, float) for a in (speed, mu_s, mu_d, v_s)))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = np.where(v_s > 0, speed / np.where(v_s > 0, v_s, 1.0), 0.0)
+    return np.where(v_s > 0, mu_d + (mu_s - mu_d) * np.exp(-r * r), mu_d)
+
+
+@njit(cache=True)
+def clamp_normal(n_raw):
+    """(N, lifted): the normal force clamped at 0 and 1.0 when it had to be clamped."""
+    if n_raw < 0.0:
+        return 0.0, 1.0
+    return n_raw, 0.0
+
+
+def clamp_normal_np(n_raw):
+    n_raw = np.asarray(n_raw, float)
+    return np.maximum(n_raw, 0.0), (n_raw < 0.0).astype(float)
+
+
+@njit(cache=True)
+def slip_update(m, v_star, c, hkv):
+    """Implicit Coulomb + viscous friction on a point mass along one axis.
+
+    ``m`` mass (kg), ``v_star`` velocity after the non-friction impulse (m/s), ``c = mu N dt``
+    Coulomb impulse bound (N s), ``hkv = dt k_v`` viscous impulse coefficient (kg). Returns the new
+    velocity ``sign(v*) max(m|v*| - c, 0) / (m + hkv)``; 0.0 exactly when the contact sticks.
+    """
+    p = m * abs(v_star) - c
+    if p <= 0.0:
+        return 0.0
+    if v_star > 0.0:
+        return p / (m + hkv)
+    return -p / (m + hkv)
+
+
+def slip_update_np(m, v_star, c, hkv):
+    """Vectorized :func:`slip_update`."""
+    p = np.maximum(m * np.abs(v_star) - c, 0.0)
+    return np.sign(v_star) * p / (m + hkv)
+
+
+@njit(cache=True)
+def point_contact(m, vx_star, vy_star, c, hkv):
+    """Planar version of :func:`slip_update` (isotropic friction disc): returns (vx, vy)."""
+    sp = math.sqrt(vx_star * vx_star + vy_star * vy_star)
+    p = m * sp - c
+    if p <= 0.0 or sp == 0.0:
+        return 0.0, 0.0
+    f = p / ((m + hkv) * sp)
+    return vx_star * f, vy_star * f
+
+
+# ------------------------------------------------------------------------- rigid body, 2 contacts
+@njit(cache=True)
+def _solve3(a, r):
+    """Solve the 3x3 system a x = r (Cramer's rule; a symmetric positive definite here)."""
+    d = (a[0, 0] * (a[1, 1] * a[2, 2] - a[1, 2] * a[2, 1])
+         - a[0, 1] * (a[1, 0] * a[2, 2] - a[1, 2] * a[2, 0])
+         + a[0, 2] * (a[1, 0] * a[2, 1] - a[1, 1] * a[2, 0]))
+    x = np.empty(3)
+    for col in range(3):
+        b = a.copy()
+        for row in range(3):
+            b[row, col] = r[row]
+        x[col] = (b[0, 0] * (b[1, 1] * b[2, 2] - b[1, 2] * b[2, 1])
+                  - b[0, 1] * (b[1, 0] * b[2, 2] - b[1, 2] * b[2, 0])
+                  + b[0, 2] * (b[1, 0] * b[2, 1] - b[1, 1] * b[2, 0])) / d
+    return x
+
+
+@njit(cache=True)
+def _phi(a, g, V, px, py, c):
+    """Objective 1/2 V'AV - g'V + sum_j c_j |u_j| (u_j = contact velocity)."""
+    q = 0.0
+    for i in range(3):
+        for j in range(3):
+            q += 0.5 * V[i] * a[i, j] * V[j]
+        q -= g[i] * V[i]
+    for j in range(2):
+        ux = V[0] - V[2] * py[j]
+        uy = V[1] + V[2] * px[j]
+        q += c[j] * math.sqrt(ux * ux + uy * uy)
+    return q
+
+
+@njit(cache=True)
+def two_contact_body(M, I, vx_s, vy_s, w_s, px, py, c, hkv, out):
+    """Implicit stick-slip of a planar rigid body resting on two point contacts.
+
+    The body has mass ``M`` (kg), inertia ``I`` (kg m^2) and free velocities ``(vx_s, vy_s, w_s)``
+    (after all non-friction impulses of the sub-step). Contact ``j`` sits at ``(px[j], py[j])``
+    relative to the body's reference point (global axes); its slip velocity is
+    ``u_j = v + w z x p_j``. ``c[j] = mu_j N_j dt`` bounds its Coulomb impulse, ``hkv[j] = dt k_v``.
+
+    The new velocity minimises ``1/2 |V - V*|_M^2 + sum_j (c_j |u_j| + 1/2 hkv_j |u_j|^2)``
+    (strictly convex; its optimality conditions are Coulomb's law at both contacts). The minimiser
+    is found by checking, in order, both contacts stuck (V = 0), a pivot on contact 0 or 1 (closed
+    form), and otherwise both slipping (Newton with a backtracking line search).
+
+    ``out`` (length 5) receives ``vx, vy, w, stuck0, stuck1``.
+    """
+    # A = diag(M, M, I) + sum_j hkv_j G_j' G_j, G_j = [[1, 0, -py], [0, 1, px]]
+    a = np.zeros((3, 3))
+    a[0, 0] = M
+    a[1, 1] = M
+    a[2, 2] = I
+    for j in range(2):
+        k = hkv[j]
+        a[0, 0] += k
+        a[1, 1] += k
+        a[0, 2] += -k * py[j]
+        a[2, 0] += -k * py[j]
+        a[1, 2] += k * px[j]
+        a[2, 1] += k * px[j]
+        a[2, 2] += k * (px[j] * px[j] + py[j] * py[j])
+    g = np.empty(3)
+    g[0] = M * vx_s
+    g[1] = M * vy_s
+    g[2] = I * w_s
+    # ---- case 1: both stuck: exists lambda_j, |lambda_j| <= c_j, sum G_j' lambda_j = g
+    dx = px[0] - px[1]
+    dy = py[0] - py[1]
+    D = math.sqrt(dx * dx + dy * dy)
+    wx = dx / D
+    wy = dy / D
+    ex = -wy
+    ey = wx
+    Jw = g[0] * wx + g[1] * wy
+    Je = g[0] * ex + g[1] * ey
+    cc = px[0] * wy - py[0] * wx          # p_j x w_hat, equal for both contacts
+    p2w = px[1] * wx + py[1] * wy
+    b1 = (g[2] - cc * Jw - Je * p2w) / D
+    b2 = Je - b1
+    r1 = c[0] * c[0] - b1 * b1
+    r2 = c[1] * c[1] - b2 * b2
+    if r1 >= 0.0 and r2 >= 0.0:
+        s1 = math.sqrt(r1)
+        s2 = math.sqrt(r2)
+        lo = max(-s1, Jw - s2)
+        hi = min(s1, Jw + s2)
+        if lo <= hi:
+            out[0] = 0.0
+            out[1] = 0.0
+            out[2] = 0.0
+            out[3] = 1.0
+            out[4] = 1.0
+            return
+    # ---- case 2: pivot on contact j (u_j = 0), contact k slips
+    for j in range(2):
+        k = 1 - j
+        q0 = py[j]
+        q1 = -px[j]
+        aq0 = a[0, 0] * q0 + a[0, 1] * q1 + a[0, 2]
+        aq1 = a[1, 0] * q0 + a[1, 1] * q1 + a[1, 2]
+        aq2 = a[2, 0] * q0 + a[2, 1] * q1 + a[2, 2]
+        aa = q0 * aq0 + q1 * aq1 + aq2
+        beta = g[0] * q0 + g[1] * q1 + g[2]
+        dk = math.sqrt((px[k] - px[j]) ** 2 + (py[k] - py[j]) ** 2)
+        mag = abs(beta) - c[k] * dk
+        if mag <= 0.0:
+            continue
+        w = mag / aa if beta > 0.0 else -mag / aa
+        V0 = w * q0
+        V1 = w * q1
+        ux = V0 - w * py[k]
+        uy = V1 + w * px[k]
+        un = math.sqrt(ux * ux + uy * uy)
+        if un == 0.0:
+            continue
+        # lambda_j from the residual r = g - A V - c_k G_k' u_hat_k (first two components)
+        lx = g[0] - (a[0, 0] * V0 + a[0, 1] * V1 + a[0, 2] * w) - c[k] * ux / un
+        ly = g[1] - (a[1, 0] * V0 + a[1, 1] * V1 + a[1, 2] * w) - c[k] * uy / un
+        if lx * lx + ly * ly <= c[j] * c[j] * (1.0 + 1e-9):
+            out[0] = V0
+            out[1] = V1
+            out[2] = w
+            out[3] = 1.0 if j == 0 else 0.0
+            out[4] = 1.0 if j == 1 else 0.0
+            return
+    # ---- case 3: both slip: Newton on the smooth objective
+    V = np.empty(3)
+    V[0] = vx_s
+    V[1] = vy_s
+    V[2] = w_s
+    for j in range(2):
+        ux = V[0] - V[2] * py[j]
+        uy = V[1] + V[2] * px[j]
+        if ux == 0.0 and uy == 0.0:
+            V[0] += 1e-12 * (1.0 + abs(vx_s))
+    f0 = _phi(a, g, V, px, py, c)
+    H = np.empty((3, 3))
+    grad = np.empty(3)
+    for it in range(60):
+        for r in range(3):
+            grad[r] = -g[r]
+            for s_ in range(3):
+                grad[r] += a[r, s_] * V[s_]
+                H[r, s_] = a[r, s_]
+        for j in range(2):
+            ux = V[0] - V[2] * py[j]
+            uy = V[1] + V[2] * px[j]
+            un = math.sqrt(ux * ux + uy * uy)
+            if un == 0.0:
+                continue
+            hx = ux / un
+            hy = uy / un
+            G0x, G1x, G2x = 1.0, 0.0, -py[j]
+            G0y, G1y, G2y = 0.0, 1.0, px[j]
+            gx = (G0x, G1x, G2x)
+            gy = (G0y, G1y, G2y)
+            for r in range(3):
+                grad[r] += c[j] * (gx[r] * hx + gy[r] * hy)
+            # c/|u| G' (I - h h') G
+            m00 = (1.0 - hx * hx) * c[j] / un
+            m01 = (-hx * hy) * c[j] / un
+            m11 = (1.0 - hy * hy) * c[j] / un
+            for r in range(3):
+                for s_ in range(3):
+                    H[r, s_] += (gx[r] * (m00 * gx[s_] + m01 * gy[s_])
+                                 + gy[r] * (m01 * gx[s_] + m11 * gy[s_]))
+        step = _solve3(H, grad)
+        t = 1.0
+        Vn = np.empty(3)
+        accepted = False
+        for ls in range(40):
+            for r in range(3):
+                Vn[r] = V[r] - t * step[r]
+            fn = _phi(a, g, Vn, px, py, c)
+            if fn <= f0:
+                accepted = True
+                break
+            t *= 0.5
+        if not accepted:
+            break
+        small = 0.0
+        big = 0.0
+        for r in range(3):
+            small = max(small, abs(Vn[r] - V[r]))
+            big = max(big, abs(Vn[r]))
+            V[r] = Vn[r]
+        f0 = fn
+        if small <= 1e-13 * big or small == 0.0:
+            break
+    out[0] = V[0]
+    out[1] = V[1]
+    out[2] = V[2]
+    out[3] = 0.0
+    out[4] = 0.0

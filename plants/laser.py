@@ -1,0 +1,343 @@
+"""The laser rig: a Q-switched Nd:YAG source (Spectra-Physics Explorer One, 532 nm) with shutter and
+an elliptical Gaussian spot over named rectangular regions of the robot (sections 4.4.1, 5.3.3,
+6.4.1; NOTES.md rig row and item 10).
+
+The emitted power is piecewise constant in time. Every edge is announced to the master through
+``next_event`` and the block works on the master's integer picosecond grid
+(:mod:`cosim.timebase`), so a 20 ns pulse inside a 200 us period is resolved exactly whatever the
+master's nominal step, and the pulse energy is ``P_avg / rate`` to rounding.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.special import ndtr
+
+from cosim import Block, Input, Output, Parameter, State
+from cosim.errors import ParameterError
+from cosim.timebase import TICK, to_seconds
+
+from .presets import LASER_RIG
+
+__all__ = ["LaserSource", "gaussian_rect_power", "CW", "PULSED", "BURST", "MODES"]
+
+CW, PULSED, BURST = 0, 1, 2
+MODES = {"cw": CW, "pulsed": PULSED, "burst": BURST}
+
+#: ChevBot outline (section 4.2: "approximately 750 um in width and 425 um in length"), centred.
+CHEVBOT_OUTLINE = {"robot": (0.0, 0.0, 750e-6, 425e-6)}
+
+_GL_X, _GL_W = np.polynomial.legendre.leggauss(64)
+
+
+def _interval_prob(a, b):
+    """P(a < Z < b) for a standard normal Z, accurate in both tails."""
+    pos = a > 0
+    return np.where(pos, ndtr(-a) - ndtr(-b), ndtr(b) - ndtr(a))
+
+
+def gaussian_rect_power(P, cx, cy, sx, sy, rects, phi=0.0):
+    """Power of an elliptical Gaussian beam landing on axis-aligned rectangles of the body frame.
+
+    The beam has total power ``P`` (n,), centre ``(cx, cy)`` (n,) in the body frame and standard
+    deviations ``sx, sy`` (n,) along the *lab* axes (``sigma = D_{1/e^2} / 4``); the body frame is
+    rotated by ``phi`` (n,) from the lab frame. ``rects`` is (R, 4): ``(x_c, y_c, w_x, w_y)``.
+    Returns (n, R).
+
+    For ``phi`` a multiple of pi/2 (or a circular beam) the beam is separable in the body frame and
+    the result is the exact product of two erf differences. Otherwise the rotated Gaussian is
+    integrated as ``int phi_x(x) [Phi((y1-m(x))/s) - Phi((y0-m(x))/s)] dx`` (exact conditional
+    normal in y, 64-point Gauss-Legendre in x over the rectangle clipped to +-8 sigma).
+    """
+    P, cx, cy, sx, sy = (np.asarray(v, float).reshape(-1) for v in (P, cx, cy, sx, sy))
+    n = max(P.size, cx.size)
+    phi = np.broadcast_to(np.asarray(phi, float).reshape(-1), (n,))
+    rects = np.asarray(rects, float).reshape(-1, 4)
+    x0 = rects[:, 0] - 0.5 * rects[:, 2]
+    x1 = rects[:, 0] + 0.5 * rects[:, 2]
+    y0 = rects[:, 1] - 0.5 * rects[:, 3]
+    y1 = rects[:, 1] + 0.5 * rects[:, 3]
+    c, s = np.cos(phi), np.sin(phi)
+    vx, vy = sx * sx, sy * sy
+    # covariance in the body frame (body = R(-phi) lab)
+    sxx = c * c * vx + s * s * vy
+    syy = s * s * vx + c * c * vy
+    sxy = c * s * (vy - vx)
+    rot = np.abs(sxy) > 1e-12 * np.maximum(vx, vy)
+    out = np.empty((n, rects.shape[0]))
+    # separable case
+    ax = np.sqrt(sxx)[:, None]
+    ay = np.sqrt(syy)[:, None]
+    fx = _interval_prob((x0[None] - cx[:, None]) / ax, (x1[None] - cx[:, None]) / ax)
+    fy = _interval_prob((y0[None] - cy[:, None]) / ay, (y1[None] - cy[:, None]) / ay)
+    out[:] = fx * fy
+    if np.any(rot):
+        i = np.flatnonzero(rot)
+        mx, my = cx[i, None], cy[i, None]
+        sdx = np.sqrt(sxx[i])[:, None]
+        beta = (sxy[i] / sxx[i])[:, None]
+        sc = np.sqrt((sxx[i] * syy[i] - sxy[i] ** 2) / sxx[i])[:, None]
+        lo = np.maximum(x0[None], mx - 8 * sdx)
+        hi = np.minimum(x1[None], mx + 8 * sdx)
+        width = np.maximum(hi - lo, 0.0)                          # (m, R)
+        xs = 0.5 * (lo + hi)[..., None] + 0.5 * width[..., None] * _GL_X  # (m, R, G)
+        z = (xs - mx[..., None]) / sdx[..., None]
+        dens = np.exp(-0.5 * z * z) / (np.sqrt(2 * np.pi) * sdx[..., None])
+        m = my[..., None] + beta[..., None] * (xs - mx[..., None])
+        a = (y0[None, :, None] - m) / sc[..., None]
+        b = (y1[None, :, None] - m) / sc[..., None]
+        out[i] = 0.5 * width * np.sum(_GL_W * dens * _interval_prob(a, b), axis=-1)
+    return P[:, None] * out
+
+
+class LaserSource(Block):
+    """Pulsed Nd:YAG laser (532 nm, 0.5-60 kHz, 10-40 ns, 0-2 W average, continuous and burst
+    modes; sections 4.4.1, 6.4.1) with the Uniblitz shutter and the Gaussian spot.
+
+    **Time structure** (per instance, parameter ``mode``: ``CW`` = 0, ``PULSED`` = 1, ``BURST`` = 2;
+    the constructor's ``mode`` sets the default):
+
+    * ``CW``: constant power ``P_avg`` from ``t_start`` on (an idealization; the rig has no CW mode).
+    * ``PULSED`` (the rig's "continuous mode": a free-running pulse train): pulses start at
+      ``t_start + k / rate``. Each pulse has the shape given by the constructor's ``shape``: the
+      relative levels of ``K`` equal sub-intervals of the pulse width (``(1.0,)`` = rectangular).
+      The width is ``width`` (s), or ``duty / rate`` when ``duty > 0`` -- NOTES.md item 10: the rig's
+      duty cycle is below 0.3 %, the thesis simulations behave like a much longer on-phase, so both
+      are a parameter. The power in sub-interval j is ``P_avg * l_j * T / sum_i(l_i * w_i)``: for a
+      rectangular pulse the peak is ``P_avg / (rate * width)``, and always pulse energy x rate =
+      P_avg.
+    * ``BURST``: ``pulses_per_burst`` pulses at ``rate``, then ``burst_delay`` of silence (burst period
+      ``N / rate + burst_delay``; alternative reading, the delay measured start to start, is
+      ``burst_delay' = burst_delay + N / rate``). ``P_avg`` is the average *within* the burst, as
+      the text defines it ("defined by diode current and repetition rate within each burst"), so the
+      long-run mean is ``P_avg N / (N + rate * burst_delay)``.
+
+    Edges are realised on the master's 1 ps grid: the period, width, sub-interval boundaries, delay
+    and start are rounded to whole ticks and the peak uses the rounded values, so energy x
+    (effective rate) = P_avg exactly (effective rate differs from ``rate`` by < 0.5 ps / period,
+    < 3e-8 relative). Every edge is announced through ``next_event`` (strictly after
+    ``t + HALF_TICK``; the value at an edge is the value after it).
+
+    **Power setting** (constructor ``power_from``): ``"power"`` -- input ``P_avg`` (W);
+    ``"current"`` -- input ``current`` (A) through the diode map ``P_avg = slope_eff * (I - I_th)``
+    above threshold. The seed gives no diode data, so ``I_th`` (A) and ``slope_eff`` (W/A) have no
+    defaults: they must be set (calibrate them on a power meter). Either way ``P_avg`` saturates in
+    ``[0, P_max]`` (``P_max`` = 2 W, the rig's maximum). The map does not depend on the repetition
+    rate (the text gives no such data).
+
+    **Shutter**: input ``shutter`` (open when > 0.5, default open). The laser keeps pulsing behind a
+    closed shutter (it is an external Uniblitz shutter, section 6.4.1); nothing is emitted.
+
+    **Spot**: elliptical Gaussian with 1/e^2 diameters ``spot_dx`` x ``spot_dy`` (800 x 600 um for
+    ChevBot) aligned with the lab axes, centred at lab position ``offset`` (input, m, (2,); the beam
+    axis is the origin). The robot is at lab position ``robot_pos`` (input, m, (2,)) with heading
+    ``robot_phi`` (input, rad, default 0). ``regions`` (constructor) maps names to rectangles
+    ``(x_c, y_c, w_x, w_y)`` in body coordinates (m); order = constructor order = ``region_names``.
+    The body-frame laser-spot offset of section 6.3.2 (``s_R,o``) maps to ``offset`` through the
+    robot's pose (``offset = robot_pos + R(phi) s_R,o``) upstream.
+
+    Outputs: ``power`` (W, emitted, after the shutter), ``irradiance`` (W/m^2, peak at the spot
+    centre ``2 P / (pi w_x w_y)``), ``P_regions`` (W, (R,), exact Gaussian integral over each
+    rectangle, :func:`gaussian_rect_power`), ``E_regions`` (W/m^2, (R,), ``P_regions / area``),
+    ``energy`` (J, emitted since the start, integrated exactly over each step) and ``pulses``
+    (number of pulses started while the shutter was open).
+
+    ``check_rig_limits=True`` (default) rejects at ``init`` a ``rate`` outside 0.5-60 kHz and, where
+    ``duty == 0``, a ``width`` outside 10-40 ns (pulsed and burst instances).
+    """
+
+    rate = Parameter(5e3, "Hz", min=0.0, description="repetition rate", source="section 4.4.1 (0.5-60 kHz)")
+    width = Parameter(20e-9, "s", min=0.0, description="pulse width (used when duty == 0)",
+                      source="section 4.4.1 (10-40 ns)")
+    duty = Parameter(0.0, "1", min=0.0, max=1.0, description="on-fraction of the period; > 0 overrides width",
+                     source="NOTES.md item 10")
+    pulses_per_burst = Parameter(50, "1", min=1, type="int", description="pulses per burst",
+                                 source="section 6.4.3 (50 pulses per burst)")
+    burst_delay = Parameter(0.3, "s", min=0.0, description="silence between bursts",
+                            source="section 6.4.3 (300 ms)")
+    t_start = Parameter(0.0, "s", description="first pulse rising edge / emission start")
+    P_max = Parameter(LASER_RIG["power_max"].value, "W", min=0.0, description="maximum average power",
+                      source="section 4.4.1 (2 W)")
+    spot_dx = Parameter(LASER_RIG["spot_dx"].value, "m", min=0.0, description="spot 1/e^2 diameter along x")
+    spot_dy = Parameter(LASER_RIG["spot_dy"].value, "m", min=0.0, description="spot 1/e^2 diameter along y")
+    shutter = Input(1.0, "1", description="shutter open (> 0.5) or closed")
+    offset = Input(np.zeros(2), "m", shape=(2,), description="spot centre in the lab frame")
+    robot_pos = Input(np.zeros(2), "m", shape=(2,), description="robot centre in the lab frame")
+    robot_phi = Input(0.0, "rad", description="robot heading in the lab frame")
+    energy_acc = State(0.0, "J", description="emitted energy since the start")
+    pulse_acc = State(0.0, "1", description="pulses emitted since the start")
+
+    def __init__(self, regions: dict | None = None, shape=(1.0,), mode: str = "pulsed",
+                 power_from: str = "power", check_rig_limits: bool = True):
+        regions = CHEVBOT_OUTLINE if regions is None else regions
+        if not regions:
+            raise ValueError("LaserSource: regions must name at least one rectangle")
+        self.region_names = tuple(regions)
+        self.rects = np.array([tuple(map(float, regions[k])) for k in self.region_names], float)
+        if self.rects.shape[1] != 4 or np.any(self.rects[:, 2:] <= 0):
+            raise ValueError("LaserSource: each region is (x_c, y_c, w_x, w_y) with positive widths")
+        self.areas = self.rects[:, 2] * self.rects[:, 3]
+        self.levels = np.asarray(shape, float).reshape(-1)
+        if self.levels.size < 1 or np.any(self.levels < 0) or not np.any(self.levels > 0):
+            raise ValueError("LaserSource: shape needs >= 1 non-negative level, one of them positive")
+        if mode not in MODES:
+            raise ValueError(f"LaserSource: mode must be one of {sorted(MODES)}, got {mode!r}")
+        if power_from not in ("power", "current"):
+            raise ValueError(f"LaserSource: power_from must be 'power' or 'current', got {power_from!r}")
+        self.power_from = power_from
+        self.check_rig_limits = bool(check_rig_limits)
+        self.declare("mode", Parameter(MODES[mode], "1", min=0, max=2, type="int",
+                                       description="0 = CW, 1 = pulsed, 2 = burst"))
+        if power_from == "power":
+            self.declare("P_avg", Input(None, "W", description="average power setting"))
+            src = ("P_avg", "shutter")
+        else:
+            self.declare("current", Input(None, "A", description="diode current"))
+            self.declare("I_th", Parameter(np.nan, "A", description="diode threshold current (must be set)"))
+            self.declare("slope_eff", Parameter(np.nan, "W/A", min=0.0,
+                                                description="average power per ampere above threshold (must be set)"))
+            src = ("current", "shutter")
+        R = len(self.region_names)
+        allin = src + ("offset", "robot_pos", "robot_phi")
+        self.declare("power", Output("W", depends_on=src, description="emitted optical power"))
+        self.declare("irradiance", Output("W/m^2", depends_on=src, description="peak irradiance at spot centre"))
+        self.declare("P_regions", Output("W", shape=(R,), depends_on=allin, description="power on each region"))
+        self.declare("E_regions", Output("W/m^2", shape=(R,), depends_on=allin,
+                                         description="mean irradiance on each region"))
+        self.declare("energy", Output("J", depends_on=(), description="emitted energy since the start"))
+        self.declare("pulses", Output("1", depends_on=(), description="pulses emitted since the start"))
+
+    # ------------------------------------------------------------------ timing on the tick grid
+    def init(self, s, t0):
+        n = s.n
+        mode = s.mode.astype(np.int64)
+        rate = s.rate
+        pulsed = mode != CW
+        w = np.where(s.duty > 0, s.duty / np.where(rate > 0, rate, 1.0), s.width)
+        if np.any(pulsed & ~(rate > 0)):
+            raise ParameterError(f"{s._path}: pulsed/burst instances need rate > 0")
+        with np.errstate(divide="ignore"):
+            P = np.where(pulsed, np.rint(1.0 / np.where(rate > 0, rate, 1.0) / TICK), 1).astype(np.int64)
+        W = np.where(pulsed, np.rint(w / TICK), 1).astype(np.int64)
+        K = self.levels.size
+        if np.any(pulsed & (W < K)):
+            raise ParameterError(f"{s._path}: pulse width must be >= {K} ps (one tick per shape level)")
+        if np.any(pulsed & (W > P)):
+            raise ParameterError(f"{s._path}: pulse width exceeds the period (duty > 1)")
+        if self.check_rig_limits:
+            lo, hi = LASER_RIG["rate_min"].value, LASER_RIG["rate_max"].value
+            bad = pulsed & ((rate < lo * (1 - 1e-12)) | (rate > hi * (1 + 1e-12)))
+            if np.any(bad):
+                raise ParameterError(f"{s._path}: rate {rate[bad][0]!r} Hz outside the rig's 0.5-60 kHz "
+                                     f"(LaserSource(check_rig_limits=False) to allow)")
+            wl, wh = LASER_RIG["width_min"].value, LASER_RIG["width_max"].value
+            bad = pulsed & (s.duty == 0) & ((s.width < wl * (1 - 1e-9)) | (s.width > wh * (1 + 1e-9)))
+            if np.any(bad):
+                raise ParameterError(f"{s._path}: width {s.width[bad][0]!r} s outside the rig's 10-40 ns "
+                                     f"(set duty, or LaserSource(check_rig_limits=False))")
+        Nb = np.where(mode == BURST, s.pulses_per_burst, 1).astype(np.int64)
+        D = np.where(mode == BURST, np.rint(s.burst_delay / TICK), 0).astype(np.int64)
+        j = np.arange(K + 1, dtype=np.int64)
+        bnd = (j[None, :] * W[:, None]) // K                     # (n, K+1) sub-interval boundaries
+        seg = np.diff(bnd, axis=1).astype(float)                # (n, K)
+        S = seg @ self.levels                                   # level-weighted on-ticks per pulse
+        s._P, s._W, s._Nb, s._B = P, W, Nb, Nb * P + D
+        s._t0 = np.rint(np.broadcast_to(s.t_start, (n,)) / TICK).astype(np.int64)
+        s._bnd, s._seg = bnd, seg
+        s._gain = np.where(pulsed, P / np.where(S > 0, S, 1.0), 1.0)   # mean 1 over a period
+        s._cw = ~pulsed
+
+    def _phase(self, s, k):
+        """Within-pulse position ``p`` (ticks) and whether tick k lies in a pulse period of a burst."""
+        m = k - s._t0
+        started = m >= 0
+        mm = np.maximum(m, 0)
+        q = mm % s._B
+        inb = q < s._Nb * s._P
+        p = q % s._P
+        return mm, q, inb, p, started
+
+    def _level(self, s, k):
+        """Relative power (mean 1 over an on-period) on the tick interval [k, k+1)."""
+        mm, q, inb, p, started = self._phase(s, k)
+        K = self.levels.size
+        if K == 1:
+            lev = np.full(s.n, self.levels[0])
+        else:
+            j = np.sum(p[:, None] >= s._bnd[:, 1:K], axis=1)
+            lev = self.levels[j]
+        on = started & inb & (p < s._W)
+        g = np.where(on, lev * s._gain, 0.0)
+        return np.where(s._cw, started.astype(float), g)
+
+    def _cumulative(self, s, k):
+        """(integer, fractional) parts of sum_{k' < k} level(k') since t_start, in ticks."""
+        mm, q, inb, p, started = self._phase(s, k)
+        fb = mm // s._B
+        nfull = np.where(inb, q // s._P, s._Nb)
+        gi = (fb * s._Nb + nfull) * s._P
+        part = np.clip(p[:, None] - s._bnd[:, :-1], 0, s._seg.astype(np.int64)) @ self.levels
+        gf = np.where(inb, part * s._gain, 0.0)
+        gi = np.where(s._cw, mm, gi)
+        gf = np.where(s._cw, 0.0, gf)
+        starts = np.where(s._cw, 0, fb * s._Nb + np.minimum((q + s._P - 1) // s._P, s._Nb))
+        return gi, gf, starts
+
+    def _p_avg(self, s):
+        if self.power_from == "power":
+            p = s.P_avg
+        else:
+            p = s.slope_eff * (s.current - s.I_th)
+        return np.clip(p, 0.0, s.P_max)
+
+    # ------------------------------------------------------------------ contract
+    def output(self, s, t):
+        k = int(round(t / TICK))
+        open_ = (s.shutter > 0.5).astype(float)
+        pw = self._p_avg(s) * self._level(s, k) * open_
+        wx, wy = 0.5 * s.spot_dx, 0.5 * s.spot_dy      # 1/e^2 radii
+        s.power = pw
+        s.irradiance = 2.0 * pw / (np.pi * wx * wy)
+        # spot centre in body coordinates
+        d = s.offset - s.robot_pos
+        c, sn = np.cos(s.robot_phi), np.sin(s.robot_phi)
+        bx = c * d[:, 0] + sn * d[:, 1]
+        by = -sn * d[:, 0] + c * d[:, 1]
+        Pr = gaussian_rect_power(pw, bx, by, 0.5 * wx, 0.5 * wy, self.rects, s.robot_phi)
+        s.P_regions = Pr
+        s.E_regions = Pr / self.areas
+        s.energy = s.energy_acc
+        s.pulses = s.pulse_acc
+
+    def step(self, s, t, h):
+        k0 = int(round(t / TICK))
+        k1 = int(round((t + h) / TICK))
+        gi0, gf0, c0 = self._cumulative(s, k0)
+        gi1, gf1, c1 = self._cumulative(s, k1)
+        open_ = (s.shutter > 0.5).astype(float)
+        on_ticks = (gi1 - gi0).astype(float) + (gf1 - gf0)
+        s.energy_acc = s.energy_acc + self._p_avg(s) * open_ * on_ticks * TICK
+        s.pulse_acc = s.pulse_acc + open_ * (c1 - c0)
+
+    def next_event(self, s, t):
+        k = int(round(t / TICK))
+        m = k - s._t0
+        mm = np.maximum(m, 0)
+        q = mm % s._B
+        inb = q < s._Nb * s._P
+        p = q % s._P
+        base = k - p
+        bnd = s._bnd
+        later = bnd > p[:, None]
+        has = np.any(later, axis=1)
+        nxt_in = np.where(later, bnd, np.iinfo(np.int64).max).min(axis=1)
+        i = q // s._P
+        next_period = np.where(i + 1 < s._Nb, base + s._P, k - q + s._B)
+        ev = np.where(inb, np.where(has, base + nxt_in, next_period), k - q + s._B)
+        big = np.iinfo(np.int64).max
+        ev = np.where(s._cw, big, ev)
+        ev = np.where(m < 0, s._t0, ev)
+        e = int(ev.min())
+        if e == big:
+            return None
+        return to_seconds(e)
