@@ -4,3 +4,6 @@ from .laser import LaserSource, gaussian_rect_power, CW, PULSED, BURST
 from .thermal import OptoThermalLumped, OptoThermalFirstOrder
 from .cta import CTA
 from . import presets
+from .camera import Camera
+from .stage import Stage
+from .servo import VisualServo

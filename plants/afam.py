@@ -21,7 +21,7 @@ control point ``b``, the pivot ``r = (xr, yr, h0)`` and four multipliers.
   but 3.1.2 derives it as maximizing cos θ, i.e. the smallest joint angle; minimizing gives the
   arm folded back). With ``L = f - λ·h`` the stationarity rows are 3-8 ... 3-12, with 3-11 read as
   ``... - λ4[(yb - yr) + (yr - Y2)]`` (the printed minus sign inside is a typo: it is what
-  ∂h4/∂xr gives). λ4 does not vanish in general at this model's solutions; we keep it.
+  ∂h4/∂xr gives). λ4 vanishes at the solutions (it is kept as an unknown, square system).
 * FK solves the square 9×9 system 3-4 ... 3-12 by full Newton (Algorithm 3-1 with an exact
   Jacobian and unit step ``h = 1``). Two independent routes: :func:`fk` (batched: hand-coded
   Jacobian, numba kernel over many configurations in parallel, or a numpy reference) and
@@ -54,27 +54,36 @@ when ``step`` divides the line length (otherwise it overshoots and runs away, NO
 solves the IK at each via point starting from (and nearest to) the previous inputs.
 
 b0 (NOTES item 11) is never given; it is :attr:`AFAMParams.b0`. **Default b0 = 805 µm = a0/2**:
-"middle control point" (3.1.2) reads as the arm's midpoint, and 805 µm lies inside the feasible
-window that the geometry leaves: the FK has a solution at X = 0 only for b0 ≥ 578.4 µm, on the
-whole Table I grid only for b0 ≥ 659.6 µm, over the 0-50 µm workspace for b0 ≥ 617.1 µm, and 3-19
-puts b between pivot and tip (b0 < a0 = 1610 µm). These bounds are computed by
-:func:`plants.afam_analysis.b0_min` and checked in ``tests/test_plants_afam.py``. The other
-readings (b0 = a0/2 tied to a0 in the grid, or any b0 in [660, 1610)) change the numbers below;
-with b0 tied to a0, a0 would enter the KKT system and the 454 k reuse of the grid would be lost.
+"middle control point" (3.1.2) reads as the arm's midpoint, and 805 µm lies inside the window the
+geometry leaves. The cable can reach the arm (the FK has a solution) only for b0 ≥ 577.94 µm at
+X = 0, ≥ 628.54 µm over the whole 0-50 µm workspace and ≥ 669.98 µm over the whole Table I grid
+(worst corner: d0 - 10, h0 - 10, l0 + 50, xc1 + 15, yc1 + 15, xc2 - 15, yc2 - 15; NOTES says
+≳ 660); 3-19 puts b between pivot and tip point, b0 < a0 = 1610 µm. With the tip offset toward the
+substrate, the nominal tip stays above the substrate (z > 0 at X = 0) only for b0 < 852.9 µm, which
+805 also meets. These bounds are computed by :func:`plants.afam_analysis.b0_min` /
+:func:`~plants.afam_analysis.b0_bounds` and checked against the FK itself in the tests. b0 is kept
+fixed in the grid (not tied to a0); tying it (b0 = a0/2 per run) would make a0 enter the KKT
+system and cost the 9× reuse of the grid.
 
-What the model gives (b0 = 805 µm, tip offset down, X = 0 nominal; see
-:mod:`plants.afam_analysis` for the functions; NOTES items 9 and 13):
+What the model gives (b0 = 805 µm, tip offset down; :mod:`plants.afam_analysis`; NOTES items 9
+and 13). Box sizes are x × y × z extents.
 
-* tip at X = 0: (2019.69, -71.47, 50.16) µm; joint angle ψ = -37.4° (arm pitched down);
-* workspace (x1, y1, x2, y2 each over 0-50 µm, 10 levels, 10⁴ runs): extent
-  185.7 × 56.1 × 268.9 µm (the text: ≈ 50 × 50 × 800 µm);
-* repeatability (inputs 0-10 nm, 10⁴ runs): 37.2 × 11.2 × 53.8 nm (the text: 40 × 5 × 20 nm; as
-  NOTES item 13 says, moving both stages by 10 nm in y translates the whole mechanism by 10 nm, so
-  an extent below 10 nm in x or y is impossible in this model);
-* Table I uncertainty grid (3⁴·21·7⁴ = 4,084,101 runs, NOTES item 9; the text's 3⁵·7⁵ = 4,084,101
-  is a coincidence): extent 202.2 × 78.3 × 262.7 µm (the text: 20 × 40 × 30 µm). It cannot be small:
-  xc1 enters only as x1 + xc1 (±15 µm, i.e. 60 % of the x1 range of the workspace) and the cable
-  length l0 ±50 µm acts like a 50 µm stage-1 move along the cable.
+* tip at X = 0: (1472.707, -149.936, 66.029) µm; arm pitch ψ = -35.2° (down), yaw -5.8°;
+  λ4 = 0 at every solution (to 1e-20), as NOTES item 12 says.
+* workspace, inputs x1, y1, x2, y2 each on 10 levels over 0-50 µm (10⁴ runs):
+  170.6 × 76.9 × 215.2 µm (the text: ≈ 50 × 50 × 800 µm). z ranges from -32.1 to 183.1 µm: the
+  model has no substrate, so part of the workspace lies below it.
+* repeatability, inputs 0-10 nm (10⁴ runs): 34.2 × 15.3 × 42.8 nm (the text: 40 × 5 × 20 nm).
+  NOTES item 13: moving both stages by the same vector translates the whole mechanism, so no
+  extent can be below the common input range in x and y (10 nm); the model is linear at this
+  scale (the workspace box is 5000× the repeatability box to within 1 %).
+* Table I uncertainty grid, 3⁴·21·7⁴ = 4,084,101 runs (NOTES item 9; the text writes 3⁵·7⁵,
+  which is 4,084,101 too): 365.4 × 83.3 × 415.1 µm (the text: 20 × 40 × 30 µm). One parameter at a
+  time: l0 ±50 µm alone gives 220 × 27 × 209 µm and xc1 ±15 µm alone 66 × 8 × 62 µm; xc1 enters
+  only as x1 + xc1, so its box is 60 % of the x1-driven workspace; the box cannot be small.
+* other b0 (workspace / grid boxes, µm): b0 = 700: 204 × 105 × 354 / 428 × 145 × 713;
+  1000: 131 × 59 × 120 / 287 × 51 × 237; 1400: 84 × 52 × 53 / 195 × 39 × 118. No b0 in the
+  feasible window brings either box near the printed ones.
 
 Which of these numbers the CLI prints: ``microcosim afam workspace``, ``... repeatability``,
 ``... grid``, ``... bounds``.
@@ -693,10 +702,18 @@ def _casadi_ik_solver(mode, side):
     target = ca.SX.sym("target", 3)
     xc1, yc1, xc2, yc2, a0, b0, c0, d0, h0, l0 = (geo[i] for i in range(10))
     q = ca.vertcat(X[0] + xc1, X[1] + yc1, X[2] + xc2, X[3] + yc2, b0, d0, h0, l0)
-    G = ca.vertcat(*kkt_residual(w, q, scaled=True),
+    # unknowns: positions and *scaled* multipliers λ̂ = S λ with the constraint scales S of
+    # kkt_residual(scaled=True); all Jacobian entries O(1), which the least-distance KKT matrix
+    # (whose conditioning is the square of the FK one) needs
+    S = ca.vertcat(2 * l0, 2 * b0, 2 * d0, d0)
+    wl = ca.vertcat(w[0:5], w[5:9] / S)
+    G = ca.vertcat(*kkt_residual(wl, q, scaled=True),
                    *[t - y for t, y in zip(_tip_casadi(w, a0, b0, c0, h0, side), ca.vertsplit(target))])
     z = ca.vertcat(w, X)
-    opts = {"abstol": 1e-11, "abstolStep": 1e-14, "max_iter": 80, "error_on_fail": False}
+    # full Newton steps (CasADi's line search on max|F| stalls on the multiplier rows); residual
+    # floors: ~1e-14 for the square system, ~4e-11 for the least-distance one (its stationarity rows)
+    opts = {"abstol": 1e-12 if mode == "fix" else 1e-10, "abstolStep": 1e-14, "max_iter": 60,
+            "error_on_fail": False, "line_search": False}
     if mode == "fix":
         sel = ca.SX.sym("sel", 4)       # one-hot: which input is held
         val = ca.SX.sym("val")
@@ -718,8 +735,13 @@ def _geo(p):
     return np.array([p.xc1, p.yc1, p.xc2, p.yc2, p.a0, p.b0, p.c0, p.d0, p.h0, p.l0])
 
 
+def _mult_scale(p):
+    return np.array([2 * p.l0, 2 * p.b0, 2 * p.d0, p.d0])
+
+
 def _ik_once(target, p, mode, x_ref, fix, x0, w0):
     rf, resf = _casadi_ik_solver(mode, p.tip_side)
+    w0 = np.concatenate([w0[:5], w0[5:] * _mult_scale(p)])
     z0 = np.concatenate([w0, x0])
     if mode == "fix":
         (name, val), = fix.items()
@@ -762,9 +784,11 @@ def ik(target, p: AFAMParams = AFAMParams(), x_ref=None, fix=None, x0=None, tol=
         mid = 0.5 * (start.tip[0] + target)
         half = ik(mid, p, x_ref=x_ref, fix=fix, x0=x0, tol=tol, _depth=_depth + 1)
         z, res = _ik_once(target, p, mode, x_ref, fix, half.X, half.w)
+        z = z.copy()
         if not (res < tol):
             raise RuntimeError(f"AFAM IK failed for target {target} (residual {res:.3g})")
-    w, X = z[:9], z[9:13]
+    w, X = z[:9].copy(), z[9:13]
+    w[5:] /= _mult_scale(p)
     tip = tip_position(w, p.a0, p.b0, p.c0, p.h0, p.tip_side)
     return IKResult(X=X, w=w, tip=tip, residual=res)
 

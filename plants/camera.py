@@ -44,9 +44,13 @@ the master crosses in one step and for ``exposure = 0``, where the frame is the 
 How samples are taken (co-simulation detail): ``output(t)`` computes the outputs from the state
 committed at the previous communication point and the inputs present at ``t``, and keeps the
 result; ``step(t, h)`` commits it. The last ``output(t)`` call wins, and the outputs are declared
-to depend on the inputs (which they do when ``latency = 0``), so the master re-evaluates the camera
-after its sources: the sample at a frame time ``t_k`` is the input at ``t_k`` exactly, under
-Gauss-Seidel (in any step order) and Jacobi.
+to depend on the inputs (which they do when ``latency = 0``), so the master evaluates the camera
+after its sources at every communication point (a camera stepped before one of its sources is
+re-evaluated once all are at ``t``): the sample at a frame time ``t_k`` is the input at ``t_k``
+exactly, under Gauss-Seidel, Jacobi and the variable-step master (whose rollbacks restore the
+frame pipeline with the rest of the state). The declared dependence can make the camera part of an
+algebraic loop only with a source that itself feeds through (a robot or stage with states does
+not).
 
 Noise and quantization
 ----------------------
@@ -74,8 +78,6 @@ from cosim.errors import ParameterError
 from cosim.timebase import HALF_TICK
 
 __all__ = ["Camera", "camera_matrix", "image_heading", "hash_uniform", "hash_normal"]
-
-_M64 = np.uint64(0xFFFFFFFFFFFFFFFF)
 
 
 def _splitmix64(x):

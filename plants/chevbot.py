@@ -303,19 +303,19 @@ class ChevBot1D(Block):
 
     def _arrays(self, s):
         n = s.n
-        return [np.ascontiguousarray(np.broadcast_to(np.asarray(a, float), shp))
+        return [np.array(np.broadcast_to(np.asarray(a, float), shp), order="C")
                 for a, shp in ((s.m1, (n,)), (s.m2, (n,)), (s.k, (n,)), (s.b, (n,)), (s.h_d, (n,)),
                                (s.l0, (n,)), (s.mu_s, (n, 2)), (s.mu_d, (n, 2)), (s.k_v, (n, 2)),
                                (s.v_stribeck, (n, 2)), (s.eps_v, (n, 2)))]
 
     def step(self, s, t, h):
         n = s.n
-        F0 = np.ascontiguousarray(np.broadcast_to(np.asarray(s.F, float), (n,)))
-        dF = np.ascontiguousarray(np.broadcast_to(np.asarray(s.slope("F"), float), (n,)))
+        F0 = np.array(np.broadcast_to(np.asarray(s.F, float), (n,)), order="C")
+        dF = np.array(np.broadcast_to(np.asarray(s.slope("F"), float), (n,)), order="C")
         u1, u2, v1, v2 = (np.array(a, float) for a in (s.u1, s.u2, s.v1, s.v2))
         on, of, ost, ol = (np.zeros((n, 2)) for _ in range(4))
-        dt = np.ascontiguousarray(np.broadcast_to(np.asarray(s.dt_internal, float), (n,)))
-        _kernel_1d(u1, u2, v1, v2, F0, dF, *self._arrays(s), np.ascontiguousarray(np.broadcast_to(np.asarray(s.g, float), (n,))), float(h),
+        dt = np.array(np.broadcast_to(np.asarray(s.dt_internal, float), (n,)), order="C")
+        _kernel_1d(u1, u2, v1, v2, F0, dF, *self._arrays(s), np.array(np.broadcast_to(np.asarray(s.g, float), (n,)), order="C"), float(h),
                    dt, self.printed_signs, on, of, ost, ol)
         s.u1, s.u2, s.v1, s.v2 = u1, u2, v1, v2
         s.k_normal, s.k_fric, s.k_stuck, s.k_lift = on, of, ost, ol
@@ -341,8 +341,8 @@ class ChevBot1D(Block):
 def square_force(t, amplitude, frequency, duty=0.5):
     """Square-wave force: ``amplitude`` during the first ``duty`` of each period, else 0 (an edge
     belongs to the phase after it)."""
-    ph = np.mod(np.asarray(t, float) * frequency, 1.0)
-    return np.where(ph < duty - 1e-12, amplitude, 0.0)
+    ph = np.mod(np.asarray(t, float) * frequency + 1e-9, 1.0)   # +1e-9 period: edge -> after
+    return np.where(ph < duty, amplitude, 0.0)
 
 
 def run_1d(force, t_end, h, n=1, printed_signs=False, record_every=1, **params):
@@ -384,3 +384,253 @@ def fig45_velocity(t_end=20e-3, h=1e-6, irradiance=1.74e7, frequency=5e3, duty=0
     T = times[-1] - times[0]
     return ((r["x"][-1, 0] - r["x"][0, 0]) / T, (r["x2"][-1, 0] - r["x2"][0, 0]) / T,
             float(np.mean(r["liftoff"][1:].max(axis=-1))))
+
+
+# ================================================================================== 2D kernel
+@njit(cache=True)
+def _kernel_2d(X, V2, Q, V1, TH, OM, ST, F0, dF, L0, dL, m11, m12, m2, k, b, hd, l0, I, r, thc,
+               mu_s, mu_d, kv, v_s, g, h, dt, tilt, out_n, out_lift):
+    n = X.shape[0]
+    px = np.empty(2)
+    py = np.empty(2)
+    cc = np.empty(2)
+    hk = np.empty(2)
+    res = np.empty(5)
+    for i in range(n):
+        nsub = max(1, int(math.ceil(h / dt[i] - 1e-9)))
+        ds = h / nsub
+        M1 = m11[i] + m12[i]
+        x2x, x2y = X[i, 0], X[i, 1]
+        v2x, v2y = V2[i, 0], V2[i, 1]
+        v1x, v1y = V1[i, 0], V1[i, 1]
+        th = TH[i]
+        om = OM[i]
+        dx = Q[i, 0] + l0[i] * math.cos(th)        # d = x2 - x1
+        dy = Q[i, 1] + l0[i] * math.sin(th)
+        lifts = np.zeros(3)
+        nn = np.zeros(3)
+        for j in range(nsub):
+            c = math.cos(th)
+            sn = math.sin(th)
+            q0 = dx - l0[i] * c                    # spring deflection d - R l0 (eq. 4-14)
+            q1 = dy - l0[i] * sn
+            Fa = F0[i] + dF[i] * (j + 0.5) * ds
+            Fl = L0[i] + dL[i] * (j + 0.5) * ds
+            Fx = Fa * c - Fl * sn
+            Fy = Fa * sn + Fl * c
+            F2x = Fx - k[i] * q0 - b[i] * (v2x - v1x)       # eq. 4-14 (frame, dimple)
+            F2y = Fy - k[i] * q1 - b[i] * (v2y - v1y)
+            F1x = -F2x                                        # eq. 4-15 (feet), third law
+            F1y = -F2y
+            if tilt:
+                D = dx * c + dy * sn
+                tanb = hd[i] / D if D > 0.0 else 0.0
+                Ph = (Fx - k[i] * q0) * c + (Fy - k[i] * q1) * sn
+                Vt = Ph * tanb
+            else:
+                Vt = 0.0
+            n2, la = clamp_normal(m2[i] * g[i] + Vt)
+            n11, lb = clamp_normal(m11[i] * g[i] - Vt * m11[i] / M1)
+            n12, lc = clamp_normal(m12[i] * g[i] - Vt * m12[i] / M1)
+            nn[0] = n11
+            nn[1] = n12
+            nn[2] = n2
+            lifts[0] = max(lifts[0], lb)
+            lifts[1] = max(lifts[1], lc)
+            lifts[2] = max(lifts[2], la)
+            # dimple (contact 2): point contact on m2
+            sp = math.sqrt(v2x * v2x + v2y * v2y)
+            mu = mu_s[i, 2] if ST[i, 2] != 0.0 else stribeck_mu(sp, mu_s[i, 2], mu_d[i, 2], v_s[i, 2])
+            nvx, nvy = point_contact(m2[i], v2x + ds * F2x / m2[i], v2y + ds * F2y / m2[i],
+                                     mu * n2 * ds, ds * kv[i, 2])
+            ST[i, 2] = 1.0 if (nvx == 0.0 and nvy == 0.0) else 0.0
+            # feet (contacts 0, 1): rigid body (x1, phi), eq. 4-13 / 4-16 torques
+            for f in range(2):
+                px[f] = r[i, f] * math.cos(th + thc[i, f])
+                py[f] = r[i, f] * math.sin(th + thc[i, f])
+                ux = v1x - om * py[f]
+                uy = v1y + om * px[f]
+                spf = math.sqrt(ux * ux + uy * uy)
+                muf = mu_s[i, f] if ST[i, f] != 0.0 else stribeck_mu(spf, mu_s[i, f], mu_d[i, f], v_s[i, f])
+                cc[f] = muf * nn[f] * ds
+                hk[f] = ds * kv[i, f]
+            two_contact_body(M1, I[i], v1x + ds * F1x / M1, v1y + ds * F1y / M1, om, px, py, cc, hk, res)
+            v1x, v1y, om = res[0], res[1], res[2]
+            ST[i, 0] = res[3]
+            ST[i, 1] = res[4]
+            v2x, v2y = nvx, nvy
+            x2x += ds * v2x
+            x2y += ds * v2y
+            dx += ds * (v2x - v1x)
+            dy += ds * (v2y - v1y)
+            th += ds * om
+        X[i, 0] = x2x
+        X[i, 1] = x2y
+        V2[i, 0] = v2x
+        V2[i, 1] = v2y
+        V1[i, 0] = v1x
+        V1[i, 1] = v1y
+        TH[i] = th
+        OM[i] = om
+        Q[i, 0] = dx - l0[i] * math.cos(th)
+        Q[i, 1] = dy - l0[i] * math.sin(th)
+        for c3 in range(3):
+            out_n[i, c3] = nn[c3]
+            out_lift[i, c3] = lifts[c3]
+
+
+class ChevBot2D(Block):
+    """Planar ChevBot body (eqs. 4-11 ... 4-16, Table III 2D rows), 5 degrees of freedom.
+
+    Bodies and coordinates (following the equations; the text's sentence that x1 is the dimple
+    contradicts 4-11/4-12, which put the dimple friction f_2 on m_2 and the feet frictions on
+    m11 + m12):
+
+    * frame + dimple: point mass ``m2`` at ``x2 = (x, y)`` (outputs ``x``, ``y``; the robot
+      position, "centre of mass" in the text), dimple contact (contact 2);
+    * CTA + feet: rigid body of mass ``m11 + m12`` at ``x1`` with heading ``theta`` (phi of the
+      text) and inertia ``I``, touching the substrate at the two feet ``x1 + R(theta) p_j``,
+      ``p_j = r_j (cos th_j, sin th_j)`` (contacts 0 = foot 11 (th = +pi/2, +y body side),
+      1 = foot 12).
+
+    Forces: actuator ``F_a = R(theta) (F, F_lat)`` (inputs ``F`` along the body axis, from feet to
+    frame, and an optional lateral component ``F_lat`` for a misaligned actuator; the ChevBot has
+    one CTA, so steering comes only from friction imbalance, sec. 4.2.4), spring
+    ``-k (x2 - x1 - R l0)`` and damper ``-b (x2' - x1')`` on ``m2`` and the opposite on the feet.
+    Decision: printed 4-15 has ``-k (x1 - x2 - R l0)`` on the feet, which with 4-14 is not an
+    action-reaction pair (net force ``2 k R l0``); we use ``+k (x2 - x1 - R l0)`` (i.e. ``R l0``
+    with a + sign in 4-15). Friction: each contact resists its own slip velocity
+    (:mod:`plants.contact`; the ``-f_2`` / ``+f_11 + f_12`` of 4-11/4-12 are sign conventions).
+
+    Torque (eqs. 4-13, 4-16): ``I theta'' = sum_j p_j x f_j`` with ``p_j`` the foot position
+    relative to x1; no spring torque (as printed). 4-16 as printed is ``-(p_j x f_j)`` for
+    ``p_j = r_j (cos th_j, sin th_j)``: it equals 4-13 with the text's r_j pointing *from* the
+    foot to the centre; both describe the same physics with the two foot labels exchanged, so the
+    sign of a turn relative to "left"/"right" hinges on that reading. Here foot 11 is the one at
+    +y in the body frame.
+
+    Normal forces (``tilt_loading=True``): the 2D equations print none; we use the 1D tilt loading
+    (decision of :class:`ChevBot1D`, NOTES item 4): the axial internal push ``P_h`` (horizontal
+    component along the body axis of actuator plus spring force on m2) with
+    ``tan(beta) = h_d / D`` (D = axial separation) loads the dimple, ``N2 = m2 g + P_h tan(beta)``,
+    and unloads the feet, ``N_1j = m1j g - P_h tan(beta) m1j / (m11 + m12)``; negative values are
+    clamped and flagged (``liftoff``). ``tilt_loading=False``: weights only.
+
+    I: Table III prints 5.0957e-2 ug um^2 = 5.1e-23 kg m^2, five orders below the feet alone as
+    point masses (2 m11 r11^2 = 5.7e-18 kg m^2); kept as printed (parameter). The implicit contact
+    solver is stable for any I; an explicit spring torque would not be with this I (rotational
+    mode ~ 100 MHz), one more reason it is left out as printed.
+
+    Friction parameters have shape (3,): [foot 11, foot 12, dimple]. ``stuck``, ``normal``,
+    ``liftoff`` (shape (3,), same order) describe the last sub-step.
+    """
+
+    m11 = Parameter(TABLE_III_2D["m11"], "kg", min=0.0, source="Table III (1.1324 ug)")
+    m12 = Parameter(TABLE_III_2D["m12"], "kg", min=0.0, source="Table III (1.1324 ug)")
+    m2 = Parameter(TABLE_III_2D["m2"], "kg", min=0.0, description="frame mass (2D lumping)",
+                   source="Table III, 2D row (1.5098 ug)")
+    k = Parameter(TABLE_III_2D["k"], "N/m", min=0.0, source="Table III")
+    b = Parameter(TABLE_III_2D["b"], "kg/s", min=0.0, source="Table III")
+    h_d = Parameter(TABLE_III_2D["h_d"], "m", min=0.0, source="Table III")
+    l0 = Parameter(TABLE_III_2D["l0"], "m", min=0.0, source="Table III")
+    I = Parameter(TABLE_III_2D["I"], "kg*m^2", min=0.0, source="Table III (5.0957e-2 ug um^2)")
+    r = Parameter([TABLE_III_2D["r11"], TABLE_III_2D["r12"]], "m", shape=(2,), min=0.0,
+                  description="feet distance to centre [11, 12]", source="Table III")
+    th_feet = Parameter([TABLE_III_2D["th11"], TABLE_III_2D["th12"]], "rad", shape=(2,),
+                        description="feet configuration angles [11, 12]", source="Table III")
+    mu_s = Parameter(TABLE_III_2D["mu_s"], shape=(3,), min=0.0, source="Table III",
+                     description="static friction [foot 11, foot 12, dimple]")
+    mu_d = Parameter(TABLE_III_2D["mu_d"], shape=(3,), min=0.0, source="Table III",
+                     description="dynamic friction [foot 11, foot 12, dimple]")
+    k_v = Parameter(TABLE_III_2D["k_v"], "N*s/m", shape=(3,), min=0.0, source="Table III")
+    v_stribeck = Parameter(0.0, "m/s", shape=(3,), min=0.0)
+    g = Parameter(GRAVITY, "m/s^2")
+    dt_internal = Parameter(5e-9, "s", min=1e-15)
+
+    F = Input(None, "N", description="CTA force along the body axis")
+    F_lat = Input(0.0, "N", description="lateral actuator force component (body frame)")
+
+    pos = State(0.0, "m", shape=(2,), description="frame position x2")
+    vel = State(0.0, "m/s", shape=(2,))
+    q = State(0.0, "m", shape=(2,), description="spring deflection x2 - x1 - R l0")
+    v_feet_s = State(0.0, "m/s", shape=(2,))
+    theta_s = State(0.0, "rad")
+    omega_s = State(0.0, "rad/s")
+    stuck_s = State(1.0, shape=(3,))
+
+    x = Output("m", depends_on=())
+    y = Output("m", depends_on=())
+    theta = Output("rad", depends_on=(), description="heading (body axis feet -> frame)")
+    vx = Output("m/s", depends_on=())
+    vy = Output("m/s", depends_on=())
+    omega = Output("rad/s", depends_on=())
+    x_feet = Output("m", shape=(2,), depends_on=(), description="feet body position x1")
+    v_feet = Output("m/s", shape=(2,), depends_on=())
+    normal = Output("N", shape=(3,), depends_on=())
+    stuck = Output(shape=(3,), depends_on=())
+    liftoff = Output(shape=(3,), depends_on=())
+
+    def __init__(self, tilt_loading: bool = True):
+        self.tilt_loading = bool(tilt_loading)
+
+    def init(self, s, t0):
+        n = s.n
+        M1 = s.m11 + s.m12
+        s.k_normal = np.stack([s.m11 * s.g, s.m12 * s.g, s.m2 * s.g], 1) * np.ones((n, 3))
+        s.k_lift = np.zeros((n, 3))
+
+    def step(self, s, t, h):
+        n = s.n
+
+        def arr(a, shp):
+            return np.array(np.broadcast_to(np.asarray(a, float), shp), order="C")
+
+        X, V2, Q, V1 = (np.array(a, float) for a in (s.pos, s.vel, s.q, s.v_feet_s))
+        TH, OM, ST = np.array(s.theta_s, float), np.array(s.omega_s, float), np.array(s.stuck_s, float)
+        on, ol = np.zeros((n, 3)), np.zeros((n, 3))
+        _kernel_2d(X, V2, Q, V1, TH, OM, ST, arr(s.F, (n,)), arr(s.slope("F"), (n,)),
+                   arr(s.F_lat, (n,)), arr(s.slope("F_lat"), (n,)),
+                   arr(s.m11, (n,)), arr(s.m12, (n,)), arr(s.m2, (n,)), arr(s.k, (n,)), arr(s.b, (n,)),
+                   arr(s.h_d, (n,)), arr(s.l0, (n,)), arr(s.I, (n,)), arr(s.r, (n, 2)),
+                   arr(s.th_feet, (n, 2)), arr(s.mu_s, (n, 3)), arr(s.mu_d, (n, 3)), arr(s.k_v, (n, 3)),
+                   arr(s.v_stribeck, (n, 3)), arr(s.g, (n,)), float(h), arr(s.dt_internal, (n,)),
+                   self.tilt_loading, on, ol)
+        s.pos, s.vel, s.q, s.v_feet_s, s.theta_s, s.omega_s, s.stuck_s = X, V2, Q, V1, TH, OM, ST
+        s.k_normal, s.k_lift = on, ol
+
+    def output(self, s, t):
+        s.x = s.pos[:, 0].copy()
+        s.y = s.pos[:, 1].copy()
+        s.theta = s.theta_s.copy()
+        s.vx = s.vel[:, 0].copy()
+        s.vy = s.vel[:, 1].copy()
+        s.omega = s.omega_s.copy()
+        c, sn = np.cos(s.theta_s), np.sin(s.theta_s)
+        s.x_feet = s.pos - s.q - s.l0[:, None] * np.stack([c, sn], 1)
+        s.v_feet = s.v_feet_s.copy()
+        s.normal = s.k_normal.copy()
+        s.stuck = s.stuck_s.copy()
+        s.liftoff = s.k_lift.copy()
+
+
+def run_2d(force, t_end, h, n=1, tilt_loading=True, record_every=1, **params):
+    """Drive a :class:`ChevBot2D` context directly: ``force(t)`` -> (n,) axial force held over
+    each master step. Returns (times, dict of recorded outputs)."""
+    body = ChevBot2D(tilt_loading=tilt_loading)
+    s = body.create_context(n, **params)
+    body.init(s, 0.0)
+    body.output(s, 0.0)
+    names = ("x", "y", "theta", "vx", "vy", "omega", "x_feet", "normal", "stuck", "liftoff")
+    rec = {k: [np.array(s[k])] for k in names}
+    times = [0.0]
+    steps = int(round(t_end / h))
+    for i in range(steps):
+        t = i * h
+        s.F = np.broadcast_to(np.asarray(force(t), float), (n,)).copy()
+        body.step(s, t, h)
+        body.output(s, t + h)
+        if (i + 1) % record_every == 0 or i == steps - 1:
+            times.append(t + h)
+            for k in names:
+                rec[k].append(np.array(s[k]))
+    return np.array(times), {k: np.array(v) for k, v in rec.items()}

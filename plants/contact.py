@@ -237,72 +237,97 @@ def two_contact_body(M, I, vx_s, vy_s, w_s, px, py, c, hkv, out):
             out[3] = 1.0 if j == 0 else 0.0
             out[4] = 1.0 if j == 1 else 0.0
             return
-    # ---- case 3: both slip: Newton on the smooth objective
+    # ---- case 3: both slip. The minimiser has u_0, u_1 != 0; Newton on the smoothed objective
+    # (|u| -> sqrt(|u|^2 + delta^2), strictly convex and smooth) with delta decreased towards 0,
+    # warm-started, then delta = 0 (smooth near the minimiser).
     V = np.empty(3)
     V[0] = vx_s
     V[1] = vy_s
     V[2] = w_s
+    scale = 0.0
     for j in range(2):
         ux = V[0] - V[2] * py[j]
         uy = V[1] + V[2] * px[j]
-        if ux == 0.0 and uy == 0.0:
-            V[0] += 1e-12 * (1.0 + abs(vx_s))
-    f0 = _phi(a, g, V, px, py, c)
+        scale = max(scale, math.sqrt(ux * ux + uy * uy))
+    if scale == 0.0:
+        scale = 1e-30 + abs(vx_s) + abs(vy_s)
+    delta = scale
     H = np.empty((3, 3))
     grad = np.empty(3)
-    for it in range(60):
-        for r in range(3):
-            grad[r] = -g[r]
-            for s_ in range(3):
-                grad[r] += a[r, s_] * V[s_]
-                H[r, s_] = a[r, s_]
-        for j in range(2):
-            ux = V[0] - V[2] * py[j]
-            uy = V[1] + V[2] * px[j]
-            un = math.sqrt(ux * ux + uy * uy)
-            if un == 0.0:
-                continue
-            hx = ux / un
-            hy = uy / un
-            G0x, G1x, G2x = 1.0, 0.0, -py[j]
-            G0y, G1y, G2y = 0.0, 1.0, px[j]
-            gx = (G0x, G1x, G2x)
-            gy = (G0y, G1y, G2y)
-            for r in range(3):
-                grad[r] += c[j] * (gx[r] * hx + gy[r] * hy)
-            # c/|u| G' (I - h h') G
-            m00 = (1.0 - hx * hx) * c[j] / un
-            m01 = (-hx * hy) * c[j] / un
-            m11 = (1.0 - hy * hy) * c[j] / un
-            for r in range(3):
-                for s_ in range(3):
-                    H[r, s_] += (gx[r] * (m00 * gx[s_] + m01 * gy[s_])
-                                 + gy[r] * (m01 * gx[s_] + m11 * gy[s_]))
-        step = _solve3(H, grad)
-        t = 1.0
-        Vn = np.empty(3)
-        accepted = False
-        for ls in range(40):
-            for r in range(3):
-                Vn[r] = V[r] - t * step[r]
-            fn = _phi(a, g, Vn, px, py, c)
-            if fn <= f0:
-                accepted = True
+    Vn = np.empty(3)
+    for stage in range(40):
+        f0 = _phi_d(a, g, V, px, py, c, delta)
+        for it in range(30):
+            _grad_hess(a, g, V, px, py, c, delta, grad, H)
+            step = _solve3(H, grad)
+            t = 1.0
+            accepted = False
+            for ls in range(50):
+                for r_ in range(3):
+                    Vn[r_] = V[r_] - t * step[r_]
+                fn = _phi_d(a, g, Vn, px, py, c, delta)
+                if fn <= f0:
+                    accepted = True
+                    break
+                t *= 0.5
+            if not accepted:
                 break
-            t *= 0.5
-        if not accepted:
+            dmax = 0.0
+            for r_ in range(3):
+                dmax = max(dmax, abs(Vn[r_] - V[r_]) * math.sqrt(a[r_, r_]))
+                V[r_] = Vn[r_]
+            f0 = fn
+            if dmax <= 1e-14 * math.sqrt(a[0, 0]) * scale:
+                break
+        if delta == 0.0:
             break
-        small = 0.0
-        big = 0.0
-        for r in range(3):
-            small = max(small, abs(Vn[r] - V[r]))
-            big = max(big, abs(Vn[r]))
-            V[r] = Vn[r]
-        f0 = fn
-        if small <= 1e-13 * big or small == 0.0:
-            break
+        delta *= 0.1
+        if delta < 1e-12 * scale:
+            delta = 0.0
     out[0] = V[0]
     out[1] = V[1]
     out[2] = V[2]
     out[3] = 0.0
     out[4] = 0.0
+
+
+@njit(cache=True)
+def _phi_d(a, g, V, px, py, c, delta):
+    q = 0.0
+    for i in range(3):
+        for j in range(3):
+            q += 0.5 * V[i] * a[i, j] * V[j]
+        q -= g[i] * V[i]
+    for j in range(2):
+        ux = V[0] - V[2] * py[j]
+        uy = V[1] + V[2] * px[j]
+        q += c[j] * math.sqrt(ux * ux + uy * uy + delta * delta)
+    return q
+
+
+@njit(cache=True)
+def _grad_hess(a, g, V, px, py, c, delta, grad, H):
+    for r in range(3):
+        grad[r] = -g[r]
+        for s_ in range(3):
+            grad[r] += a[r, s_] * V[s_]
+            H[r, s_] = a[r, s_]
+    for j in range(2):
+        ux = V[0] - V[2] * py[j]
+        uy = V[1] + V[2] * px[j]
+        un = math.sqrt(ux * ux + uy * uy + delta * delta)
+        if un == 0.0:
+            continue
+        gx = (1.0, 0.0, -py[j])
+        gy = (0.0, 1.0, px[j])
+        hx = ux / un
+        hy = uy / un
+        for r in range(3):
+            grad[r] += c[j] * (gx[r] * hx + gy[r] * hy)
+        m00 = (1.0 - hx * hx) * c[j] / un
+        m01 = (-hx * hy) * c[j] / un
+        m11 = (1.0 - hy * hy) * c[j] / un
+        for r in range(3):
+            for s_ in range(3):
+                H[r, s_] += (gx[r] * (m00 * gx[s_] + m01 * gy[s_])
+                             + gy[r] * (m01 * gx[s_] + m11 * gy[s_]))

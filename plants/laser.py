@@ -132,7 +132,10 @@ class LaserSource(Block):
     ChevBot) aligned with the lab axes, centred at lab position ``offset`` (input, m, (2,); the beam
     axis is the origin). The robot is at lab position ``robot_pos`` (input, m, (2,)) with heading
     ``robot_phi`` (input, rad, default 0). ``regions`` (constructor) maps names to rectangles
-    ``(x_c, y_c, w_x, w_y)`` in body coordinates (m); order = constructor order = ``region_names``.
+    ``(x_c, y_c, w_x, w_y)`` in body coordinates (m); order = constructor order = ``region_names``
+    (default: one region "robot", the 750 x 425 um ChevBot outline of section 4.2). The integral is
+    the exact erf product when the robot axes are parallel to the spot's (``robot_phi`` a multiple
+    of pi/2), otherwise exact in one axis and 64-point Gauss-Legendre in the other (rel. < 1e-9).
     The body-frame laser-spot offset of section 6.3.2 (``s_R,o``) maps to ``offset`` through the
     robot's pose (``offset = robot_pos + R(phi) s_R,o``) upstream.
 
@@ -152,9 +155,9 @@ class LaserSource(Block):
     duty = Parameter(0.0, "1", min=0.0, max=1.0, description="on-fraction of the period; > 0 overrides width",
                      source="NOTES.md item 10")
     pulses_per_burst = Parameter(50, "1", min=1, type="int", description="pulses per burst",
-                                 source="section 6.4.3 (50 pulses per burst)")
+                                 source="section 6.5.2 (50 pulses per burst)")
     burst_delay = Parameter(0.3, "s", min=0.0, description="silence between bursts",
-                            source="section 6.4.3 (300 ms)")
+                            source="section 6.5.2 (300 ms)")
     t_start = Parameter(0.0, "s", description="first pulse rising edge / emission start")
     P_max = Parameter(LASER_RIG["power_max"].value, "W", min=0.0, description="maximum average power",
                       source="section 4.4.1 (2 W)")
@@ -216,8 +219,7 @@ class LaserSource(Block):
         w = np.where(s.duty > 0, s.duty / np.where(rate > 0, rate, 1.0), s.width)
         if np.any(pulsed & ~(rate > 0)):
             raise ParameterError(f"{s._path}: pulsed/burst instances need rate > 0")
-        with np.errstate(divide="ignore"):
-            P = np.where(pulsed, np.rint(1.0 / np.where(rate > 0, rate, 1.0) / TICK), 1).astype(np.int64)
+        P = np.where(pulsed, np.rint(1.0 / np.where(rate > 0, rate, 1.0) / TICK), 1).astype(np.int64)
         W = np.where(pulsed, np.rint(w / TICK), 1).astype(np.int64)
         K = self.levels.size
         if np.any(pulsed & (W < K)):

@@ -34,7 +34,7 @@ def first_order_propagate(x, u, du, G, tau, h):
     """
     r = h / tau
     e1, e2 = _phi(r)
-    return (1.0 - e1) * x + e1 * G * u + G * du * tau * e2
+    return np.exp(-r) * x + e1 * G * u + G * du * tau * e2
 
 
 _LUMPED = lumped_thermal_values("air_gap")
@@ -69,9 +69,10 @@ class OptoThermalLumped(Block):
     the FEA (1.8 ms untethered) and measured (1.9 ms) time constants. The alternative, Table II's
     convection constant h_air = 10 W/(m^2 K), gives tau = 3.3 s and is available via
     ``lumped_thermal_values("convection")``. Note that with these physical parameters the
-    steady-state rise at 2e7 W/m^2 is ~950 K: the lumped model has no in-plane conduction to the
-    frame, so it overestimates the FEA's temperature/displacement; use
-    :class:`OptoThermalFirstOrder` for the identified gain.
+    steady-state rise at 2e7 W/m^2 is 954 K, which through :class:`plants.cta.CTA` is a 7.3 um
+    shuttle displacement against the FEA's 0.094 um (untethered) -- ~78x: the lumped model has no
+    in-plane conduction to the frame and substrate, so it overestimates the FEA's temperature and
+    displacement; use :class:`OptoThermalFirstOrder` for the identified gain, or identify h / A_l.
     """
 
     R = Parameter(_LUMPED["R"], "1", min=0.0, max=1.0, description="surface reflectance",

@@ -113,3 +113,22 @@ def test_batched_equals_single():
                        values={"eta.dT": dT[i], **{f"eta.{k}": v[i] for k, v in vals.items()}})
         for name in ("eta.d", "eta.F", "eta.f_n"):
             assert np.array_equal(batch[name][:, i], one[name])
+
+
+def test_ramp_through_linear_extrapolation_is_exact():
+    from cosim import DiagramBuilder
+    from cosim.library import Integrator
+    rate = 2e6                                   # K/s: dT = rate * t
+    b = DiagramBuilder("sys")
+    b.add("ramp", Integrator())
+    b.add("eta", ETA())
+    b.set("ramp.u", rate)
+    b.connect("ramp.y", "eta.dT", scale=1.0, extrapolation="linear")
+    res = simulate(b.build(), 2e-5, step=5e-7, record=["eta.d", "ramp.y", "eta.f_n"])
+    assert np.allclose(res["ramp.y"], rate * res.time, rtol=1e-12)
+    wn, z = 2 * np.pi * res["eta.f_n"][0], 0.05
+    g = PRESET_LEFT["alpha"] * PRESET_LEFT["L0"]
+    A = np.array([[0, 1, 0, 0], [-wn ** 2, -2 * z * wn, wn ** 2, 0], [0, 0, 0, 1], [0, 0, 0, 0]])
+    ref = np.array([(expm(A * t) @ np.array([0, 0, 0, g * rate]))[0] for t in res.time])
+    d = res["eta.d"] / PRESET_LEFT["beta"]
+    assert np.allclose(d, ref, rtol=0, atol=1e-9 * np.abs(ref).max())

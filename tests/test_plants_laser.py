@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.integrate import dblquad
 
-from cosim import DiagramBuilder, ParameterError, simulate
+from cosim import DiagramBuilder, MultiRate, ParameterError, simulate
 from cosim.library import Integrator, Step
 from cosim.timebase import HALF_TICK
 from plants import BURST, CW, PULSED, LaserSource, gaussian_rect_power
@@ -43,13 +43,16 @@ def test_peak_power_and_pulse_energy_times_rate_is_average_power():
         assert s.pulse_acc[0] == 1.0
 
 
-def test_no_pulse_missed_with_long_master_step_and_energy_is_average_power_times_time():
+@pytest.mark.parametrize("master", ["gauss-seidel", "jacobi", "multi-rate"])
+def test_no_pulse_missed_with_long_master_step_and_energy_is_average_power_times_time(master):
     rates = np.array([5e3, 2e3, 40e3])
     widths = np.array([20e-9, 10e-9, 40e-9])
     P = np.array([0.5, 1.2, 0.07])
     t_end = 2e-3
     b = _with_integrator(LaserSource())
-    r = simulate(b.build(), t_end, step=50e-6, n=3,   # master step 2500x the 20 ns pulse
+    opts = {"master": MultiRate(steps={"laser": 1e-4, "i": 50e-6})} if master == "multi-rate" else \
+        {"master": master, "step": 50e-6}
+    r = simulate(b.build(), t_end, n=3, **opts,   # master step 2500x the 20 ns pulse
                  values={"laser.rate": rates, "laser.width": widths, "laser.P_avg": P},
                  record=["i.y", "laser.energy", "laser.pulses"])
     expected = P * t_end

@@ -1,0 +1,104 @@
+"""Tests of plants.contact: implicit stick-slip friction laws (Algorithm 4-1)."""
+
+import numpy as np
+import pytest
+from scipy.optimize import minimize
+
+from plants.contact import (clamp_normal, clamp_normal_np, point_contact, slip_update,
+                            slip_update_np, stribeck_mu, stribeck_mu_np, two_contact_body)
+
+
+def test_slip_update_static_test_and_no_energy_gain():
+    rng = np.random.default_rng(1)
+    m = rng.uniform(0.5, 2.0, 500)
+    v = rng.normal(size=500)
+    F = rng.normal(size=500)
+    dt = 0.01
+    c = rng.uniform(0, 0.02, 500)
+    vstar = v + dt * F / m
+    hk = rng.uniform(0, 0.01, 500)
+    new = np.array([slip_update(m[i], vstar[i], c[i], hk[i]) for i in range(500)])
+    np.testing.assert_array_equal(new, slip_update_np(m, vstar, c, hk))
+    # friction never increases |v| (never adds kinetic energy) and never reverses the motion
+    assert np.all(np.abs(new) <= np.abs(vstar) + 1e-15)
+    assert np.all(new * vstar >= 0)
+    # a contact at rest sticks exactly when |F| <= mu N (c = mu N dt), Algorithm 4-1
+    at_rest = np.array([slip_update(m[i], dt * F[i] / m[i], c[i], 0.0) for i in range(500)])
+    np.testing.assert_array_equal(at_rest == 0.0, np.abs(F) * dt <= c)
+    # slipping: Coulomb decrement exactly c/m per sub-step
+    i = np.argmax(np.abs(vstar) * m - c)
+    assert abs(abs(vstar[i]) - abs(slip_update(m[i], vstar[i], c[i], 0.0)) - c[i] / m[i]) < 1e-12
+
+
+def test_point_contact_disc():
+    vx, vy = point_contact(2.0, 3.0, 4.0, 4.0, 0.0)       # |p| = 10, c = 4 -> 6/10 of v*
+    assert np.allclose([vx, vy], [1.8, 2.4])
+    assert point_contact(2.0, 0.3, 0.4, 1.0, 0.0) == (0.0, 0.0)
+    vx, vy = point_contact(1.0, 1.0, 0.0, 0.0, 1.0)      # viscous only: v*/(1 + 1)
+    assert np.allclose([vx, vy], [0.5, 0.0])
+
+
+def test_stribeck_and_clamp():
+    assert stribeck_mu(1.0, 0.4, 0.33, 0.0) == 0.33
+    assert stribeck_mu(0.0, 0.4, 0.33, 1e-3) == pytest.approx(0.4)
+    assert stribeck_mu(1.0, 0.4, 0.33, 1e-3) == pytest.approx(0.33)
+    assert stribeck_mu(1e-3, 0.4, 0.33, 1e-3) == pytest.approx(0.33 + 0.07 * np.exp(-1))
+    sp = np.array([0.0, 1e-3, 1.0])
+    assert np.allclose(stribeck_mu_np(sp, 0.4, 0.33, 1e-3), [stribeck_mu(x, 0.4, 0.33, 1e-3) for x in sp])
+    assert clamp_normal(-1.0) == (0.0, 1.0) and clamp_normal(2.0) == (2.0, 0.0)
+    n, f = clamp_normal_np([-1.0, 0.0, 3.0])
+    assert list(n) == [0.0, 0.0, 3.0] and list(f) == [1.0, 0.0, 0.0]
+
+
+def _phi(V, M, I, Vs, px, py, c, hk):
+    d = V - Vs
+    val = 0.5 * (M * (d[0] ** 2 + d[1] ** 2) + I * d[2] ** 2)
+    for j in range(2):
+        u = np.array([V[0] - V[2] * py[j], V[1] + V[2] * px[j]])
+        val += c[j] * np.linalg.norm(u) + 0.5 * hk[j] * u @ u
+    return val
+
+
+@pytest.mark.parametrize("inertia_ratio", [1.0, 1e-5])
+def test_two_contact_body_is_the_implicit_coulomb_minimiser(inertia_ratio):
+    """The solver's velocity minimises the discrete maximum-dissipation objective (checked with a
+    derivative-free optimiser started from several points), including the ChevBot regime where
+    I << M r^2 (Table III: I / (M r^2) ~ 1e-5)."""
+    rng = np.random.default_rng(7)
+    for trial in range(40):
+        M = rng.uniform(0.5, 2)
+        I = inertia_ratio * 10 ** rng.uniform(-1, 1)
+        px, py = rng.normal(size=2), rng.normal(size=2)
+        Vs = rng.normal(size=3) * np.array([1, 1, 1 / np.sqrt(inertia_ratio)])
+        c = rng.uniform(0, 2, size=2)
+        hk = rng.uniform(0, 0.5, size=2) * (trial % 2)
+        out = np.zeros(5)
+        two_contact_body(M, I, Vs[0], Vs[1], Vs[2], px, py, c, hk, out)
+        # rescale omega so the optimiser sees a well-conditioned problem
+        sc = np.array([1, 1, 1 / np.sqrt(inertia_ratio)])
+        f = lambda z: _phi(z * sc, M, I, Vs, px, py, c, hk)
+        best = min((minimize(f, z0, method="Nelder-Mead",
+                             options=dict(xatol=1e-12, fatol=1e-15, maxiter=20000))
+                    for z0 in (Vs / sc, np.zeros(3), out[:3] / sc)), key=lambda r: r.fun)
+        assert _phi(out[:3], M, I, Vs, px, py, c, hk) <= best.fun + 1e-9 * (1 + abs(best.fun))
+        # flags: a stuck contact has zero slip velocity
+        for j in range(2):
+            u = np.array([out[0] - out[2] * py[j], out[1] + out[2] * px[j]])
+            if out[3 + j] == 1.0:
+                assert np.linalg.norm(u) <= 1e-12 * (1 + np.abs(Vs).max())
+        # friction never adds kinetic energy
+        ke = lambda V: 0.5 * (M * (V[0] ** 2 + V[1] ** 2) + I * V[2] ** 2)
+        assert ke(out[:3]) <= ke(Vs) * (1 + 1e-12)
+
+
+def test_two_contact_body_sticks_below_static_friction():
+    out = np.zeros(5)
+    # both feet at +-1 on y; small push along x: within the friction discs -> both stuck
+    two_contact_body(1.0, 0.1, 0.1, 0.0, 0.0, np.array([0.0, 0.0]), np.array([1.0, -1.0]),
+                     np.array([0.06, 0.06]), np.zeros(2), out)
+    assert list(out) == [0.0, 0.0, 0.0, 1.0, 1.0]
+    # only foot 1 (y = -1) can hold: pivot about foot 1, foot 0 slips
+    two_contact_body(1.0, 0.1, 0.1, 0.0, 0.0, np.array([0.0, 0.0]), np.array([1.0, -1.0]),
+                     np.array([0.0, 1.0]), np.zeros(2), out)
+    assert out[4] == 1.0 and out[3] == 0.0 and out[2] != 0.0
+    assert abs(out[0] - out[2] * (-1.0)) < 1e-15 and abs(out[1]) < 1e-15   # u_1 = 0
