@@ -86,15 +86,15 @@ class Gain(Block):
 
 
 class Sum(Block):
-    """y = sum_i sign_i * u_i for inputs ``u0, u1, ...`` (direct feed-through)."""
+    """y = sum_i sign_i * u_i for inputs ``u0, u1, ...`` of any common shape (direct feed-through)."""
 
-    def __init__(self, signs=(1, 1), unit: str = "1"):
+    def __init__(self, signs=(1, 1), unit: str = "1", shape=()):
         self.signs = tuple(float(x) for x in signs)
         names = []
         for i, _ in enumerate(self.signs):
-            self.declare(f"u{i}", Input(None, unit))
+            self.declare(f"u{i}", Input(None, unit, shape=shape))
             names.append(f"u{i}")
-        self.declare("y", Output(unit, depends_on=tuple(names)))
+        self.declare("y", Output(unit, shape=shape, depends_on=tuple(names)))
         self._names = names
 
     def output(self, s, t):
@@ -103,6 +103,20 @@ class Sum(Block):
         for sign, name in zip(self.signs[1:], self._names[1:]):
             y = y + sign * d[name]
         s.y = y
+
+
+class Mux(Block):
+    """y = [u0, u1, ...]: scalar inputs gathered into a vector (direct feed-through)."""
+
+    def __init__(self, n: int = 2, unit: str = "1"):
+        self._names = [f"u{i}" for i in range(int(n))]
+        for name in self._names:
+            self.declare(name, Input(None, unit))
+        self.declare("y", Output(unit, shape=(int(n),), depends_on=tuple(self._names)))
+
+    def output(self, s, t):
+        d = s.__dict__
+        s.y = np.stack([d[name] for name in self._names], axis=1)
 
 
 class Integrator(Block):

@@ -7,3 +7,6 @@ from . import presets
 from .camera import Camera
 from .stage import Stage
 from .servo import VisualServo
+from .eta import ETA
+from .serpenbot import SerpenBotDynamics, LegSpeeds, DifferentialDrive
+from .solarpede import SolarPede

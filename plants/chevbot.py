@@ -389,7 +389,7 @@ def fig45_velocity(t_end=20e-3, h=1e-6, irradiance=1.74e7, frequency=5e3, duty=0
 # ================================================================================== 2D kernel
 @njit(cache=True)
 def _kernel_2d(X, V2, Q, V1, TH, OM, ST, F0, dF, L0, dL, m11, m12, m2, k, b, hd, l0, I, r, thc,
-               mu_s, mu_d, kv, v_s, g, h, dt, tilt, out_n, out_lift):
+               mu_s, mu_d, kv, v_s, g, h, dt, tilt, spring_torque, out_n, out_lift):
     n = X.shape[0]
     px = np.empty(2)
     py = np.empty(2)
@@ -454,7 +454,16 @@ def _kernel_2d(X, V2, Q, V1, TH, OM, ST, F0, dF, L0, dL, m11, m12, m2, k, b, hd,
                 muf = mu_s[i, f] if ST[i, f] != 0.0 else stribeck_mu(spf, mu_s[i, f], mu_d[i, f], v_s[i, f])
                 cc[f] = muf * nn[f] * ds
                 hk[f] = ds * kv[i, f]
-            two_contact_body(M1, I[i], v1x + ds * F1x / M1, v1y + ds * F1y / M1, om, px, py, cc, hk, res)
+            if spring_torque:
+                # tau = -dE/dphi of E = k/2 |d - R l0|^2 = k l0 (q . e_perp), linearly implicit
+                tau = k[i] * l0[i] * (-q0 * sn + q1 * c)
+                kth = k[i] * l0[i] * (l0[i] + q0 * c + q1 * sn)
+                Ie = I[i] + ds * ds * max(kth, 0.0)
+                w_s = (I[i] * om + ds * tau) / Ie
+            else:
+                Ie = I[i]
+                w_s = om
+            two_contact_body(M1, Ie, v1x + ds * F1x / M1, v1y + ds * F1y / M1, w_s, px, py, cc, hk, res)
             v1x, v1y, om = res[0], res[1], res[2]
             ST[i, 0] = res[3]
             ST[i, 1] = res[4]
@@ -516,10 +525,16 @@ class ChevBot2D(Block):
     and unloads the feet, ``N_1j = m1j g - P_h tan(beta) m1j / (m11 + m12)``; negative values are
     clamped and flagged (``liftoff``). ``tilt_loading=False``: weights only.
 
+    Spring torque: the rest vector ``R(theta) l0`` of 4-14/4-15 turns with the heading, so the
+    spring energy depends on theta, but 4-13/4-16 give theta no spring torque: as printed the
+    model is not conservative (a friction torque that turns the heading strains the spring, which
+    then drags the bodies sideways). ``spring_torque=True`` adds the consistent torque
+    ``-dE/dtheta = k l0 (q . e_perp)`` on the feet body, integrated linearly implicitly (the
+    rotational spring mode with the printed I is ~ 100 MHz). Default: as printed (off).
+
     I: Table III prints 5.0957e-2 ug um^2 = 5.1e-23 kg m^2, five orders below the feet alone as
-    point masses (2 m11 r11^2 = 5.7e-18 kg m^2); kept as printed (parameter). The implicit contact
-    solver is stable for any I; an explicit spring torque would not be with this I (rotational
-    mode ~ 100 MHz), one more reason it is left out as printed.
+    point masses (2 m11 r11^2 = 5.7e-18 kg m^2; 5.0957e-2 ug mm^2 = 5.1e-17 kg m^2 would be
+    plausible); kept as printed (parameter). The implicit contact solver is stable for any I.
 
     Friction parameters have shape (3,): [foot 11, foot 12, dimple]. ``stuck``, ``normal``,
     ``liftoff`` (shape (3,), same order) describe the last sub-step.
@@ -570,8 +585,9 @@ class ChevBot2D(Block):
     stuck = Output(shape=(3,), depends_on=())
     liftoff = Output(shape=(3,), depends_on=())
 
-    def __init__(self, tilt_loading: bool = True):
+    def __init__(self, tilt_loading: bool = True, spring_torque: bool = False):
         self.tilt_loading = bool(tilt_loading)
+        self.spring_torque = bool(spring_torque)
 
     def init(self, s, t0):
         n = s.n
@@ -594,7 +610,7 @@ class ChevBot2D(Block):
                    arr(s.h_d, (n,)), arr(s.l0, (n,)), arr(s.I, (n,)), arr(s.r, (n, 2)),
                    arr(s.th_feet, (n, 2)), arr(s.mu_s, (n, 3)), arr(s.mu_d, (n, 3)), arr(s.k_v, (n, 3)),
                    arr(s.v_stribeck, (n, 3)), arr(s.g, (n,)), float(h), arr(s.dt_internal, (n,)),
-                   self.tilt_loading, on, ol)
+                   self.tilt_loading, self.spring_torque, on, ol)
         s.pos, s.vel, s.q, s.v_feet_s, s.theta_s, s.omega_s, s.stuck_s = X, V2, Q, V1, TH, OM, ST
         s.k_normal, s.k_lift = on, ol
 
@@ -613,10 +629,10 @@ class ChevBot2D(Block):
         s.liftoff = s.k_lift.copy()
 
 
-def run_2d(force, t_end, h, n=1, tilt_loading=True, record_every=1, **params):
+def run_2d(force, t_end, h, n=1, tilt_loading=True, spring_torque=False, record_every=1, **params):
     """Drive a :class:`ChevBot2D` context directly: ``force(t)`` -> (n,) axial force held over
     each master step. Returns (times, dict of recorded outputs)."""
-    body = ChevBot2D(tilt_loading=tilt_loading)
+    body = ChevBot2D(tilt_loading=tilt_loading, spring_torque=spring_torque)
     s = body.create_context(n, **params)
     body.init(s, 0.0)
     body.output(s, 0.0)
