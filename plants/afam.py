@@ -7,8 +7,8 @@ parameters of Table I. The workspace / repeatability / Table I uncertainty analy
 live in :mod:`plants.afam_analysis`.
 
 Units: this module works in **micrometres** throughout (Table I and the acceptance criteria are in
-µm; the KKT system is well scaled in µm). It is a kinematic library, not a co-simulation block;
-a block wrapping it converts to SI at its ports.
+µm; the KKT system is well scaled in µm). :class:`AFAMArm` wraps the FK as a co-simulation block
+with SI ports (m).
 
 Model (Fig. 3-1, 3-2). Inputs ``X = (x1, y1, x2, y2)`` are the stage displacements. Stage 1 carries
 the cable anchor ``P1 = (x1 + xc1, y1 + yc1, 0)``; stage 2 the flexible link anchor
@@ -18,8 +18,7 @@ control point ``b``, the pivot ``r = (xr, yr, h0)`` and four multipliers.
 * constraints (``h = 0``): cable 3-4 ``|b - P1|² = l0²``, arm 3-5 ``|b - r|² = b0²``, flexible link
   3-6 ``|r - P2|² = d0²`` (horizontal), arm-plane yaw 3-7 ``(r - P2) × (b - r) · ez = 0``;
 * objective (3-3): **maximize** ``f = xb - x2 - xc2`` (NOTES item 12: the text prints "minimize",
-  but 3.1.2 derives it as maximizing cos θ, i.e. the smallest joint angle; minimizing gives the
-  arm folded back). With ``L = f - λ·h`` the stationarity rows are 3-8 ... 3-12, with 3-11 read as
+  but 3.1.2 derives it as maximizing cos θ, i.e. the smallest joint angle). With ``L = f - λ·h`` the stationarity rows are 3-8 ... 3-12, with 3-11 read as
   ``... - λ4[(yb - yr) + (yr - Y2)]`` (the printed minus sign inside is a typo: it is what
   ∂h4/∂xr gives). λ4 vanishes at the solutions (it is kept as an unknown, square system).
 * FK solves the square 9×9 system 3-4 ... 3-12 by full Newton (Algorithm 3-1 with an exact
@@ -34,7 +33,7 @@ control point ``b``, the pivot ``r = (xr, yr, h0)`` and four multipliers.
   normal to the arm in its vertical plane (3-16 perpendicular, 3-18 same vertical plane, 3-19 the
   distance). 3-16/3-18/3-19 have exactly two solutions, ``s = ±1`` (NOTES item 12). **We take
   s = -1, the offset toward the substrate** (``tip_side=-1``): at the nominal configuration it puts
-  the tip 50 µm above the substrate (the other choice: 560 µm), which is what an end-effector for
+  the tip 66 µm above the substrate (the other choice: 581 µm), which is what an end-effector for
   nano-object pushing does. ``tip_side=+1`` gives the other branch. The closed form replaces the
   Newton solve of 3-16/3-18/3-19 suggested in the text (same roots, no iteration).
 
@@ -77,8 +76,8 @@ and 13). Box sizes are x × y × z extents.
   NOTES item 13: moving both stages by the same vector translates the whole mechanism, so no
   extent can be below the common input range in x and y (10 nm); the model is linear at this
   scale (the workspace box is 5000× the repeatability box to within 1 %).
-* Table I uncertainty grid, 3⁴·21·7⁴ = 4,084,101 runs (NOTES item 9; the text writes 3⁵·7⁵,
-  which is 4,084,101 too): 365.4 × 83.3 × 415.1 µm (the text: 20 × 40 × 30 µm). One parameter at a
+* Table I uncertainty grid, 3⁴·21·7⁴ = 4,084,101 runs (NOTES item 9; the text's 3⁵·7⁵ is the
+  same number exactly, since 21 = 3·7; its "20 levels" for the cable are 21 with the ends): 365.4 × 83.3 × 415.1 µm (the text: 20 × 40 × 30 µm). One parameter at a
   time: l0 ±50 µm alone gives 220 × 27 × 209 µm and xc1 ±15 µm alone 66 × 8 × 62 µm; xc1 enters
   only as x1 + xc1, so its box is 60 % of the x1-driven workspace; the box cannot be small.
 * other b0 (workspace / grid boxes, µm): b0 = 700: 204 × 105 × 354 / 428 × 145 × 713;
@@ -105,9 +104,10 @@ except ImportError:  # pragma: no cover - exercised only without numba
 
 __all__ = [
     "AFAMParams", "TABLE_I", "INPUTS", "FKResult", "IKResult", "PlanResult",
-    "kkt_params", "kkt_residual", "kkt_jacobian", "solve_kkt", "initial_guess", "tip_position",
+    "kkt_params", "kkt_residual", "kkt_jacobian", "solve_kkt", "initial_guess", "reduced_curve",
+    "tip_position",
     "tip_residuals", "fk", "fk_casadi", "fk_ipopt", "ik", "plan_line", "second_order_max",
-    "add_parser", "run",
+    "AFAMArm", "add_parser", "run",
 ]
 
 INPUTS = ("x1", "y1", "x2", "y2")
@@ -497,7 +497,7 @@ def initial_guess(q, n_phi=241, n_refine=41):
             raise ValueError("AFAM FK infeasible: the cable cannot reach the arm (b0 too small or l0 too long)")
         phi_c = phi[k // 2]
         fine = np.linspace(-dphi, dphi, n_refine)
-        # refine per row: reduced_curve broadcasts q (m, 1, 1, 8) with phi (m, n_refine, 1)
+        # refine per row on a finer φ grid around the best coarse point (same closed form)
         pf = (phi_c[:, None] + fine[None, :])
         X1, Y1, X2, Y2, b0, d0, h0, l0 = (qq[:, i:i + 1] for i in range(8))
         c, sn = np.cos(pf), np.sin(pf)
@@ -600,8 +600,11 @@ def _result(w, iters, p):
 def fk(X, p: AFAMParams = AFAMParams(), backend="numba", w0=None, tol=1e-10, maxit=40) -> FKResult:
     """Batched forward kinematics: stage inputs ``X`` (4,) or (N, 4) in µm -> :class:`FKResult`.
 
-    Start point: ``w0`` if given (e.g. a nearby solution), else :func:`initial_guess`. Raises if a
-    configuration fails to converge.
+    ``backend``: "numba" (parallel kernel) or "numpy". Start point: ``w0`` if given (e.g. a nearby
+    solution); else :func:`initial_guess` per row for up to 16 rows, and for larger batches one
+    robust start at the median configuration shared by all rows, with every row that fails or is
+    not a maximum (:func:`second_order_max`) redone from its own robust start. Raises if a
+    configuration still fails (e.g. infeasible geometry).
     """
     X = np.atleast_2d(np.asarray(X, float))
     q = kkt_params(X, p)
@@ -839,6 +842,82 @@ def plan_line(target, X0=None, p: AFAMParams = AFAMParams(), step=1.0) -> PlanRe
     return PlanResult(via=via, X=Xs, tip=res.tip, t=t, b=res.b, r=res.r)
 
 
+# ---------------------------------------------------------------------------------------- block
+
+def _make_block_class():
+    from cosim import Block, Input, Output, Parameter
+
+    src = "Table I"
+
+    class AFAMArm(Block):
+        """AFAM arm kinematics as a co-simulation block (SI ports; eqs. 3-4 ... 3-19).
+
+        Inputs: stage displacements x1, y1, x2, y2 (m). Output ``tip`` (3,) in m, direct
+        feed-through. Parameters: Table I in m; ``b0`` = a0/2 (NOTES item 11) and ``tip_side`` = -1
+        (offset toward the substrate, NOTES item 12) as in :class:`AFAMParams`. Each output call
+        solves the 9×9 KKT system per instance (batched numba Newton) warm-started from the last
+        solution; no states.
+        """
+
+        a0 = Parameter(1610e-6, "m", min=0.0, source=src)
+        b0 = Parameter(805e-6, "m", min=0.0, source="NOTES item 11: a0/2")
+        c0 = Parameter(315e-6, "m", source=src)
+        d0 = Parameter(346.830e-6, "m", min=0.0, source=src)
+        h0 = Parameter(1252e-6, "m", min=0.0, source=src)
+        l0 = Parameter(7580e-6, "m", min=0.0, source=src)
+        xc1 = Parameter(-6538.861e-6, "m", source=src)
+        yc1 = Parameter(-214.721e-6, "m", source=src)
+        xc2 = Parameter(0.0, "m", source=src)
+        yc2 = Parameter(0.0, "m", source=src)
+        tip_side = Parameter(-1.0, "1", description="-1: tip offset toward the substrate, +1: away",
+                             source="NOTES item 12")
+        x1 = Input(0.0, "m")
+        y1 = Input(0.0, "m")
+        x2 = Input(0.0, "m")
+        y2 = Input(0.0, "m")
+        tip = Output("m", shape=(3,), depends_on=("x1", "y1", "x2", "y2"))
+
+        def init(self, s, t0):
+            s.afam_w = None
+
+        def output(self, s, t):
+            um = 1e6
+            n = s.n
+            q = np.empty((n, 8))
+            q[:, 0] = (s.x1 + s.xc1) * um
+            q[:, 1] = (s.y1 + s.yc1) * um
+            q[:, 2] = (s.x2 + s.xc2) * um
+            q[:, 3] = (s.y2 + s.yc2) * um
+            q[:, 4] = s.b0 * um
+            q[:, 5] = s.d0 * um
+            q[:, 6] = s.h0 * um
+            q[:, 7] = s.l0 * um
+            w0 = s.afam_w if s.afam_w is not None else initial_guess(q)
+            w, it = solve_kkt(q, w0)
+            bad = it <= 0
+            if bad.any():
+                w[bad], it[bad] = solve_kkt(q[bad], initial_guess(q[bad]))
+                if (it <= 0).any():
+                    raise RuntimeError("AFAM FK did not converge")
+            s.afam_w = w
+            side = np.where(np.asarray(s.tip_side) < 0, -1.0, 1.0)
+            s.tip = tip_position(w, s.a0 * um, s.b0 * um, s.c0 * um, s.h0 * um, side) / um
+
+        def step(self, s, t, h):
+            return None
+
+    return AFAMArm
+
+
+def __getattr__(name):
+    """``AFAMArm`` (the block) is built on first access, so the kinematics import without cosim."""
+    if name == "AFAMArm":
+        cls = _make_block_class()
+        globals()["AFAMArm"] = cls
+        return cls
+    raise AttributeError(name)
+
+
 # ---------------------------------------------------------------------------------------- CLI
 
 def _params_from_args(args) -> AFAMParams:
@@ -973,7 +1052,7 @@ def run(args):
 
 def main(argv=None):
     """Stand-alone entry: ``python -m plants.afam fk 0 0 0 0``."""
-    parser = argparse.ArgumentParser(prog="afam")
+    parser = argparse.ArgumentParser(prog="microcosim")
     sub = parser.add_subparsers(dest="cmd", required=True)
     add_parser(sub)
     args = parser.parse_args(["afam"] + list(argv if argv is not None else __import__("sys").argv[1:]))

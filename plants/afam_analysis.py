@@ -26,8 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .afam import (AFAMParams, TABLE_I, fk, initial_guess, kkt_params, plan_line, second_order_max,
-                   solve_kkt, tip_position)
+from .afam import AFAMParams, TABLE_I, fk, kkt_params, plan_line, solve_kkt, tip_position
 
 __all__ = ["GRID_ORDER", "GridResult", "extent", "workspace", "repeatability", "grid_levels",
            "uncertainty_grid", "one_at_a_time", "b0_min", "b0_bounds", "plot_robot",

@@ -41,9 +41,13 @@ zeta = b / (2 sqrt(k m_red)) = 0.047 (0.040 with the frame stuck, mass m1 alone)
 not the "overdamped" response the text says b was chosen for. We keep b as printed;
 :func:`damping_ratio_1d` computes zeta for any parameter set.
 
-NOTES item 6: implemented as printed (Table III, no tuning), the 1D body driven by a 5 kHz
-square-wave force moves far slower than the 55.59 um/s of Fig. 4-5; :func:`fig45_velocity`
-computes the number. Friction, damping, gain and contact model are parameters for calibration.
+NOTES item 6: implemented as printed (Table III, no tuning). With the actuator force smoothed by
+the CTA lag of eq. 4-19 (ms time constant) the 1D body only creeps (well under 1 um/s, no
+lift-off). With an instantaneous 5 kHz square-wave force (:func:`fig45_velocity`) the lightly
+damped actuator rings, the CTA push exceeds the weights by orders of magnitude, contacts lift off
+every cycle, and the mean velocity is hundreds of um/s backwards with the default signs (and
+forwards with ``printed_signs=True``) instead of Fig. 4-5's 55.59 um/s backwards. Friction,
+damping, gain, duty and contact model are parameters for calibration against Table IV.
 """
 
 from __future__ import annotations
@@ -536,8 +540,20 @@ class ChevBot2D(Block):
     point masses (2 m11 r11^2 = 5.7e-18 kg m^2; 5.0957e-2 ug mm^2 = 5.1e-17 kg m^2 would be
     plausible); kept as printed (parameter). The implicit contact solver is stable for any I.
 
-    Friction parameters have shape (3,): [foot 11, foot 12, dimple]. ``stuck``, ``normal``,
-    ``liftoff`` (shape (3,), same order) describe the last sub-step.
+    What the model gives (Table III, 5 kHz square-wave force, reported, not tuned): equal feet
+    friction -> straight backward motion (y = theta = 0 exactly); higher friction on foot 11
+    (+y) -> the heading turns clockwise (theta < 0, so the backward travel direction turns towards
+    the higher-friction side) while the frame drifts sideways towards -y (the lower-friction
+    side); a larger imbalance gives a larger turn; higher friction gives faster motion. With the
+    printed I and no spring torque the sideways drift dominates (tens of um per ms);
+    ``spring_torque=True`` or a plausible I (5e-17 kg m^2) reduce it to ~0.01 um per ms (drift
+    still towards the lower-friction side; with ``spring_torque=True`` and the printed I the
+    heading change is ~1e-5 rad per 2 ms and of the opposite sign).
+
+    Sub-steps: as :class:`ChevBot1D` (``dt_internal``); Algorithm 4-1's ``eps`` is not used in 2D
+    (the implicit solver sticks contacts exactly). Friction parameters have shape (3,):
+    [foot 11, foot 12, dimple]. ``stuck``, ``normal``, ``liftoff`` (shape (3,), same order)
+    describe the last sub-step (at ``t0``: weights only).
     """
 
     m11 = Parameter(TABLE_III_2D["m11"], "kg", min=0.0, source="Table III (1.1324 ug)")
@@ -591,7 +607,6 @@ class ChevBot2D(Block):
 
     def init(self, s, t0):
         n = s.n
-        M1 = s.m11 + s.m12
         s.k_normal = np.stack([s.m11 * s.g, s.m12 * s.g, s.m2 * s.g], 1) * np.ones((n, 3))
         s.k_lift = np.zeros((n, 3))
 

@@ -112,35 +112,49 @@ def point_contact(m, vx_star, vy_star, c, hkv):
 
 # ------------------------------------------------------------------------- rigid body, 2 contacts
 @njit(cache=True)
-def _solve3(a, r):
-    """Solve the 3x3 system a x = r (Cramer's rule; a symmetric positive definite here)."""
-    d = (a[0, 0] * (a[1, 1] * a[2, 2] - a[1, 2] * a[2, 1])
-         - a[0, 1] * (a[1, 0] * a[2, 2] - a[1, 2] * a[2, 0])
-         + a[0, 2] * (a[1, 0] * a[2, 1] - a[1, 1] * a[2, 0]))
-    x = np.empty(3)
-    for col in range(3):
-        b = a.copy()
-        for row in range(3):
-            b[row, col] = r[row]
-        x[col] = (b[0, 0] * (b[1, 1] * b[2, 2] - b[1, 2] * b[2, 1])
-                  - b[0, 1] * (b[1, 0] * b[2, 2] - b[1, 2] * b[2, 0])
-                  + b[0, 2] * (b[1, 0] * b[2, 1] - b[1, 1] * b[2, 0])) / d
-    return x
+def _det3(a00, a01, a02, a10, a11, a12, a20, a21, a22):
+    return a00 * (a11 * a22 - a12 * a21) - a01 * (a10 * a22 - a12 * a20) + a02 * (a10 * a21 - a11 * a20)
 
 
 @njit(cache=True)
-def _phi(a, g, V, px, py, c):
-    """Objective 1/2 V'AV - g'V + sum_j c_j |u_j| (u_j = contact velocity)."""
-    q = 0.0
-    for i in range(3):
-        for j in range(3):
-            q += 0.5 * V[i] * a[i, j] * V[j]
-        q -= g[i] * V[i]
-    for j in range(2):
-        ux = V[0] - V[2] * py[j]
-        uy = V[1] + V[2] * px[j]
-        q += c[j] * math.sqrt(ux * ux + uy * uy)
-    return q
+def _solve3(a, r, x):
+    """Solve the 3x3 system a x = r into x (Cramer's rule; a symmetric positive definite here)."""
+    d = _det3(a[0, 0], a[0, 1], a[0, 2], a[1, 0], a[1, 1], a[1, 2], a[2, 0], a[2, 1], a[2, 2])
+    x[0] = _det3(r[0], a[0, 1], a[0, 2], r[1], a[1, 1], a[1, 2], r[2], a[2, 1], a[2, 2]) / d
+    x[1] = _det3(a[0, 0], r[0], a[0, 2], a[1, 0], r[1], a[1, 2], a[2, 0], r[2], a[2, 2]) / d
+    x[2] = _det3(a[0, 0], a[0, 1], r[0], a[1, 0], a[1, 1], r[1], a[2, 0], a[2, 1], r[2]) / d
+
+
+@njit(cache=True)
+def _newton(a, g, V, px, py, c, delta, H, grad, step, Vn, tol, maxit):
+    """Damped Newton on the (delta-smoothed) objective from V (in place); returns the last
+    scaled step size."""
+    f0 = _phi_d(a, g, V, px, py, c, delta)
+    dmax = np.inf
+    for it in range(maxit):
+        _grad_hess(a, g, V, px, py, c, delta, grad, H)
+        _solve3(H, grad, step)
+        t = 1.0
+        accepted = False
+        fn = f0
+        for ls in range(50):
+            for r_ in range(3):
+                Vn[r_] = V[r_] - t * step[r_]
+            fn = _phi_d(a, g, Vn, px, py, c, delta)
+            if fn <= f0:
+                accepted = True
+                break
+            t *= 0.5
+        if not accepted:
+            break
+        dmax = 0.0
+        for r_ in range(3):
+            dmax = max(dmax, abs(Vn[r_] - V[r_]) * math.sqrt(a[r_, r_]))
+            V[r_] = Vn[r_]
+        f0 = fn
+        if dmax <= tol:
+            break
+    return dmax
 
 
 @njit(cache=True)
@@ -155,7 +169,8 @@ def two_contact_body(M, I, vx_s, vy_s, w_s, px, py, c, hkv, out):
     The new velocity minimises ``1/2 |V - V*|_M^2 + sum_j (c_j |u_j| + 1/2 hkv_j |u_j|^2)``
     (strictly convex; its optimality conditions are Coulomb's law at both contacts). The minimiser
     is found by checking, in order, both contacts stuck (V = 0), a pivot on contact 0 or 1 (closed
-    form), and otherwise both slipping (Newton with a backtracking line search).
+    form), and otherwise both slipping (Newton with backtracking on the smoothed objective, the
+    smoothing decreased to zero).
 
     ``out`` (length 5) receives ``vx, vy, w, stuck0, stuck1``.
     """
@@ -237,10 +252,15 @@ def two_contact_body(M, I, vx_s, vy_s, w_s, px, py, c, hkv, out):
             out[3] = 1.0 if j == 0 else 0.0
             out[4] = 1.0 if j == 1 else 0.0
             return
-    # ---- case 3: both slip. The minimiser has u_0, u_1 != 0; Newton on the smoothed objective
-    # (|u| -> sqrt(|u|^2 + delta^2), strictly convex and smooth) with delta decreased towards 0,
-    # warm-started, then delta = 0 (smooth near the minimiser).
+    # ---- case 3: both slip. The minimiser has u_0, u_1 != 0, where the objective is smooth:
+    # Newton from V*; if that does not end at a stationary point with both contacts slipping
+    # (a kink stalls it), Newton on the smoothed objective (|u| -> sqrt(|u|^2 + delta^2)) with
+    # delta decreased to 0, warm-started.
     V = np.empty(3)
+    H = np.empty((3, 3))
+    grad = np.empty(3)
+    step = np.empty(3)
+    Vn = np.empty(3)
     V[0] = vx_s
     V[1] = vy_s
     V[2] = w_s
@@ -251,39 +271,32 @@ def two_contact_body(M, I, vx_s, vy_s, w_s, px, py, c, hkv, out):
         scale = max(scale, math.sqrt(ux * ux + uy * uy))
     if scale == 0.0:
         scale = 1e-30 + abs(vx_s) + abs(vy_s)
-    delta = scale
-    H = np.empty((3, 3))
-    grad = np.empty(3)
-    Vn = np.empty(3)
-    for stage in range(40):
-        f0 = _phi_d(a, g, V, px, py, c, delta)
-        for it in range(30):
-            _grad_hess(a, g, V, px, py, c, delta, grad, H)
-            step = _solve3(H, grad)
-            t = 1.0
-            accepted = False
-            for ls in range(50):
-                for r_ in range(3):
-                    Vn[r_] = V[r_] - t * step[r_]
-                fn = _phi_d(a, g, Vn, px, py, c, delta)
-                if fn <= f0:
-                    accepted = True
-                    break
-                t *= 0.5
-            if not accepted:
+    tol = 1e-14 * math.sqrt(a[0, 0]) * scale
+    ok = False
+    if scale > 0.0:
+        _newton(a, g, V, px, py, c, 0.0, H, grad, step, Vn, tol, 30)
+        # stationarity check: gradient (momentum units) small against the impulses involved
+        _grad_hess(a, g, V, px, py, c, 0.0, grad, H)
+        gn = abs(grad[0]) + abs(grad[1]) + abs(grad[2]) / max(1e-300, math.sqrt(a[2, 2] / a[0, 0]))
+        ref = abs(g[0]) + abs(g[1]) + c[0] + c[1] + 1e-300
+        ok = gn <= 1e-10 * ref
+        for j in range(2):
+            ux = V[0] - V[2] * py[j]
+            uy = V[1] + V[2] * px[j]
+            if ux * ux + uy * uy <= (1e-9 * scale) ** 2:
+                ok = False
+    if not ok:
+        V[0] = vx_s
+        V[1] = vy_s
+        V[2] = w_s
+        delta = scale
+        for stage in range(40):
+            _newton(a, g, V, px, py, c, delta, H, grad, step, Vn, tol, 30)
+            if delta == 0.0:
                 break
-            dmax = 0.0
-            for r_ in range(3):
-                dmax = max(dmax, abs(Vn[r_] - V[r_]) * math.sqrt(a[r_, r_]))
-                V[r_] = Vn[r_]
-            f0 = fn
-            if dmax <= 1e-14 * math.sqrt(a[0, 0]) * scale:
-                break
-        if delta == 0.0:
-            break
-        delta *= 0.1
-        if delta < 1e-12 * scale:
-            delta = 0.0
+            delta *= 0.1
+            if delta < 1e-12 * scale:
+                delta = 0.0
     out[0] = V[0]
     out[1] = V[1]
     out[2] = V[2]

@@ -305,7 +305,13 @@ class LaserSource(Block):
         c, sn = np.cos(s.robot_phi), np.sin(s.robot_phi)
         bx = c * d[:, 0] + sn * d[:, 1]
         by = -sn * d[:, 0] + c * d[:, 1]
-        Pr = gaussian_rect_power(pw, bx, by, 0.5 * wx, 0.5 * wy, self.rects, s.robot_phi)
+        # the fraction of the power on each region depends on geometry only: recompute it only when
+        # the spot-to-robot geometry changed (it is the expensive part: erf / quadrature)
+        key = (bx.tobytes(), by.tobytes(), np.asarray(s.robot_phi).tobytes(), wx.tobytes(), wy.tobytes())
+        if s.__dict__.get("_frac_key") != key:
+            s._frac = gaussian_rect_power(np.ones_like(pw), bx, by, 0.5 * wx, 0.5 * wy, self.rects, s.robot_phi)
+            s._frac_key = key
+        Pr = pw[:, None] * s._frac
         s.P_regions = Pr
         s.E_regions = Pr / self.areas
         s.energy = s.energy_acc

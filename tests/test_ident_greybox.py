@@ -129,3 +129,22 @@ def test_errors():
         estimate(Gain(), (t, u, y), ["k"])
     with pytest.raises(ValueError, match="method"):
         estimate(FirstOrder(), (t, u, y), ["K"], method="newton")
+
+
+def test_initial_state_estimated():
+    """A record that does not start at rest: the start state is a free shooting node."""
+    rng = np.random.default_rng(3)
+    h = 1e-4
+    N = 1500
+    t = np.arange(N) * h
+    u = np.repeat(rng.choice([0.0, 1.0], N // 60 + 1), 60)[:N]
+    x0 = 0.2
+    y0 = signal.lsim(([0.28], [7e-3, 1.0]), u, t, interp=False)[1]
+    y0 = y0 + x0 * np.exp(-t / 7e-3)                 # plus the free response of the start state
+    y = y0 + 0.005 * rng.standard_normal(N)
+    est = estimate(FirstOrder(), (t, u, y), ["K", "tau"], initial={"K": 0.2, "tau": 4e-3},
+                   estimate_x0=True)
+    assert abs(est.x0[0] - x0) < 0.01
+    assert abs(est.params["tau"] - 7e-3) < 4 * est.stderr[1]
+    fixed = estimate(FirstOrder(), (t, u, y), ["K", "tau"], initial={"K": 0.2, "tau": 4e-3})
+    assert abs(fixed.params["tau"] - 7e-3) > 4 * fixed.stderr[1]    # wrongly assumed at rest

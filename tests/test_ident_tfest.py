@@ -332,3 +332,62 @@ def test_bad_arguments():
         tfest((t[::-1], t, t), 1, 0)
     with pytest.raises(ValueError):
         tfest((t, t, t), 1, 0, delay="guess")
+
+
+@pytest.mark.parametrize("hold", ["zoh", "foh"])
+def test_analytic_jacobian_matches_finite_differences(hold):
+    """The sensitivity-system Jacobian (a, b and the delay) on irregular timestamps, for a
+    biproper model (feed-through) with a fractional delay."""
+    import sys
+    T = sys.modules["ident.tfest"]
+    rng = np.random.default_rng(16)
+    N = 300
+    t = np.cumsum(rng.uniform(0.5, 1.5, N))
+    u = rng.standard_normal(N)
+    pr = T._Problem([Experiment(t, u, np.zeros(N))], 2, 2, hold)
+    pr.set_scale(1.0)
+    a = np.array([0.3, 0.05])
+    b = np.array([0.5, -0.2, 0.04])
+    tau = 1.37
+    y, J, _ = pr.simulate(a, b, tau, jac=True, tau_free=True)
+    th = np.concatenate((a, b, [tau]))
+    eps = 1e-6
+    for i in range(th.size):
+        tp, tm = th.copy(), th.copy()
+        tp[i] += eps
+        tm[i] -= eps
+        yp = pr.simulate(tp[:2], tp[2:5], tp[5], jac=False)[0]
+        ym = pr.simulate(tm[:2], tm[2:5], tm[5], jac=False)[0]
+        fd = (yp - ym) / (2 * eps)
+        if i == 5 and hold == "zoh":
+            # the held input's jumps make the feed-through term piecewise constant in the delay;
+            # compare where no switching time is within eps of a sample
+            assert np.allclose(J[:, i], fd, atol=1e-5 * np.max(np.abs(fd)) + 1e-6)
+        else:
+            assert np.allclose(J[:, i], fd, rtol=1e-5, atol=1e-7 * np.max(np.abs(fd))), i
+    # the biproper response itself agrees with scipy on a uniform grid
+    tu = np.arange(N) * 1e-3
+    num, den = [1.0, 50.0, 4e4], [1.0, 80.0, 9e4]
+    ref = lsim(num, den, tu, u, foh=(hold == "foh"))
+    assert np.allclose(simulate_tf(num, den, tu, u, hold=hold), ref, atol=1e-8 * np.max(np.abs(ref)))
+
+
+def test_confidence_intervals_lightly_damped_mode():
+    """Coverage of the 95 % intervals for the resonant actuator mode (zeta = 0.05, 10 kHz)."""
+    rng = np.random.default_rng(77)
+    w, zeta = 2 * np.pi * 10e3, 0.05
+    num, den = [w ** 2], [1.0, 2 * zeta * w, w ** 2]
+    h = 2e-6
+    N = 1500
+    t = np.arange(N) * h
+    u = prbs(np.random.default_rng(3), N, 5)
+    y0 = lsim(num, den, t, u)
+    th = truth_theta(num, den)
+    draws = 100
+    cover = np.zeros(3)
+    for _ in range(draws):
+        y = y0 + 0.1 * np.std(y0) * rng.standard_normal(N)
+        est = tfest((t, u, y), 2, 0)
+        cover += (est.ci[:, 0] <= th) & (th <= est.ci[:, 1])
+    rate = cover / draws
+    assert np.all((rate >= 0.88) & (rate <= 0.99)), rate

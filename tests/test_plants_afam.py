@@ -9,7 +9,7 @@ import pytest
 
 from plants.afam import (INPUTS, TABLE_I, AFAMParams, fk, fk_casadi, fk_ipopt, ik, kkt_jacobian,
                          kkt_params, kkt_residual, plan_line, reduced_curve, second_order_max,
-                         solve_kkt, tip_residuals)
+                         tip_residuals)
 from plants import afam, afam_analysis as an
 
 P = AFAMParams()
@@ -201,3 +201,15 @@ def test_cli_and_plots(tmp_path, capsys):
     plan = plan_line(fk(np.zeros(4)).tip[0] + 3.0, None, P, step=1.0)
     assert os.path.getsize(an.plot_robot(plan, P, str(tmp_path / "r.png"))) > 10_000
     assert os.path.getsize(an.plot_stage_trajectories(plan, str(tmp_path / "s.png"))) > 10_000
+
+
+def test_block_wrapper_matches_fk_in_si():
+    from cosim import simulate
+    from plants.afam import AFAMArm
+    X = np.array([[0.0, 0, 0, 0], [10.0, 5.0, 20.0, 3.0], [40.0, 0.0, 0.0, 50.0]])
+    vals = {f"afamarm.{k}": X[:, i] * 1e-6 for i, k in enumerate(INPUTS)}
+    vals["afamarm.b0"] = [805e-6, 805e-6, 900e-6]
+    res = simulate(AFAMArm(), 2e-3, step=1e-3, n=3, values=vals)
+    tip = res.batched("afamarm.tip")[-1] * 1e6
+    ref = np.vstack([fk(X[:2], P).tip, fk(X[2], P.replace(b0=900.0)).tip])
+    assert np.abs(tip - ref).max() < 1e-9

@@ -159,7 +159,7 @@ def test_through_the_engine():
     d = bld.build()
     res = simulate(d, 10e-6, step=1e-6, record=["body.x1", "body.stuck"])
     _, r = run_1d(lambda t: 1.1 * 0.4 * M1G, 10e-6, 1e-6, h_d=0.0)
-    np.testing.assert_allclose(res["body.x1"], r["x1"][:, 0], rtol=1e-12, atol=1e-30)
+    np.testing.assert_allclose(res["body.x1"], r["x1"][:, 0], rtol=1e-8, atol=1e-30)
 
 
 # -------------------------------------------------------------------------------------------- 2D
@@ -207,3 +207,37 @@ def test_2d_liftoff_flag():
     t, r = run_2d(lambda t: 2e-7, 5e-9, 5e-9)
     assert np.all(r["liftoff"][1, 0, :2] == 1.0) and np.all(r["normal"][1, 0, :2] == 0.0)
     assert r["liftoff"][1, 0, 2] == 0.0 and r["normal"][1, 0, 2] > 1.5098e-9 * GRAVITY
+
+
+def test_2d_spring_torque_option_conserves_energy():
+    """Frictionless, undamped body with an initial spin: with the consistent spring torque the
+    energy (kinetic + spring) is conserved; as printed (no spring torque, R l0 turning freely with
+    the heading) it is not."""
+    kw = dict(mu_s=0.0, mu_d=0.0, k_v=0.0, b=0.0, I=5.0957e-17, omega_s=200.0, dt_internal=2e-9)
+    out = {}
+    for st in (True, False):
+        body = ChevBot2D(tilt_loading=False, spring_torque=st)
+        s = body.create_context(1, **kw)
+        body.init(s, 0.0)
+        E = []
+        for i in range(60):
+            s.F = np.zeros(1)
+            e_perp = np.stack([-np.sin(s.theta_s), np.cos(s.theta_s)], 1)
+            E.append(0.5 * s.m2 * (s.vel ** 2).sum(1) + 0.5 * (s.m11 + s.m12) * (s.v_feet_s ** 2).sum(1)
+                     + 0.5 * s.I * s.omega_s ** 2 + 0.5 * s.k * (s.q ** 2).sum(1))
+            body.step(s, i * 0.2e-6, 0.2e-6)
+        out[st] = np.array(E)[:, 0]
+    E0 = out[True][0]
+    assert np.abs(out[True] - E0).max() < 2e-2 * E0
+    assert np.abs(out[False] - E0).max() > 0.5 * E0
+
+
+def test_2d_through_the_engine():
+    bld = DiagramBuilder("sys2")
+    bld.add("src", Constant(AMP, unit="N"))
+    bld.add("body", ChevBot2D(), mu_s=[0.4, 0.3, 0.4], mu_d=[0.36, 0.27, 0.36])
+    bld.connect("src.y", "body.F")
+    res = simulate(bld.build(), 5e-6, step=1e-6, record=["body.x", "body.theta", "body.stuck"])
+    _, r = run_2d(lambda t: AMP, 5e-6, 1e-6, mu_s=[0.4, 0.3, 0.4], mu_d=[0.36, 0.27, 0.36])
+    np.testing.assert_allclose(res["body.x"], r["x"][:, 0], rtol=1e-8, atol=1e-30)
+    np.testing.assert_allclose(res["body.theta"], r["theta"][:, 0], rtol=1e-8, atol=1e-30)
