@@ -10,3 +10,5 @@ from .servo import VisualServo
 from .eta import ETA
 from .serpenbot import SerpenBotDynamics, LegSpeeds, DifferentialDrive
 from .solarpede import SolarPede
+from .chevbot import ChevBot1D, ChevBot2D
+from . import contact

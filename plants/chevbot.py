@@ -376,15 +376,27 @@ def run_1d(force, t_end, h, n=1, printed_signs=False, record_every=1, **params):
 
 
 def fig45_velocity(t_end=20e-3, h=1e-6, irradiance=1.74e7, frequency=5e3, duty=0.5,
-                   printed_signs=False, **params):
+                   printed_signs=False, tau_lag=None, **params):
     """Mean robot velocity (m/s, centre of mass and frame) of the faithful 1D model in the Fig. 4-5
     setting: a 5 kHz, 50 % square-wave actuator force of amplitude ``k * d_ss`` with
     ``d_ss = 0.094 um * irradiance / 2e7 W/m^2`` (eq. 4-19 read as K/(tau s + 1), NOTES item 1,
-    taken at steady state; k = 645.6 N/m, NOTES item 3). Returns (v_com, v_frame, liftoff_fraction).
+    taken at steady state; k = 645.6 N/m, NOTES item 3). With ``tau_lag`` (s, e.g. 1/556.8) the
+    square wave is passed through the first-order lag K/(tau s + 1) of eq. 4-19 (exact per master
+    step, zero initial state). Returns (v_com, v_frame, liftoff_fraction of master steps).
     """
     amp = 645.6 * 0.094e-6 * irradiance / 2e7
-    times, r = run_1d(lambda t: square_force(t, amp, frequency, duty), t_end, h,
-                      printed_signs=printed_signs, **params)
+    if tau_lag:
+        a = math.exp(-h / tau_lag)
+        lag = {"y": 0.0}
+
+        def force(t):
+            y = lag["y"]
+            lag["y"] = a * y + (1.0 - a) * float(square_force(t, amp, frequency, duty))
+            return y
+    else:
+        def force(t):
+            return square_force(t, amp, frequency, duty)
+    times, r = run_1d(force, t_end, h, printed_signs=printed_signs, **params)
     T = times[-1] - times[0]
     return ((r["x"][-1, 0] - r["x"][0, 0]) / T, (r["x2"][-1, 0] - r["x2"][0, 0]) / T,
             float(np.mean(r["liftoff"][1:].max(axis=-1))))

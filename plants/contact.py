@@ -252,10 +252,10 @@ def two_contact_body(M, I, vx_s, vy_s, w_s, px, py, c, hkv, out):
             out[3] = 1.0 if j == 0 else 0.0
             out[4] = 1.0 if j == 1 else 0.0
             return
-    # ---- case 3: both slip. The minimiser has u_0, u_1 != 0, where the objective is smooth:
-    # Newton from V*; if that does not end at a stationary point with both contacts slipping
-    # (a kink stalls it), Newton on the smoothed objective (|u| -> sqrt(|u|^2 + delta^2)) with
-    # delta decreased to 0, warm-started.
+    # ---- case 3: both slip. The minimiser has u_0, u_1 != 0. Plain Newton can stall at the
+    # kinks |u_j| = 0 on the way, so: Newton on the smoothed objective (|u| -> sqrt(|u|^2 +
+    # delta^2), smooth and strictly convex) with delta decreased from the slip-speed scale to 0,
+    # warm-started from V*.
     V = np.empty(3)
     H = np.empty((3, 3))
     grad = np.empty(3)
@@ -272,31 +272,14 @@ def two_contact_body(M, I, vx_s, vy_s, w_s, px, py, c, hkv, out):
     if scale == 0.0:
         scale = 1e-30 + abs(vx_s) + abs(vy_s)
     tol = 1e-14 * math.sqrt(a[0, 0]) * scale
-    ok = False
-    if scale > 0.0:
-        _newton(a, g, V, px, py, c, 0.0, H, grad, step, Vn, tol, 30)
-        # stationarity check: gradient (momentum units) small against the impulses involved
-        _grad_hess(a, g, V, px, py, c, 0.0, grad, H)
-        gn = abs(grad[0]) + abs(grad[1]) + abs(grad[2]) / max(1e-300, math.sqrt(a[2, 2] / a[0, 0]))
-        ref = abs(g[0]) + abs(g[1]) + c[0] + c[1] + 1e-300
-        ok = gn <= 1e-10 * ref
-        for j in range(2):
-            ux = V[0] - V[2] * py[j]
-            uy = V[1] + V[2] * px[j]
-            if ux * ux + uy * uy <= (1e-9 * scale) ** 2:
-                ok = False
-    if not ok:
-        V[0] = vx_s
-        V[1] = vy_s
-        V[2] = w_s
-        delta = scale
-        for stage in range(40):
-            _newton(a, g, V, px, py, c, delta, H, grad, step, Vn, tol, 30)
-            if delta == 0.0:
-                break
-            delta *= 0.1
-            if delta < 1e-12 * scale:
-                delta = 0.0
+    delta = scale
+    for stage in range(40):
+        _newton(a, g, V, px, py, c, delta, H, grad, step, Vn, tol, 30)
+        if delta == 0.0:
+            break
+        delta *= 0.1
+        if delta < 1e-12 * scale:
+            delta = 0.0
     out[0] = V[0]
     out[1] = V[1]
     out[2] = V[2]

@@ -135,8 +135,11 @@ def test_equation_error_bias_versus_output_error():
     est = tfest((t, u, y), 1, 0)
     assert pole_arx > 1.5 / tau                    # equation error: several times too fast
     assert abs(est.theta[0] - 1 / tau) < 4 * est.stderr[0]
-    # the SVF least-squares start alone is also biased; the instrumental-variable / OE fit is not
     assert abs(est.theta[0] - 1 / tau) / (1 / tau) < 0.02
+    # starting Gauss-Newton from the (biased) state-variable-filter least squares instead of
+    # SRIVC reaches the same output-error optimum
+    svf = tfest((t, u, y), 1, 0, init="svf")
+    assert np.allclose(svf.theta, est.theta, rtol=1e-6)
 
 
 def test_one_sample_misalignment_detected_or_estimated_as_delay():
@@ -391,3 +394,41 @@ def test_confidence_intervals_lightly_damped_mode():
         cover += (est.ci[:, 0] <= th) & (th <= est.ci[:, 1])
     rate = cover / draws
     assert np.all((rate >= 0.88) & (rate <= 0.99)), rate
+
+
+def test_misalignment_test_size_and_power():
+    """The input-residual independence test at 1 %: rare false alarms on aligned records, and a
+    one-sample shift flagged in (almost) every noise draw."""
+    rng = np.random.default_rng(21)
+    K, tau = 0.280, 7e-3
+    h = 1e-4
+    N = 2000
+    t = np.arange(N) * h
+    u = 0.5 * (1 + prbs(np.random.default_rng(1), N, 40))
+    y0 = lsim([K], [tau, 1.0], t, u)
+    draws = 60
+    false_alarm = detected = 0
+    for _ in range(draws):
+        y = y0 + 0.05 * np.std(y0) * rng.standard_normal(N)
+        false_alarm += tfest((t, u, y), 1, 0).misalignment_suspected
+        detected += tfest((t, u, np.concatenate(([0.0], y[:-1]))), 1, 0).misalignment_suspected
+    assert false_alarm / draws <= 0.05
+    assert detected / draws >= 0.95
+
+
+def test_toeplitz_quadratic_form_matches_dense_solve():
+    import sys
+    from scipy.linalg import toeplitz
+    T = sys.modules["ident.tfest"]
+    rng = np.random.default_rng(5)
+    u = np.repeat(rng.standard_normal(400), 6)
+    u -= u.mean()
+    r = np.array([u[:u.size - k] @ u[k:] for k in range(21)])
+    r /= r[0]
+    x = rng.standard_normal(21)
+    S, dof = T._toeplitz_quadform(r, x)
+    assert dof == 21
+    assert S == pytest.approx(x @ np.linalg.solve(toeplitz(r), x), rel=1e-9)
+    # a constant input has a rank-one autocorrelation matrix
+    S1, dof1 = T._toeplitz_quadform(np.ones(5), np.arange(5.0))
+    assert dof1 == 1 and S1 == 0.0
