@@ -118,9 +118,11 @@ def cmd_run(args):
     interval = args.interval if args.interval is not None else (spec.interval if spec else None)
     out = Path(args.out or f"results/{Path(args.target.split(':')[0]).stem}")
     out.mkdir(parents=True, exist_ok=True)
-    values = _parse_sets(args.set)
+    n = args.n if args.n is not None else (spec.n if spec else 1)
+    values = dict(spec.values(n)) if spec and spec.values else {}
+    values.update(_parse_sets(args.set))
     t_wall = time.perf_counter()
-    sim = Simulator(system, master=master, step=step, n=args.n, values=values, record=record,
+    sim = Simulator(system, master=master, step=step, n=n, values=values, record=record,
                     interval=interval, output_dir=out, progress=None if not args.quiet else False)
     try:
         res = sim.run(duration)
@@ -128,7 +130,7 @@ def cmd_run(args):
         sim.close()
     wall = time.perf_counter() - t_wall
     csv = res.to_csv(out / "results.csv") if args.csv else None
-    summary = {"system": args.target, "duration_s": duration, "step_s": step, "master": master, "n": args.n,
+    summary = {"system": args.target, "duration_s": duration, "step_s": step, "master": master, "n": n,
                "samples": len(res), "wall_time_s": round(wall, 3),
                "block_steps": sim.engine.stats["block_steps"], "files": [str(out / "results.mcr")]}
     if csv:
@@ -163,7 +165,7 @@ def build_parser():
     p.add_argument("--duration", type=float, help="simulated time [s] (default: the system's)")
     p.add_argument("--step", type=float, help="communication step [s] (default: the system's)")
     p.add_argument("--master", choices=["gauss-seidel", "jacobi", "multi-rate", "variable-step"])
-    p.add_argument("--n", type=int, default=1, help="batch size (independent instances)")
+    p.add_argument("--n", type=int, help="batch size: independent instances (default: the system's)")
     p.add_argument("--set", action="append", metavar="BLOCK.VAR=VALUE", help="set a value (repeatable)")
     p.add_argument("--record", help="comma-separated signals to record (default: the system's)")
     p.add_argument("--interval", type=float, help="record interval [s]")

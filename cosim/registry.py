@@ -22,6 +22,8 @@ class SystemSpec:
     interval: float | None = None
     plots: list = field(default_factory=list)   # [(title, [signals])] for the default figure
     postprocess: Callable | None = None         # (result, outdir) -> dict of summary numbers
+    n: int = 1                                  # default batch size
+    values: Callable | None = None              # (n) -> per-instance values, e.g. random friction
 
 
 _SYSTEMS: dict[str, SystemSpec] = {}

@@ -14,7 +14,7 @@ a diagram.
 
 from .data import Experiment, as_experiments, read_csv
 from .tfest import TfEstimate, arx, residual_analysis, select_order, simulate_tf, tfest
-from .blocks import Playback
+from .blocks import DelayedTransferFunction, Playback
 
 __all__ = ["Experiment", "as_experiments", "read_csv", "TfEstimate", "arx", "residual_analysis",
-           "select_order", "simulate_tf", "tfest", "Playback"]
+           "select_order", "simulate_tf", "tfest", "Playback", "DelayedTransferFunction"]

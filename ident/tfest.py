@@ -242,7 +242,7 @@ def _nrmse_fit(y, yhat):
 
 
 def residual_analysis(exps: list[Experiment], residuals: list[np.ndarray], max_lag: int = 25,
-                      alpha: float = 0.01, prewhiten_order: int = 10) -> dict:
+                      alpha: float = 0.01) -> dict:
     """Residual tests, pooled over experiments.
 
     * whiteness: autocorrelation ``acf[k]`` (k = 0..max_lag) of the residuals with the
@@ -250,7 +250,9 @@ def residual_analysis(exps: list[Experiment], residuals: list[np.ndarray], max_l
     * independence of the input: cross-correlation ``ccf[k]`` of the input with the residuals
       ``k`` samples later (k = -max_lag..max_lag; positive lags: the input leads), with Bartlett's
       ``1 - alpha`` bound for two independent series, and a chi-square p-value on lags
-      0..max_lag computed after prewhitening the input with an AR(``prewhiten_order``) model.
+      0..max_lag: ``S = N rho^T R_u^-1 rho`` with ``R_u`` the input's autocorrelation (Toeplitz)
+      matrix, chi-square with ``rank(R_u)`` degrees of freedom when the residuals are white and
+      independent of the input (so a coloured input needs no prewhitening filter).
 
     A significant cross-correlation at non-negative lags means past inputs still explain the
     residual: wrong order, wrong delay, or input/output misalignment.
@@ -258,44 +260,27 @@ def residual_analysis(exps: list[Experiment], residuals: list[np.ndarray], max_l
     M = int(max_lag)
     z = stats.norm.ppf(1 - alpha / 2)
     N = 0
-    Re = np.zeros(M + 1)
-    Ru = np.zeros(M + 1)
-    Rue = np.zeros(2 * M + 1)
-    Rwe = np.zeros(M + 1)
-    Rw0 = 0.0
     L = 4 * M
-    Re_long = np.zeros(L + 1)
-    Ru_long = np.zeros(L + 1)
+    Re = np.zeros(L + 1)
+    Ru = np.zeros(L + 1)
+    Rue = np.zeros(2 * M + 1)
     for e, r in zip(exps, residuals):
         u = e.u - e.u.mean()
         r = r - r.mean()
         n = r.size
         N += n
         for k in range(min(L, n - 1) + 1):
-            Re_long[k] += np.dot(r[:n - k], r[k:])
-            Ru_long[k] += np.dot(u[:n - k], u[k:])
+            Re[k] += np.dot(r[:n - k], r[k:])
+            Ru[k] += np.dot(u[:n - k], u[k:])
         for k in range(-M, M + 1):
             if abs(k) >= n:
                 continue
             Rue[k + M] += np.dot(u[:n - k], r[k:]) if k >= 0 else np.dot(u[-k:], r[:n + k])
-        # prewhitened input
-        p = min(prewhiten_order, max(1, n // 10))
-        X = np.column_stack([u[p - i:n - i] for i in range(1, p + 1)])
-        coef = lsq(X, u[p:])
-        w = u[p:] - X @ coef
-        rr = r[p:]
-        nw = w.size
-        Rw0 += np.dot(w, w)
-        for k in range(M + 1):
-            if k < nw:
-                Rwe[k] += np.dot(w[:nw - k], rr[k:])
-    Re[:] = Re_long[:M + 1]
-    Ru[:] = Ru_long[:M + 1]
-    e0 = Re_long[0] if Re_long[0] > 0 else 1.0
-    u0 = Ru_long[0] if Ru_long[0] > 0 else 1.0
-    acf = Re / e0
-    rho_e = Re_long / e0
-    rho_u = Ru_long / u0
+    e0 = Re[0] if Re[0] > 0 else 1.0
+    u0 = Ru[0] if Ru[0] > 0 else 1.0
+    rho_e = Re / e0
+    rho_u = Ru / u0
+    acf = rho_e[:M + 1]
     ccf = Rue / math.sqrt(e0 * u0)
     P = rho_u[0] * rho_e[0] + 2 * np.sum(rho_u[1:] * rho_e[1:])
     ccf_bound = z * math.sqrt(max(P, 1e-12) / N)
@@ -303,16 +288,39 @@ def residual_analysis(exps: list[Experiment], residuals: list[np.ndarray], max_l
     ks = np.arange(1, M + 1)
     Q = N * (N + 2) * np.sum(acf[1:] ** 2 / (N - ks))
     p_white = float(stats.chi2.sf(Q, M))
-    rho_we = Rwe / math.sqrt(max(Rw0, 1e-300) * e0)
-    S = N * np.sum(rho_we ** 2)
-    p_indep = float(stats.chi2.sf(S, M + 1))
+    # independence: quadratic form with the input's autocorrelation matrix
+    S, dof = _toeplitz_quadform(rho_u[:M + 1], ccf[M:])
+    S *= N
+    p_indep = float(stats.chi2.sf(S, dof)) if dof > 0 else float("nan")   # nan: constant input
     lags = np.arange(-M, M + 1)
     flagged = [int(k) for k, v in zip(lags, ccf) if k >= 0 and abs(v) > ccf_bound]
     return {"lags_acf": np.arange(M + 1), "acf": acf, "acf_bound": acf_bound,
             "lags_ccf": lags, "ccf": ccf, "ccf_bound": ccf_bound,
             "whiteness_stat": float(Q), "whiteness_p": p_white,
-            "independence_stat": float(S), "independence_p": p_indep,
+            "independence_stat": S, "independence_dof": dof, "independence_p": p_indep,
             "ccf_flagged_lags": flagged, "alpha": alpha, "N": N}
+
+
+def _toeplitz_quadform(r: np.ndarray, x: np.ndarray) -> tuple[float, int]:
+    """``x^T R^-1 x`` for the symmetric Toeplitz matrix ``R`` with first column ``r``, by the
+    Levinson-Durbin recursion (sum of squared innovations over their variances), stopping where
+    ``R`` becomes singular; returns the value and the rank used."""
+    E = float(r[0])
+    if E <= 0:
+        return 0.0, 0
+    a = np.zeros(0)
+    S = x[0] ** 2 / E
+    dof = 1
+    for k in range(1, r.size):
+        kap = -(r[k] + np.dot(a, r[k - 1:0:-1])) / E
+        a = np.concatenate((a + kap * a[::-1], [kap]))
+        E_new = E * (1.0 - kap * kap)
+        if E_new <= 1e-10 * r[0]:
+            break
+        E = E_new
+        S += (x[k] + np.dot(a, x[k - 1::-1])) ** 2 / E
+        dof += 1
+    return float(S), dof
 
 
 @dataclass
@@ -377,6 +385,16 @@ class TfEstimate:
         """Model output at times ``t`` for input samples ``u`` (same hold and delay, from rest)."""
         return simulate_tf(self.num, self.den, t, u, hold=self.hold, delay=self.delay)
 
+    def compare(self, data) -> tuple[list, list]:
+        """Validation as MATLAB's ``compare``: NRMSE fit % of this model's simulated output on
+        other data (one value per experiment), and the simulated outputs."""
+        fits, outs = [], []
+        for e in as_experiments(data):
+            yh = self.predict(e.t, e.u)
+            outs.append(yh)
+            fits.append(_nrmse_fit(e.y, yh))
+        return fits, outs
+
     def tf_with_pade(self, order: int = 5):
         """``sys`` in series with a Pade approximation of the delay (for control design)."""
         import control
@@ -403,8 +421,9 @@ class TfEstimate:
         lines.append(f"  noise std = {self.sigma:.4g}, N = {self.n_samples}, "
                      f"AIC = {self.aic:.2f}, BIC = {self.bic:.2f}")
         lines.append(f"  residual whiteness (Ljung-Box, {len(rt['acf']) - 1} lags): p = {rt['whiteness_p']:.3g}")
+        p_ind = rt["independence_p"]
         lines.append(f"  input-residual independence (chi2, lags 0..{len(rt['acf']) - 1}): "
-                     f"p = {rt['independence_p']:.3g}"
+                     + (f"p = {p_ind:.3g}" if np.isfinite(p_ind) else "n/a (the input is constant)")
                      + (f"; cross-correlation outside bounds at lags {rt['ccf_flagged_lags'][:10]}"
                         if rt["ccf_flagged_lags"] else ""))
         if self.misalignment_suspected:
@@ -451,26 +470,21 @@ class TfEstimate:
             plt.close(fig)
         return fig
 
-    def to_block(self, unit_in: str = "1", unit_out: str = "1", name: str = "identified",
-                 delay_capacity: int = 4096):
-        """The model as one cosim block: a :class:`~cosim.Diagram` with input ``u`` and output
-        ``y`` holding a :class:`cosim.library.TransferFunction` (exact propagation), preceded by
-        a :class:`cosim.library.Delay` when the delay is not zero.
-
-        The delay block samples at the communication points: the diagram reproduces the estimate
-        exactly for held inputs when the delay is a whole number (>= 1) of communication steps;
-        a delay below one step acts as one step.
-        """
+    def to_block(self, unit_in: str = "1", unit_out: str = "1", name: str = "identified"):
+        """The model as one cosim block: a :class:`~cosim.Diagram` with input ``u`` and output ``y``
+        holding a :class:`cosim.library.TransferFunction` (exact propagation), or, with a delay, an
+        :class:`ident.blocks.DelayedTransferFunction` (exact for any delay, also fractional or
+        shorter than the communication step). For held inputs fed at the sample times (e.g. by
+        :class:`ident.blocks.Playback`) it reproduces :meth:`predict` to rounding."""
         from cosim import DiagramBuilder
-        from cosim.library import Delay, TransferFunction
+        from cosim.library import TransferFunction
+        from .blocks import DelayedTransferFunction
         b = DiagramBuilder(name)
-        b.add("tf", TransferFunction(self.sys, unit_in=unit_in, unit_out=unit_out))
         if self.delay > 0:
-            b.add("delay", Delay(unit=unit_in, capacity=delay_capacity), delay=self.delay)
-            b.connect("delay.y", "tf.u")
-            b.export_input("u", "delay.u", start=0.0)
+            b.add("tf", DelayedTransferFunction(self.sys, self.delay, unit_in=unit_in, unit_out=unit_out))
         else:
-            b.export_input("u", "tf.u")
+            b.add("tf", TransferFunction(self.sys, unit_in=unit_in, unit_out=unit_out))
+        b.export_input("u", "tf.u")
         b.export_output("y", "tf.y")
         return b.build()
 
@@ -639,6 +653,8 @@ def _finish(pr: _Problem, theta_n, tau_n, tau_free, confidence, residual_lags, t
     scale = np.concatenate((c ** np.arange(1, n + 1), c ** (n - m + np.arange(m + 1)) * pr.sy / pr.su,
                             [1.0 / c] if tau_free else []))
     theta = theta_n * scale
+    if tau_free and theta[-1] < 1e-6 * pr.h_med:
+        theta[-1] = 0.0                      # at the bound: no delay
     JtJ = J.T @ J
     try:
         cov_n = s2_n * np.linalg.inv(JtJ)
@@ -648,6 +664,8 @@ def _finish(pr: _Problem, theta_n, tau_n, tau_free, confidence, residual_lags, t
     stderr = np.sqrt(np.maximum(np.diag(cov), 0.0))
     tq = stats.t.ppf(0.5 + confidence / 2, dof)
     ci = np.column_stack((theta - tq * stderr, theta + tq * stderr))
+    if tau_free:
+        ci[-1, 0] = max(ci[-1, 0], 0.0)      # a delay is not negative
     a, b = theta[:n], theta[n:n + m + 1]
     den = np.concatenate(([1.0], a))
     num = b.copy()

@@ -45,15 +45,15 @@ def _laser(b: DiagramBuilder, rate, duty, width, E_peak, mode=1, pulses_per_burs
     return laser
 
 
-def _actuator(b: DiagramBuilder, physics: str, preset: str):
+def _actuator(b: DiagramBuilder, physics: str, preset: str, irradiance: str = "laser.irradiance"):
     if physics == "identified":
         b.add("actuator", OptoThermalFirstOrder(preset))
-        b.connect("laser.irradiance", "actuator.E")
+        b.connect(irradiance, "actuator.E")
         return "actuator.F"
     if physics == "lumped":
         b.add("heat", OptoThermalLumped("E"))
         b.add("actuator", CTA())
-        b.connect("laser.irradiance", "heat.E")
+        b.connect(irradiance, "heat.E")
         b.connect("heat.dT", "actuator.dT")
         return "actuator.F"
     raise ValueError(f"physics must be 'identified' or 'lumped', got {physics!r}")
@@ -67,7 +67,9 @@ def chevbot_1d(rate: float = 5e3, duty: float = 0.5, width: float = 20e-9, E_pea
     _laser(b, rate, duty, width, E_peak, mode, pulses_per_burst, burst_delay, P_avg)
     force = _actuator(b, physics, preset)
     b.add("body", ChevBot1D(printed_signs=printed_signs))
-    b.connect(force, "body.F")
+    # the actuator force is smooth (first-order lag): interpolate it linearly over each step, so the
+    # body's sub-steps see a ramp, not a staircase that would ring the ~140 kHz mechanical mode
+    b.connect(force, "body.F", extrapolation="linear")
     b.export_output("x", "body.x")
     b.export_output("v", "body.v")
     return b.build()
@@ -75,15 +77,22 @@ def chevbot_1d(rate: float = 5e3, duty: float = 0.5, width: float = 20e-9, E_pea
 
 def chevbot_2d(rate: float = 5e3, duty: float = 0.5, width: float = 20e-9, E_peak: float = E_FIG_4_5,
                physics: str = "identified", preset: str = "untethered", tilt_loading: bool = True,
-               P_avg=None):
-    """Laser → actuator → ChevBot 2D body (eqs. 4-11 … 4-16): trajectories of Fig. 4-6 / 4-9."""
-    b = DiagramBuilder("chevbot_2d")
+               P_avg=None, tracking: bool = False, offset_px=(0.0, 0.0)):
+    """Laser → actuator → ChevBot 2D body (eqs. 4-11 … 4-16): trajectories of Fig. 4-6 / 4-9.
+
+    ``tracking=True`` closes the camera/stage loop (:mod:`systems.tracking`) and drives the
+    actuator with the mean irradiance on the robot's outline (``laser.E_regions[0]``), so that a
+    robot drifting out of the spot loses power, as on the rig (4.4.3)."""
+    b = DiagramBuilder("chevbot_2d" + ("_tracked" if tracking else ""))
     _laser(b, rate, duty, width, E_peak, P_avg=P_avg)
-    force = _actuator(b, physics, preset)
+    force = _actuator(b, physics, preset, "laser.E_regions[0]" if tracking else "laser.irradiance")
     b.add("body", ChevBot2D(tilt_loading=tilt_loading))
-    b.connect(force, "body.F")
+    b.connect(force, "body.F", extrapolation="linear")
     for p in ("x", "y", "theta"):
         b.export_output(p, f"body.{p}")
+    if tracking:
+        from .tracking import add_tracking
+        add_tracking(b, "body.x", "body.y", "body.theta", laser="laser", offset_px=offset_px)
     return b.build()
 
 

@@ -301,6 +301,12 @@ def test_fit_percent_definition_and_residuals():
     fit = 100 * (1 - np.linalg.norm(y - yhat) / np.linalg.norm(y - y.mean()))
     assert est.fit_percent == pytest.approx(fit)
     assert est.bic > est.aic                       # ln N > 2 for N = 1000
+    # validation on a fresh record (MATLAB compare): same definition on other data
+    u2 = prbs(rng, 1000, 40)
+    y2 = lsim([154.1], [1.0, 524.0], t, u2) + 0.02 * rng.standard_normal(1000)
+    (fit2,), (yh2,) = est.compare((t, u2, y2))
+    assert fit2 == pytest.approx(100 * (1 - np.linalg.norm(y2 - yh2) / np.linalg.norm(y2 - y2.mean())))
+    assert fit2 > 80
     assert "fit (NRMSE)" in est.report()
 
 
@@ -432,3 +438,21 @@ def test_toeplitz_quadratic_form_matches_dense_solve():
     # a constant input has a rank-one autocorrelation matrix
     S1, dof1 = T._toeplitz_quadform(np.ones(5), np.arange(5.0))
     assert dof1 == 1 and S1 == 0.0
+
+
+def test_unit_step_record_with_nonuniform_steps():
+    """The text's procedure for eq. 4-19: a first-order fit to an FEA unit-step response, here
+    with geometrically growing time steps as transient FEA solvers write them."""
+    rng = np.random.default_rng(22)
+    K, tau = 0.094, 1 / 556.8
+    t = np.concatenate(([0.0], np.cumsum(np.geomspace(1e-6, 5e-4, 200))))
+    t = t[t < 0.02]
+    u = np.ones_like(t)
+    y = K * (1 - np.exp(-t / tau)) + 1e-4 * rng.standard_normal(t.size)
+    est = tfest((t, u, y), 1, 0)
+    th = truth_theta([K], [tau, 1.0])
+    assert np.all(np.abs((est.theta - th) / est.stderr) < 4)
+    assert abs(1 / est.theta[0] - tau) / tau < 0.005
+    assert np.isnan(est.residual_test["independence_p"])     # a constant input: test n/a
+    assert not est.misalignment_suspected
+    assert "n/a" in est.report()

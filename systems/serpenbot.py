@@ -1,0 +1,353 @@
+"""SerpenBot systems: laser → per-leg opto-thermal → per-leg ETA → two-leg body, and the fast
+kinematic variant (eqs. 6-8, 6-9), as diagrams of plants blocks.
+
+Seed: sections 5.4 (Table VIII frequency steering, measured 68 / 57 um/s and 2.3-3.8 deg/s),
+6.1 (body 647 x 445 um), 6.2.1 (6-1 … 6-6), 6.2.2 (6-8, 6-9), 6.3.2 (laser-spot offset, 6-23/6-24).
+
+``serpenbot(...)`` (dynamic, eqs. 6-1 … 6-6)::
+
+    power (Constant, W) ─▶ laser.P_avg            laser = LaserSource(regions=REGIONS)
+    spot  (Constant, m, body frame) ─▶ track ─▶ laser.offset      (6-23/6-24: lab = pos + R(phi) s)
+    laser.E_regions[1] ─▶ heat_L.E ─▶ heat_L.dT ─▶ eta_L.dT ─▶ eta_L.F ─▶ body.F_L
+    laser.E_regions[2] ─▶ heat_R.E ─▶ heat_R.dT ─▶ eta_R.dT ─▶ eta_R.F ─▶ body.F_R
+    body.x, body.y ─▶ pos (Mux) ─▶ laser.robot_pos, track.pos;  body.phi ─▶ laser.robot_phi, track.phi
+
+``serpenbot_kinematic(...)`` replaces heat/ETA/body by :class:`plants.serpenbot.LegSpeeds` (6-9)
+and :class:`plants.serpenbot.DifferentialDrive` (6-8): ``laser.P_regions[1|2] ─▶ legs.I_L|I_R``,
+``rate (Constant, Hz) ─▶ legs.f``, ``legs.v_L|v_R ─▶ drive``, pose fed back as above. The laser is
+CW there (6-9 is a steady-state amplitude law in the mean power; no pulses to resolve), so runs of
+minutes take seconds.
+
+Decisions (each with its alternative)
+-------------------------------------
+**Regions (Fig. 6-3 is missing).** Body outline 647 x 445 um (6.1), centred. The ETAs sit at the
+rear corners where :mod:`plants.serpenbot` attaches the legs ((-323.5, +-222.5) um); each ETA is
+heated over a 160 x 160 um square inside the corner, centred at :data:`LEFT_LEG` =
+(-243.5, +142.5) um and :data:`RIGHT_LEG` = (-243.5, -142.5) um (Y_R to the robot's left). The
+size is our estimate of a 9-turn serpentine with 15-40 um beams (Table V); the seed gives none.
+
+**Spot.** The seed gives no SerpenBot spot size (the lenses of 6.4.1 make it adjustable). Fig. 6-5
+draws it as a circle; the default is the circle of the same area (and peak irradiance) as the rig's
+800 x 600 um ellipse (the only size printed): 1/e^2 diameter 692.8 um. (Alternative: the ellipse
+itself, ``spot_size=(800e-6, 600e-6)``; it is fixed to the lab axes, so the power on each leg then
+changes as the robot turns.) ``spot_size`` changes it. The spot
+offset is given in the **body frame** (``spot_frame="body"``, the visual servo of 6.3 keeps it on
+the robot; ``track`` computes the lab-frame ``laser.offset = pos + R(phi) s_Ro``, 6-23/6-24 in
+metres). ``spot_frame="lab"`` feeds a fixed lab-frame offset instead (the robot walks out of it).
+Positive ``offset[1]`` (towards Y_R, the robot's left) puts more power on the **left** leg (tested).
+
+**Opto-thermal per leg (6-1).** One :class:`plants.thermal.OptoThermalLumped` per ETA with input
+``E = laser.E_regions[i]`` (mean irradiance on the ETA region), heated area = loss area = the
+region (A_l = A_r = 160 x 160 um) and V = A_r x 20 um (SerpenBot device layer, 6.1), h = k_air /
+tau_air (the plants default): tau = rho c t / h = 2.49 ms, gain (1 - R)/h = 4.8e-5 K per W/m^2.
+(Alternative: the CTA footprint defaults of the ChevBot; same tau, A_l/A_r ratio from Table II.)
+
+**ETA per leg (5-1 … 5-7).** :class:`plants.eta.ETA` with the left / right presets of Tables V,
+VII (resonances 291 / 303 kHz, NOTES item 7). Its force ``F`` goes to the body's ``F_L`` / ``F_R``.
+The body (:class:`plants.serpenbot.SerpenBotDynamics`) carries its own leg spring/damper with the
+same referred stiffness, so the ETA block here is the force law 5-1/5-3 with its own second-order
+state reported (``eta_*.d``).
+
+**Frequency steering in the dynamic model.** The printed leg resonances are 291 / 303 kHz, 2.5
+decades above Table VIII's 600-2000 Hz; at 0.5-5 kHz both legs respond quasi-statically through
+the same 2.49 ms thermal lag, so the dynamic model *cannot* steer by repetition rate as in
+Table VIII (reported in docs/reproduction_serpenbot_solarpede.md). Frequency steering is the
+kinematic variant (6-9 with the Table VIII reading of :data:`plants.serpenbot.TABLE_VIII`).
+
+**Leg input of 6-9.** ``I`` ("laser current") is read as the laser power on that leg's region,
+``laser.P_regions`` [W], connected with ``scale=1`` A/W, so ``K_l`` is in m/(s W) of leg power.
+(Alternative: the diode current; the seed gives no diode map, see :class:`plants.laser.LaserSource`.)
+
+Calibration
+-----------
+:data:`CALIBRATED` is a **fit**, not a prediction: 6-9 gains ``K_l`` (left, right) and a shared
+damping ``zeta`` of the kinematic model, design 28, estimated with
+``scipy.optimize.least_squares`` on four measured values of 5.4 (68 um/s forward at 1000 Hz,
+straight at 1000 Hz, left turn 3.8 deg/s at 600 Hz, right turn 2.3 deg/s at 1700 Hz — the
+assignment of 3.8 to the small-radius left turn and 2.3 to the large-radius right turn is our
+reading of the Fig. 5-9a description), with the default laser (0.1 W, 800 x 600 um spot on the body
+centre). Held out: the backward speed of design 29 (57 um/s at 1100 Hz) with the same |K_l| and
+zeta. Numbers and residuals: :func:`calibrate_kinematic`, docs/reproduction_serpenbot_solarpede.md.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from cosim import Block, DiagramBuilder, Input, Output, simulate
+from cosim.library import Constant, Mux
+from plants import ETA, LaserSource, OptoThermalLumped
+from plants.eta import PRESET_LEFT, PRESET_RIGHT
+from plants.presets import LASER_RIG
+from plants.serpenbot import TABLE_VIII, DifferentialDrive, LegSpeeds, SerpenBotDynamics, leg_speed
+
+__all__ = ["serpenbot", "serpenbot_kinematic", "SpotTracker", "REGIONS", "LEFT_LEG", "RIGHT_LEG",
+           "BODY", "LEG_DISTANCE", "SPOT", "ETA_SIZE", "CALIBRATED", "FIT_TARGETS", "HELD_OUT", "kinematic_rates",
+           "calibrate_kinematic", "mean_rates", "calibrate_dynamic", "dynamic_rates",
+           "DYNAMIC_CALIBRATED", "LEG_ADHESION", "leg_powers", "run_kinematic", "DEG"]
+
+BODY = (647e-6, 445e-6)                         #: body outline [m] (6.1)
+ETA_SIZE = (160e-6, 160e-6)                     #: heated ETA square [m] (our estimate, see doc)
+LEFT_LEG = (-BODY[0] / 2 + ETA_SIZE[0] / 2, BODY[1] / 2 - ETA_SIZE[1] / 2)     #: (-243.5, 142.5) um
+RIGHT_LEG = (LEFT_LEG[0], -LEFT_LEG[1])                                        #: (-243.5, -142.5) um
+#: laser regions in body coordinates (x_c, y_c, w_x, w_y) [m]; order = E_regions / P_regions index
+REGIONS = {"body": (0.0, 0.0, BODY[0], BODY[1]),
+           "leg_L": (LEFT_LEG[0], LEFT_LEG[1], ETA_SIZE[0], ETA_SIZE[1]),
+           "leg_R": (RIGHT_LEG[0], RIGHT_LEG[1], ETA_SIZE[0], ETA_SIZE[1])}
+LEG_DISTANCE = BODY[1]                           #: l of 6-8 [m] (legs at the body's width, 6.1)
+#: spot 1/e^2 diameters [m]: a circle (Fig. 6-5 "green circle") of the area of the rig's 800 x 600 um
+SPOT = (float(np.sqrt(LASER_RIG["spot_dx"].value * LASER_RIG["spot_dy"].value)),) * 2
+THICKNESS = 20e-6                                #: SerpenBot body/ETA thickness [m] (6.1)
+DEG = np.pi / 180.0
+
+#: Measured SerpenBot values of 5.4 used for the fit (design 28; 2.3/3.8 assignment: see doc).
+FIT_TARGETS = {"v_forward": 68e-6, "omega_forward": 0.0, "omega_left": 3.8 * DEG, "omega_right": -2.3 * DEG}
+#: Measured value held out of the fit (design 29 backward, same |K_l| and zeta).
+HELD_OUT = {"v_backward": -57e-6}
+
+#: Calibrated 6-9 parameters (a FIT, not a prediction): scipy.optimize.least_squares of K_l (left,
+#: right) [m/(s W)] and a shared zeta on FIT_TARGETS (design 28; default laser 0.1 W, 800x600 um
+#: spot on the body centre, 4.148 mW on each ETA region; unique minimum from 21 starts).
+#: Residuals (model - measured): v_fwd +0.0003 um/s, omega at 1000 Hz -0.42 deg/s (measured:
+#: straight), left turn at 600 Hz +0.14 deg/s (3.94 vs 3.8), right turn at 1700 Hz +0.38 deg/s
+#: (-1.92 vs -2.3, 17 %). Held out: design 29 backward speed -72.2 um/s vs -57 um/s measured
+#: (+27 % too fast). The fitted zeta > 1: no resonance peak is left, only the roll-off of 6-9.
+#: Regenerate with ``calibrate_kinematic()`` (values below are its output, rounded to 4 digits).
+#: Leg-contact adhesion [N] (dimple, left, right) of the calibrated dynamic variant: our choice inside
+#: the band 1e-9 … 3e-8 N on the legs where the robot walks and the speed hardly depends on it.
+LEG_ADHESION = (0.0, 1e-8, 1e-8)
+#: Calibrated dynamic model (a FIT, not a prediction): ``heat_gain`` (heated area A_l / ETA region)
+#: from a grid of 8 batched 30 ms runs and linear interpolation so that the forward speed at the
+#: default laser (0.1 W, 1 kHz pulsed, 800x600 um spot on the body centre) is 68 um/s, with
+#: LEG_ADHESION. Grid speeds 8.0, 12.0, 26.3, 41.2, 53.9, 68.2, 82.2, 110.3 um/s at gains 1, 2, 4, 6,
+#: 8, 10, 12, 16 (the printed model, gain 1, gives 8.0 um/s). Verification residual -0.005 um/s.
+#: Held out: spot on the left / right leg turns at -24.1 / +21.8 deg/s (right / left turn) against
+#: the published 2.3-3.8 deg/s (measured with frequency steering): 6-10x too fast.
+#: Regenerate with ``calibrate_dynamic()`` (value below is its output, rounded to 4 digits).
+DYNAMIC_CALIBRATED = {"adhesion": LEG_ADHESION, "heat_gain": 9.976, "P_avg": 0.1}
+CALIBRATED = {"K_l": (2.677e-2, 7.179e-2), "zeta": 1.236, "P_avg": 0.1}
+
+
+class SpotTracker(Block):
+    """Laser-spot offset from the robot frame to the lab frame, eqs. 6-23 / 6-24 in metres:
+    ``offset = pos + R(phi) s_Ro`` (R the CCW rotation of the robot heading). Direct feed-through."""
+
+    s_Ro = Input(np.zeros(2), "m", shape=(2,), description="spot offset in the robot frame")
+    pos = Input(np.zeros(2), "m", shape=(2,), description="robot centre, lab frame")
+    phi = Input(0.0, "rad", description="robot heading, CCW")
+    offset = Output("m", shape=(2,), depends_on=("s_Ro", "pos", "phi"), description="spot centre, lab")
+
+    def output(self, s, t):
+        c, sn = np.cos(s.phi), np.sin(s.phi)
+        x = s.pos[:, 0] + c * s.s_Ro[:, 0] - sn * s.s_Ro[:, 1]
+        y = s.pos[:, 1] + sn * s.s_Ro[:, 0] + c * s.s_Ro[:, 1]
+        s.offset = np.stack([x, y], axis=1)
+
+
+def _laser(b, laser, P_avg, offset, spot_frame, spot_size, pose):
+    """Add laser, power and spot blocks; ``pose`` = (x, y, phi) output names for the feedback."""
+    b.add("laser", laser, spot_dx=spot_size[0], spot_dy=spot_size[1])
+    b.add("power", Constant(float(P_avg), unit="W"))
+    b.connect("power.y", "laser.P_avg")
+    b.add("spot", Constant(np.asarray(offset, float), unit="m", shape=(2,)))
+    b.add("pos", Mux(2, unit="m"))
+    b.connect(pose[0], "pos.u0")
+    b.connect(pose[1], "pos.u1")
+    b.connect("pos.y", "laser.robot_pos")
+    b.connect(pose[2], "laser.robot_phi")
+    if spot_frame == "body":
+        b.add("track", SpotTracker())
+        b.connect("spot.y", "track.s_Ro")
+        b.connect("pos.y", "track.pos")
+        b.connect(pose[2], "track.phi")
+        b.connect("track.offset", "laser.offset")
+    elif spot_frame == "lab":
+        b.connect("spot.y", "laser.offset")
+    else:
+        raise ValueError(f"spot_frame must be 'body' or 'lab', got {spot_frame!r}")
+
+
+def _thermal_values():
+    a = ETA_SIZE[0] * ETA_SIZE[1]
+    return {"A_l": a, "A_r": a, "V": a * THICKNESS}
+
+
+def serpenbot(P_avg: float = 0.1, rate: float = 1000.0, offset=(0.0, 0.0), spot_frame: str = "body",
+              spot_size=SPOT, laser_mode: str = "pulsed", width: float = 20e-9, duty: float = 0.0,
+              pulses_per_burst: int = 20, burst_delay: float = 0.3, adhesion=(0.0, 0.0, 0.0),
+              heat_gain: float = 1.0, dt_max: float = 2e-8, calibrated: bool = False):
+    """Laser → per-leg opto-thermal (6-1) → per-leg ETA (5-1 … 5-7) → SerpenBot body (6-3 … 6-6).
+
+    ``P_avg`` [W] average laser power (block ``power``), ``rate`` [Hz] repetition rate,
+    ``offset`` [m] spot centre (body frame by default, block ``spot``; :data:`LEFT_LEG` /
+    :data:`RIGHT_LEG` irradiate one leg), ``laser_mode`` "pulsed" | "burst" | "cw", ``width`` /
+    ``duty`` pulse shape (NOTES item 10), ``adhesion`` [N] extra normal load dimple / left / right
+    (surface forces; 0 = gravity only, as printed), ``heat_gain`` multiplies the heated area A_l of
+    both ETAs (1 = the 160 x 160 um region; the steady rise is proportional to it),
+    ``calibrated=True`` takes :data:`DYNAMIC_CALIBRATED` (a fit) for adhesion and heat_gain.
+    Outputs x, y, phi, v, omega.
+    """
+    if calibrated:
+        adhesion, heat_gain = DYNAMIC_CALIBRATED["adhesion"], DYNAMIC_CALIBRATED["heat_gain"]
+    b = DiagramBuilder("serpenbot")
+    b.add("body", SerpenBotDynamics(), adhesion=np.asarray(adhesion, float), dt_max=float(dt_max))
+    laser = LaserSource(regions=REGIONS, mode=laser_mode)
+    _laser(b, laser, P_avg, offset, spot_frame, spot_size, ("body.x", "body.y", "body.phi"))
+    b.set("laser.rate", float(rate))
+    b.set("laser.width", float(width))
+    b.set("laser.duty", float(duty))
+    b.set("laser.pulses_per_burst", int(pulses_per_burst))
+    b.set("laser.burst_delay", float(burst_delay))
+    tv = _thermal_values()
+    tv["A_l"] = tv["A_l"] * float(heat_gain)
+    for side, idx, preset in (("L", 1, PRESET_LEFT), ("R", 2, PRESET_RIGHT)):
+        b.add(f"heat_{side}", OptoThermalLumped("E"), **tv)
+        b.add(f"eta_{side}", ETA(), **{k: v for k, v in preset.items()})
+        b.connect(f"laser.E_regions[{idx}]", f"heat_{side}.E")
+        b.connect(f"heat_{side}.dT", f"eta_{side}.dT", extrapolation="linear")
+        b.connect(f"eta_{side}.F", f"body.F_{side}", extrapolation="linear")
+    for p in ("x", "y", "phi", "v", "omega"):
+        b.export_output(p, f"body.{p}")
+    return b.build()
+
+
+def serpenbot_kinematic(design: int = 28, rate: float | None = None, P_avg: float = 0.1,
+                        offset=(0.0, 0.0), spot_frame: str = "body", spot_size=SPOT,
+                        K_l=None, zeta=None, calibrated: bool = False):
+    """Laser (CW, mean power) → leg power → 6-9 leg speeds → 6-8 differential drive.
+
+    ``design`` 28 | 29 selects the Table VIII leg resonances (our reading) and the travel sign;
+    ``rate`` [Hz] (block ``rate``; default the design's forward/backward frequency) is the laser
+    repetition rate entering 6-9. ``K_l`` [m/(s W)] (2,) and ``zeta`` override the 6-9 defaults
+    (1e-4, 0.05 of :class:`plants.serpenbot.LegSpeeds`); ``calibrated=True`` takes
+    :data:`CALIBRATED` (a fit, see module doc). The sign of ``K_l`` is the design's direction.
+    """
+    d = TABLE_VIII[design]
+    if rate is None:
+        rate = d.get("forward", d.get("backward"))
+    if calibrated:
+        K_l = CALIBRATED["K_l"] if K_l is None else K_l
+        zeta = CALIBRATED["zeta"] if zeta is None else zeta
+    K = np.abs(np.broadcast_to(np.asarray(1e-4 if K_l is None else K_l, float), (2,))) * d["direction"]
+    z = np.broadcast_to(np.asarray(0.05 if zeta is None else zeta, float), (2,)).copy()
+    b = DiagramBuilder(f"serpenbot_kinematic_{design}")
+    b.add("legs", LegSpeeds(), K_l=K, f_n=np.array(d["f_n"], float), zeta=z)
+    b.add("drive", DifferentialDrive(), l=LEG_DISTANCE)
+    laser = LaserSource(regions=REGIONS, mode="cw")
+    _laser(b, laser, P_avg, offset, spot_frame, spot_size, ("drive.x", "drive.y", "drive.theta"))
+    b.add("rate", Constant(float(rate), unit="Hz"))
+    b.connect("laser.P_regions[1]", "legs.I_L", scale=1.0)
+    b.connect("laser.P_regions[2]", "legs.I_R", scale=1.0)
+    b.connect("rate.y", "legs.f")
+    b.connect("legs.v_L", "drive.v_L")
+    b.connect("legs.v_R", "drive.v_R")
+    for p, src in (("x", "drive.x"), ("y", "drive.y"), ("phi", "drive.theta"), ("v", "drive.v"),
+                   ("omega", "drive.omega")):
+        b.export_output(p, src)
+    return b.build()
+
+
+# ------------------------------------------------------------------ analysis helpers
+def mean_rates(result, prefix="body", settle=0.0, heading="phi"):
+    """(forward speed along the mean heading [m/s], turn rate [rad/s]) per instance from the end
+    points after ``settle`` seconds."""
+    t = result.time
+    i0 = int(np.searchsorted(t, t[0] + settle))
+    x = result.batched(f"{prefix}.x").reshape(len(t), -1)
+    y = result.batched(f"{prefix}.y").reshape(len(t), -1)
+    ph = result.batched(f"{prefix}.{heading}").reshape(len(t), -1)
+    dt = t[-1] - t[i0]
+    th = 0.5 * (ph[-1] + ph[i0])
+    v = (np.cos(th) * (x[-1] - x[i0]) + np.sin(th) * (y[-1] - y[i0])) / dt
+    return v, (ph[-1] - ph[i0]) / dt
+
+
+def leg_powers(P_avg=0.1, offset=(0.0, 0.0), spot_size=SPOT):
+    """Power [W] on (body, left ETA, right ETA) for a spot at body-frame ``offset``, robot at rest."""
+    from plants.laser import gaussian_rect_power
+    rects = np.array(list(REGIONS.values()))
+    return gaussian_rect_power(P_avg, offset[0], offset[1], spot_size[0] / 4, spot_size[1] / 4, rects)[0]
+
+
+def kinematic_rates(design, f, K_l, zeta, I=None, l=LEG_DISTANCE):
+    """Closed form of the kinematic system at steady state: (v, omega) of 6-8 with 6-9 leg speeds,
+    leg powers ``I`` (default: :func:`leg_powers` of the default laser), signed by the design."""
+    d = TABLE_VIII[design]
+    if I is None:
+        I = leg_powers()[1:]
+    K = np.abs(np.asarray(K_l, float)) * d["direction"]
+    vL = leg_speed(K[0], I[0], f, d["f_n"][0], zeta)
+    vR = leg_speed(K[1], I[1], f, d["f_n"][1], zeta)
+    return 0.5 * (vL + vR), (vR - vL) / l
+
+
+def _fit_residuals(p, I):
+    KL, KR, z = p
+    v, w0 = kinematic_rates(28, 1000.0, (KL, KR), z, I)
+    _, wl = kinematic_rates(28, 600.0, (KL, KR), z, I)
+    _, wr = kinematic_rates(28, 1700.0, (KL, KR), z, I)
+    T = FIT_TARGETS
+    s_w = 3.8 * DEG
+    return np.array([(v - T["v_forward"]) / T["v_forward"], (w0 - T["omega_forward"]) / s_w,
+                     (wl - T["omega_left"]) / s_w, (wr - T["omega_right"]) / s_w])
+
+
+def calibrate_kinematic(P_avg=0.1, offset=(0.0, 0.0), spot_size=SPOT, x0=(1e-2, 1e-2, 0.3)):
+    """Fit K_l (left, right) and zeta of 6-9 (design 28) to :data:`FIT_TARGETS` by
+    ``scipy.optimize.least_squares`` (residuals: speed relative to 68 um/s, turn rates relative to
+    3.8 deg/s). Returns a dict with the parameters, the model values, residuals and the held-out
+    design-29 backward speed."""
+    from scipy.optimize import least_squares
+    I = leg_powers(P_avg, offset, spot_size)[1:]
+    sol = least_squares(_fit_residuals, x0, args=(I,), bounds=([0, 0, 1e-3], [np.inf, np.inf, 2.0]),
+                        x_scale=(1e-2, 1e-2, 0.1), xtol=1e-14, ftol=1e-14, gtol=1e-14)
+    KL, KR, z = sol.x
+    v, w0 = kinematic_rates(28, 1000.0, (KL, KR), z, I)
+    _, wl = kinematic_rates(28, 600.0, (KL, KR), z, I)
+    _, wr = kinematic_rates(28, 1700.0, (KL, KR), z, I)
+    vb, wb = kinematic_rates(29, 1100.0, (KL, KR), z, I)
+    _, wl29 = kinematic_rates(29, 2000.0, (KL, KR), z, I)
+    _, wr29 = kinematic_rates(29, 700.0, (KL, KR), z, I)
+    model = {"v_forward": v, "omega_forward": w0, "omega_left": wl, "omega_right": wr}
+    return {"K_l": (KL, KR), "zeta": z, "leg_power": tuple(I), "model": model,
+            "residuals": {k: model[k] - FIT_TARGETS[k] for k in model}, "cost": sol.cost,
+            "held_out": {"v_backward": vb, "error": vb - HELD_OUT["v_backward"],
+                         "rel_error": (vb - HELD_OUT["v_backward"]) / abs(HELD_OUT["v_backward"])},
+            "design29": {"omega_backward": wb, "omega_left": wl29, "omega_right": wr29}}
+
+
+def dynamic_rates(t_end=0.03, settle=0.015, n=1, values=None, step=1e-5, **options):
+    """Simulate :func:`serpenbot` and return (result, forward speed [m/s], turn rate [rad/s])."""
+    res = simulate(serpenbot(**options), t_end, step=step, n=n, values=values,
+                   record=["body.x", "body.y", "body.phi", "heat_L.dT", "heat_R.dT"], interval=step)
+    v, w = mean_rates(res, "body", settle=settle)
+    return res, v, w
+
+
+def calibrate_dynamic(P_avg=0.1, adhesion=LEG_ADHESION, target=68e-6,
+                      grid=(1.0, 2.0, 4.0, 6.0, 8.0, 10.0, 12.0, 16.0)):
+    """Fit ``heat_gain`` of :func:`serpenbot` to the forward speed ``target`` (a small grid, batched,
+    then linear interpolation in the bracketing interval and a verification run). Held-out check:
+    turn rates with the spot on one leg (:data:`LEFT_LEG`, :data:`RIGHT_LEG`) against the published
+    2.3–3.8 deg/s (measured with frequency steering, so only a scale check)."""
+    g = np.asarray(grid, float)
+    area = ETA_SIZE[0] * ETA_SIZE[1]
+    vals = {"heat_L.A_l": g * area, "heat_R.A_l": g * area}
+    _, v, _ = dynamic_rates(n=g.size, values=vals, P_avg=P_avg, adhesion=adhesion)
+    i = int(np.flatnonzero((v[:-1] - target) * (v[1:] - target) <= 0)[0])
+    gf = g[i] + (target - v[i]) * (g[i + 1] - g[i]) / (v[i + 1] - v[i])
+    offs = [(0.0, 0.0), LEFT_LEG, RIGHT_LEG]
+    _, vv, ww = dynamic_rates(n=3, values={"spot.value": offs}, P_avg=P_avg, adhesion=adhesion,
+                              heat_gain=gf)
+    return {"heat_gain": float(gf), "grid": g, "grid_speed": v, "v_forward": float(vv[0]),
+            "residual": float(vv[0] - target), "rel_residual": float((vv[0] - target) / target),
+            "omega_left_leg_spot": float(ww[1]), "omega_right_leg_spot": float(ww[2]),
+            "v_left_leg_spot": float(vv[1]), "v_right_leg_spot": float(vv[2])}
+
+
+def run_kinematic(t_end=10.0, step=0.01, n=1, values=None, **options):
+    """Convenience: simulate :func:`serpenbot_kinematic` and return (result, v, omega)."""
+    res = simulate(serpenbot_kinematic(**options), t_end, step=step, n=n, values=values,
+                   record=["drive.x", "drive.y", "drive.theta", "legs.v_L", "legs.v_R", "laser.P_regions"])
+    v, w = mean_rates(res, "drive", heading="theta")
+    return res, v, w
