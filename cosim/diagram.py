@@ -24,6 +24,7 @@ it runs an inner master, so diagrams nest and export as FMUs like any block.
 from __future__ import annotations
 
 import difflib
+import heapq
 import re
 from dataclasses import dataclass, field
 from typing import Any
@@ -475,51 +476,70 @@ class Diagram(Block):
                 f"algebraic loop in diagram {self.name!r}: {' -> '.join(cyc)} (every block on it feeds its "
                 f"input straight through to its output); break it with a block that has state, declare the "
                 f"outputs' depends_on, or build(loops='solve') to solve it iteratively", cycle=cyc)
-        # output plan: topological order of output ports, collapsed to blocks; each algebraic loop
-        # becomes one ("loop", blocks, tear inputs) entry solved iteratively by the engine.
-        loop_of = {n: i for i, comp in enumerate(loops) for n in comp}
-        plan: list[tuple] = []
-        done_loops = set()
-        for comp in reversed(comps):
-            if comp[0] in loop_of:
-                i = loop_of[comp[0]]
-                if i in done_loops:
-                    continue
-                done_loops.add(i)
-                plan.append(("loop",) + self._tear(comp, edges))
-                continue
-            b, kind, _ = comp[0]
-            if kind == "out" and not (plan and plan[-1] == ("block", b)):
-                plan.append(("block", b))
-        planned = {e[1] for e in plan if e[0] == "block"} | {b for e in plan if e[0] == "loop" for b in e[1]}
-        for b in self.blocks:
-            if self.blocks[b].outputs and b not in planned:
-                plan.append(("block", b))
-        self.output_plan = plan
-        seq = [b for e in plan for b in ([e[1]] if e[0] == "block" else e[1])]
-        self.output_order = seq
-        # step order: Kahn on the block graph; cycles broken at edges into non-feed-through inputs
+        # step order (Gauss-Seidel): Kahn on the block graph in signal-flow order; a cycle (through a
+        # block with state) is entered at the block with the fewest feed-through inputs left in it
         blk_edges: dict[str, set] = {b: set() for b in self.blocks}
         for c in self.connections:
             if c.src.block != c.dst.block:
                 blk_edges[c.src.block].add(c.dst.block)
         indeg = {b: 0 for b in self.blocks}
-        for s, ds in blk_edges.items():
-            for d in ds:
-                indeg[d] += 1
+        for src, ds in blk_edges.items():
+            for dst in ds:
+                indeg[dst] += 1
         order, remaining = [], list(self.blocks)
         while remaining:
             ready = [b for b in remaining if indeg[b] == 0]
-            if not ready:  # a cycle: start from the block latest in the output order among those left
-                ready = [min(remaining, key=lambda b: seq.index(b) if b in seq else len(seq))]
+            if not ready:
+                left = set(remaining)
+                ready = [min(remaining, key=lambda b: sum(
+                    1 for c in self.connections if c.dst.block == b and c.src.block in left
+                    and self._feeds_through(c.dst)))]
             b = ready[0]
             order.append(b)
             remaining.remove(b)
-            for d in blk_edges[b]:
-                indeg[d] -= 1
+            for dst in blk_edges[b]:
+                indeg[dst] -= 1
         self.step_order = order
-        # whether outputs computed right after each Gauss-Seidel step are already final
         pos = {b: i for i, b in enumerate(order)}
+        # output plan: the dependency DAG of output ports (strongly connected components condensed),
+        # ordered by Kahn's algorithm that, among the evaluations free to go, follows the signal flow
+        # (a block that samples its inputs in output(), such as a delay or a camera, then sees its
+        # sources' values at the same time even without declared feed-through); each algebraic loop
+        # is one ("loop", blocks, tear inputs) entry solved iteratively by the engine.
+        comp_of = {node: i for i, comp in enumerate(comps) for node in comp}
+        loop_set = {id(comp) for comp in loops}
+        cedges: dict[int, set] = {i: set() for i in range(len(comps))}
+        cindeg = [0] * len(comps)
+        for a, bs in edges.items():
+            for b in bs:
+                ia, ib = comp_of[a], comp_of[b]
+                if ia != ib and ib not in cedges[ia]:
+                    cedges[ia].add(ib)
+                    cindeg[ib] += 1
+        prio = [min(pos[n[0]] for n in comp) for comp in comps]
+        heap = [(prio[i], i) for i in range(len(comps)) if cindeg[i] == 0]
+        heapq.heapify(heap)
+        plan: list[tuple] = []
+        while heap:
+            _, i = heapq.heappop(heap)
+            comp = comps[i]
+            if id(comp) in loop_set:
+                plan.append(("loop",) + self._tear(comp, edges))
+            else:
+                b, kind, _ = comp[0]
+                if kind == "out" and not (plan and plan[-1] == ("block", b)):
+                    plan.append(("block", b))
+            for j in cedges[i]:
+                cindeg[j] -= 1
+                if cindeg[j] == 0:
+                    heapq.heappush(heap, (prio[j], j))
+        planned = {e[1] for e in plan if e[0] == "block"} | {b for e in plan if e[0] == "loop" for b in e[1]}
+        for b in order:
+            if self.blocks[b].outputs and b not in planned:
+                plan.append(("block", b))
+        self.output_plan = plan
+        self.output_order = [b for e in plan for b in ([e[1]] if e[0] == "block" else e[1])]
+        # whether outputs computed right after each Gauss-Seidel step are already final
         self.gs_outputs_final = not self.loops and all(
             pos[c.src.block] < pos[c.dst.block] or not self._feeds_through(c.dst)
             for c in self.connections)

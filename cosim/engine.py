@@ -139,6 +139,12 @@ class Engine:
             else:
                 h[3] = y
 
+    def mark_event(self):
+        """The run just landed on an event: signals may have kinks or jumps here, so linear
+        extrapolation restarts from the samples taken from now on (hold until there are two)."""
+        for h in self._hist.values():
+            h[0] = h[1] = None
+
     def pull(self, name: str, t: float):
         for p in self._pulls[name]:
             p(t)

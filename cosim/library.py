@@ -245,8 +245,10 @@ class TransferFunction(StateSpace):
 
 
 class Delay(Block):
-    """y(t) = u(t - delay): a transport delay sampled at the communication points (linear
-    interpolation in a ring of past samples). ``capacity`` bounds the samples kept."""
+    """y(t) = u(t - delay): a transport delay over the input's samples at the communication points
+    (linear interpolation in a ring of ``capacity`` past samples; before the first sample the input's
+    start value). The input is sampled in ``output`` — where it is the value *at* that time under
+    every master — so the delay is exact on the grid for ``delay`` >= one communication step."""
 
     delay = Parameter(0.0, "s", min=0.0)
     u = Input(0.0)
@@ -261,24 +263,19 @@ class Delay(Block):
     def init(self, s, t0):
         s.hist_t = np.full(self.capacity, -np.inf)
         s.hist_u = np.repeat(np.asarray(s.u, float)[None], self.capacity, axis=0)
-        s.t_now = t0
+        s.u_start = np.asarray(s.u, float).copy()
 
     def output(self, s, t):
-        target = s.t_now - s.delay    # (n,)
-        ht, hu = s.hist_t, s.hist_u
-        j = np.searchsorted(ht, target, side="right")
-        j = np.clip(j, 1, self.capacity - 1)
-        t0, t1 = ht[j - 1], ht[j]
-        u0 = hu[j - 1, np.arange(s.n)]
-        u1 = hu[j, np.arange(s.n)]
-        w = np.where(np.isfinite(t0) & (t1 > t0), (target - t0) / np.where(t1 > t0, t1 - t0, 1.0), 1.0)
-        w = np.clip(w, 0.0, 1.0)
-        y = u0 + w * (u1 - u0)
-        s.y = np.where(target <= ht[-1], np.where(target >= ht[0], y, hu[0, np.arange(s.n)]), hu[-1])
-
-    def step(self, s, t, h):
-        s.hist_t = np.roll(s.hist_t, -1)
-        s.hist_u = np.roll(s.hist_u, -1, axis=0)
-        s.hist_t[-1] = t          # the input held over [t, t + h)
+        if t > s.hist_t[-1]:                      # a new communication point: keep the sample
+            s.hist_t = np.roll(s.hist_t, -1)
+            s.hist_u = np.roll(s.hist_u, -1, axis=0)
+        s.hist_t[-1] = t                          # (re-evaluation at the same time overwrites)
         s.hist_u[-1] = s.u
-        s.t_now = t + h
+        target = t - s.delay                      # (n,)
+        ht, hu, idx = s.hist_t, s.hist_u, np.arange(s.n)
+        j = np.clip(np.searchsorted(ht, target, side="right"), 1, self.capacity - 1)
+        t0, t1 = ht[j - 1], ht[j]
+        w = np.where(np.isfinite(t0) & (t1 > t0), (target - t0) / np.where(t1 > t0, t1 - t0, 1.0), 1.0)
+        y = hu[j - 1, idx] + np.clip(w, 0.0, 1.0) * (hu[j, idx] - hu[j - 1, idx])
+        first = ht[np.argmax(np.isfinite(ht))]
+        s.y = np.where(target < first, s.u_start, np.where(target >= ht[-1], hu[-1], y))

@@ -77,6 +77,8 @@ class Master:
         while True:
             try:
                 self.macro_step(engine, t, to_seconds(k_next) - t, at_event)
+                if at_event:
+                    engine.mark_event()
                 return k_next
             except EarlyReturn as er:
                 if snap is None:
@@ -180,6 +182,7 @@ class MultiRate(Master):
                 local[name] = k_next
             if pending is not None and min(local.values()) >= pending:
                 engine.evaluate_outputs(to_seconds(pending))
+                engine.mark_event()
                 pending = None
         engine._local_ticks = local
         engine.t = to_seconds(k_end)
@@ -246,6 +249,8 @@ class VariableStep(Master):
             if err <= 1.0:
                 k = k_next
                 self.accepted += 1
+                if at_event:
+                    engine.mark_event()
                 fac = 2.0 if err == 0 else min(2.0, self.safety * err ** -0.5)
                 if h_ticks >= H:  # a step shortened by an event or the end says little about H
                     H = max(2, int(h_ticks * fac))

@@ -63,7 +63,8 @@ def _check_member(info: zipfile.ZipInfo, archive: str) -> PurePosixPath | None:
         raise UnsafeArchiveError(f"{archive}: member {name!r} points outside the extraction folder "
                                  f"(path traversal); refusing to extract")
     mode = (info.external_attr >> 16) & 0xFFFF
-    if mode and (stat.S_ISLNK(mode) or not (stat.S_ISREG(mode) or stat.S_ISDIR(mode))):
+    ftype = stat.S_IFMT(mode)   # 0 when the archiver stored permission bits only
+    if ftype and ftype not in (stat.S_IFREG, stat.S_IFDIR):
         kind = "a symbolic link" if stat.S_ISLNK(mode) else "a special file"
         raise UnsafeArchiveError(f"{archive}: member {name!r} is {kind}; refusing to extract")
     parts = [q for q in p.parts if q not in ("", ".")]

@@ -58,6 +58,52 @@ class SymbolicBlock(Block):
         self._out_meta: dict = {}
         self._maps: dict = {}
 
+    def __getstate__(self):
+        """Pickle support: CasADi expressions travel as one serialized Function of all symbols."""
+        ca = self._ca
+        syms = [s for k in ("x", "u", "p") for _, s in self._syms[k]]
+        der_names = list(self._der)
+        exprs = [self._der[n] for n in der_names] + [e for _, e in self._outs]
+        ev_meta = []
+        for z, reset, direction in self._events:
+            exprs.append(z)
+            keys = list(reset)
+            exprs += [reset[k] for k in keys]
+            ev_meta.append((keys, direction))
+        fn = ca.Function("symbolic_block", syms, exprs)
+        d = {k: v for k, v in self.__dict__.items()
+             if k not in ("_ca", "_syms", "_der", "_outs", "_events", "_funcs", "_maps")}
+        d["_pickled"] = dict(blob=fn.serialize(), names={k: [n for n, _ in v] for k, v in self._syms.items()},
+                             der=der_names, outs=[n for n, _ in self._outs], events=ev_meta)
+        return d
+
+    def __setstate__(self, d):
+        import casadi as ca
+        pk = d.pop("_pickled")
+        self.__dict__.update(d)
+        self._ca = ca
+        self._syms = {k: [(n, ca.SX.sym(n)) for n in names] for k, names in pk["names"].items()}
+        fn = ca.Function.deserialize(pk["blob"])
+        syms = [s for k in ("x", "u", "p") for _, s in self._syms[k]]
+        res = fn.call(syms)
+        res = list(res) if isinstance(res, (list, tuple)) else [res]
+        i = 0
+        self._der = {}
+        for n in pk["der"]:
+            self._der[n] = res[i]; i += 1
+        self._outs = []
+        for n in pk["outs"]:
+            self._outs.append((n, res[i])); i += 1
+        self._events = []
+        for keys, direction in pk["events"]:
+            z = res[i]; i += 1
+            reset = {}
+            for k in keys:
+                reset[k] = res[i]; i += 1
+            self._events.append((z, reset, direction))
+        self._funcs = None
+        self._maps = {}
+
     # ------------------------------------------------------------------ declaration
     def _new(self, kind, name, var):
         if self._funcs is not None:

@@ -53,10 +53,12 @@ SETTLE = 25e-3      # s simulated after the last pulse of the burst
 MU_D_RATIO = 0.825  # mu_d / mu_s of Table III (0.33 / 0.4)
 K_FEA = FIRST_ORDER["untethered"].K
 
-#: Result of ``calibrate()`` on tests 1 and 4 (the slowest and the fastest), holding out 2 and 3.
-#: Regenerate with ``python examples/calibrate_chevbot.py``; the residuals are in
-#: docs/reproduction.md and pinned by tests/test_systems_chevbot.py.
-CALIBRATED = {"G": 150.4, "mu_s": 0.254, "fit_tests": (1, 4)}
+#: A FIT, not a seed value: ``calibrate(fit_tests=(1, 4), free=("G", "rate"))`` with mu_s = 0.4 (the
+#: Table IV caption) — tests 1 and 4 (slowest and fastest) fitted, 2 and 3 held out. Result:
+#: G = 43.08, rate = 1238 Hz; errors: test 1 -0.0 %, test 4 +0.0 % (fitted), test 2 -41.7 %,
+#: test 3 -19.0 % (held out). Regenerate with ``python examples/calibrate_chevbot.py`` (~90 s);
+#: docs/reproduction.md discusses it; tests/test_systems_chevbot.py pins it.
+CALIBRATED = {"G": 43.08, "rate": 1238.0, "mu_s": 0.4, "fit_tests": (1, 4)}
 
 
 def burst_velocities(G, mu_s, tests=(1, 2, 3, 4), rate=RATE, power="mid", step=1e-5, dt_internal=5e-9):
@@ -129,7 +131,9 @@ def calibrate(fit_tests=(1, 4), free=("G", "rate"), x0=None, fixed=None, verbose
     start.update(x0 or {})
     fixed = {k: v for k, v in {"G": 1.0, "rate": RATE, "mu_s": 0.4, **(fixed or {})}.items() if k not in free}
     meas = np.array([TABLE_IV[i - 1][3] for i in fit_tests])
-    rel = 1e-3
+    # finite-difference step in the internal coordinates: stick-slip makes the response piecewise
+    # smooth on small scales, so the step must be well above that (3 % in G or rate)
+    rel = 0.03
     maps = [_PARAM_MAPS[k] for k in free]
 
     def unpack(p):

@@ -27,7 +27,8 @@ register_system(SystemSpec(
 
 def _calibrated_test4():
     N, D, (lo, hi), _, _ = TABLE_IV[3]
-    return chevbot_1d(duty=0.0, width=20e-9, mode=2, pulses_per_burst=N, burst_delay=D, P_avg=0.5 * (lo + hi))
+    return chevbot_1d(rate=CALIBRATED["rate"], duty=0.0, width=20e-9, mode=2, pulses_per_burst=N,
+                      burst_delay=D, P_avg=0.5 * (lo + hi))
 
 
 def _calibrated_values(n):

@@ -54,6 +54,19 @@ the same 2.49 ms thermal lag, so the dynamic model *cannot* steer by repetition 
 Table VIII (reported in docs/reproduction_serpenbot_solarpede.md). Frequency steering is the
 kinematic variant (6-9 with the Table VIII reading of :data:`plants.serpenbot.TABLE_VIII`).
 
+**Coupling.** All connections hold their values (no linear extrapolation: the laser pulses make
+``dT`` and ``F`` jump, and extrapolating a jump ramps the force far past it). The pose feedback
+closes a cycle; blocks are added in signal-flow order so that the Gauss-Seidel master enters it at
+the heat blocks (no feed-through): heat sees the laser's piecewise-constant output at the step
+start, exact between pulse edges (which are time events). The default step 1e-5 s and 2.5e-6 s
+agree within 2 % in speed and turn rate; the previous engine's cycle entry (body first) moves the
+calibrated numbers by < 1 % (speed) and < 6 % (turn rates).
+
+**Surface forces.** As printed (gravity-only normal loads, ``adhesion=0``) the robot vibrates in
+place (< 0.05 um/s at 0.1-0.2 W). With extra normal load on the *legs* of 1e-9 … 3e-8 N
+(:data:`LEG_ADHESION` = 1e-8 N) it walks forward at a speed that hardly depends on that load and
+grows with the laser power; with more load on the dimple than on the legs it stays put.
+
 **Leg input of 6-9.** ``I`` ("laser current") is read as the laser power on that leg's region,
 ``laser.P_regions`` [W], connected with ``scale=1`` A/W, so ``K_l`` is in m/(s W) of leg power.
 (Alternative: the diode current; the seed gives no diode map, see :class:`plants.laser.LaserSource`.)
@@ -65,16 +78,25 @@ damping ``zeta`` of the kinematic model, design 28, estimated with
 ``scipy.optimize.least_squares`` on four measured values of 5.4 (68 um/s forward at 1000 Hz,
 straight at 1000 Hz, left turn 3.8 deg/s at 600 Hz, right turn 2.3 deg/s at 1700 Hz — the
 assignment of 3.8 to the small-radius left turn and 2.3 to the large-radius right turn is our
-reading of the Fig. 5-9a description), with the default laser (0.1 W, 800 x 600 um spot on the body
+reading of the Fig. 5-9a description), with the default laser (0.1 W, 692.8 um spot on the body
 centre). Held out: the backward speed of design 29 (57 um/s at 1100 Hz) with the same |K_l| and
 zeta. Numbers and residuals: :func:`calibrate_kinematic`, docs/reproduction_serpenbot_solarpede.md.
+
+:data:`DYNAMIC_CALIBRATED` is a **fit** of the dynamic model: with :data:`LEG_ADHESION`, the
+``heat_gain`` (heated area A_l over the ETA square) that makes the forward speed at 0.1 W 68 um/s
+(:func:`calibrate_dynamic`, a batched grid). Held out: the turn rates with the spot on one leg.
+
+``serpenbot_fig_5_9a()`` drives the calibrated kinematic design 28 through the seven-section
+frequency sequence of Fig. 5-9a (:func:`fig_5_9a_schedule`; the text gives turn angles, the
+durations follow from the calibrated turn rates, so the angles are by construction).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from cosim import Block, DiagramBuilder, Input, Output, simulate
+from cosim import Block, DiagramBuilder, Input, Output, Parameter, simulate
+from cosim.timebase import HALF_TICK
 from cosim.library import Constant, Mux
 from plants import ETA, LaserSource, OptoThermalLumped
 from plants.eta import PRESET_LEFT, PRESET_RIGHT
@@ -83,7 +105,8 @@ from plants.serpenbot import TABLE_VIII, DifferentialDrive, LegSpeeds, SerpenBot
 
 __all__ = ["serpenbot", "serpenbot_kinematic", "SpotTracker", "REGIONS", "LEFT_LEG", "RIGHT_LEG",
            "BODY", "LEG_DISTANCE", "SPOT", "ETA_SIZE", "CALIBRATED", "FIT_TARGETS", "HELD_OUT", "kinematic_rates",
-           "calibrate_kinematic", "mean_rates", "calibrate_dynamic", "dynamic_rates",
+           "calibrate_kinematic", "mean_rates", "Schedule", "fig_5_9a_schedule",
+           "serpenbot_fig_5_9a", "dynamic_summary", "kinematic_summary", "calibrate_dynamic", "dynamic_rates",
            "DYNAMIC_CALIBRATED", "LEG_ADHESION", "leg_powers", "run_kinematic", "DEG"]
 
 BODY = (647e-6, 445e-6)                         #: body outline [m] (6.1)
@@ -105,27 +128,28 @@ FIT_TARGETS = {"v_forward": 68e-6, "omega_forward": 0.0, "omega_left": 3.8 * DEG
 #: Measured value held out of the fit (design 29 backward, same |K_l| and zeta).
 HELD_OUT = {"v_backward": -57e-6}
 
-#: Calibrated 6-9 parameters (a FIT, not a prediction): scipy.optimize.least_squares of K_l (left,
-#: right) [m/(s W)] and a shared zeta on FIT_TARGETS (design 28; default laser 0.1 W, 800x600 um
-#: spot on the body centre, 4.148 mW on each ETA region; unique minimum from 21 starts).
-#: Residuals (model - measured): v_fwd +0.0003 um/s, omega at 1000 Hz -0.42 deg/s (measured:
-#: straight), left turn at 600 Hz +0.14 deg/s (3.94 vs 3.8), right turn at 1700 Hz +0.38 deg/s
-#: (-1.92 vs -2.3, 17 %). Held out: design 29 backward speed -72.2 um/s vs -57 um/s measured
-#: (+27 % too fast). The fitted zeta > 1: no resonance peak is left, only the roll-off of 6-9.
-#: Regenerate with ``calibrate_kinematic()`` (values below are its output, rounded to 4 digits).
 #: Leg-contact adhesion [N] (dimple, left, right) of the calibrated dynamic variant: our choice inside
 #: the band 1e-9 … 3e-8 N on the legs where the robot walks and the speed hardly depends on it.
 LEG_ADHESION = (0.0, 1e-8, 1e-8)
 #: Calibrated dynamic model (a FIT, not a prediction): ``heat_gain`` (heated area A_l / ETA region)
-#: from a grid of 8 batched 30 ms runs and linear interpolation so that the forward speed at the
-#: default laser (0.1 W, 1 kHz pulsed, 800x600 um spot on the body centre) is 68 um/s, with
-#: LEG_ADHESION. Grid speeds 8.0, 12.0, 26.3, 41.2, 53.9, 68.2, 82.2, 110.3 um/s at gains 1, 2, 4, 6,
-#: 8, 10, 12, 16 (the printed model, gain 1, gives 8.0 um/s). Verification residual -0.005 um/s.
-#: Held out: spot on the left / right leg turns at -24.1 / +21.8 deg/s (right / left turn) against
+#: from a grid of 8 batched 30 ms runs (speed over 15-30 ms) and linear interpolation so that the
+#: forward speed at the default laser (0.1 W, 1 kHz pulsed, 692.8 um circular spot on the body
+#: centre) is 68 um/s, with LEG_ADHESION. Grid speeds 6.78, 10.4, 23.6, 35.3, 46.8, 58.7, 71.5,
+#: 96.0 um/s at gains 1, 2, 4, 6, 8, 10, 12, 16 (the printed model, gain 1, gives 6.8 um/s).
+#: Verification run: 67.99 um/s (residual -0.01 um/s, -0.02 %).
+#: Held out: spot on the left / right leg turns at -22.1 / +20.2 deg/s (right / left turn) against
 #: the published 2.3-3.8 deg/s (measured with frequency steering): 6-10x too fast.
 #: Regenerate with ``calibrate_dynamic()`` (value below is its output, rounded to 4 digits).
-DYNAMIC_CALIBRATED = {"adhesion": LEG_ADHESION, "heat_gain": 9.976, "P_avg": 0.1}
-CALIBRATED = {"K_l": (2.677e-2, 7.179e-2), "zeta": 1.236, "P_avg": 0.1}
+DYNAMIC_CALIBRATED = {"adhesion": LEG_ADHESION, "heat_gain": 11.46, "P_avg": 0.1}
+#: Calibrated 6-9 parameters (a FIT, not a prediction): scipy.optimize.least_squares of K_l (left,
+#: right) [m/(s W)] and a shared zeta on FIT_TARGETS (design 28; default laser 0.1 W, 692.8 um
+#: circular spot on the body centre, 3.679 mW on each ETA region; unique minimum from 21 starts).
+#: Residuals (model - measured): v_fwd +0.0003 um/s, omega at 1000 Hz -0.42 deg/s (measured:
+#: straight), left turn at 600 Hz +0.14 deg/s (3.94 vs 3.8), right turn at 1700 Hz +0.38 deg/s
+#: (-1.92 vs -2.3, 17 %). Held out: design 29 backward speed -72.2 um/s vs -57 um/s measured
+#: (27 % too fast). The fitted zeta > 1: no resonance peak is left, only the roll-off of 6-9.
+#: Regenerate with ``calibrate_kinematic()`` (values below are its output, rounded to 4 digits).
+CALIBRATED = {"K_l": (3.019e-2, 8.094e-2), "zeta": 1.236, "P_avg": 0.1}
 
 
 class SpotTracker(Block):
@@ -144,12 +168,52 @@ class SpotTracker(Block):
         s.offset = np.stack([x, y], axis=1)
 
 
-def _laser(b, laser, P_avg, offset, spot_frame, spot_size, pose):
-    """Add laser, power and spot blocks; ``pose`` = (x, y, phi) output names for the feedback."""
+class Schedule(Block):
+    """Piecewise-constant signal: ``values[j]`` from ``times[j]`` on (``values[0]`` before
+    ``times[0]``); every switch is a time event. ``times`` (K,) increasing, ``values`` (K,)."""
+
+    def __init__(self, times, values, unit: str = "1"):
+        times, values = np.asarray(times, float), np.asarray(values, float)
+        if times.ndim != 1 or times.shape != values.shape or np.any(np.diff(times) <= 0):
+            raise ValueError("Schedule: times and values must be 1-D of equal length, times increasing")
+        K = times.size
+        self.declare("times", Parameter(times, "s", shape=(K,), description="switch times"))
+        self.declare("values", Parameter(values, unit, shape=(K,), description="value from each switch on"))
+        self.declare("y", Output(unit, depends_on=()))
+
+    def output(self, s, t):
+        j = np.sum(s.times <= t + HALF_TICK, axis=1) - 1
+        s.y = np.take_along_axis(s.values, np.maximum(j, 0)[:, None], axis=1)[:, 0]
+
+    def next_event(self, s, t):
+        later = s.times[s.times > t + HALF_TICK]
+        return float(later.min()) if later.size else None
+
+
+def fig_5_9a_schedule(forward=20.0):
+    """The 7-section frequency sequence of Fig. 5-9a (design 28): 1000 Hz forward, 600 Hz left
+    ~45 deg, 1000, 1700 Hz right ~180 deg, 1000, 600 Hz left ~90 deg, 1000 Hz. The text gives the
+    angles, not the durations: each turn lasts angle / (calibrated turn rate at that frequency),
+    each forward section ``forward`` seconds. Returns (times, frequencies)."""
+    K, z = CALIBRATED["K_l"], CALIBRATED["zeta"]
+    w_l = kinematic_rates(28, 600.0, K, z)[1]
+    w_r = -kinematic_rates(28, 1700.0, K, z)[1]
+    durs = [forward, 45 * DEG / w_l, forward, 180 * DEG / w_r, forward, 90 * DEG / w_l, forward]
+    freqs = [1000.0, 600.0, 1000.0, 1700.0, 1000.0, 600.0, 1000.0]
+    return np.concatenate([[0.0], np.cumsum(durs[:-1])]), np.array(freqs), float(np.sum(durs))
+
+
+def _laser(b, laser, P_avg, offset, spot_size):
+    """Add the laser with its power and spot-offset sources."""
     b.add("laser", laser, spot_dx=spot_size[0], spot_dy=spot_size[1])
     b.add("power", Constant(float(P_avg), unit="W"))
     b.connect("power.y", "laser.P_avg")
     b.add("spot", Constant(np.asarray(offset, float), unit="m", shape=(2,)))
+
+
+def _feedback(b, spot_frame, pose):
+    """Robot pose ``(x, y, phi)`` output names → laser robot_pos / robot_phi, and the spot offset
+    (body frame through :class:`SpotTracker`, or a fixed lab-frame offset)."""
     b.add("pos", Mux(2, unit="m"))
     b.connect(pose[0], "pos.u0")
     b.connect(pose[1], "pos.u1")
@@ -190,9 +254,12 @@ def serpenbot(P_avg: float = 0.1, rate: float = 1000.0, offset=(0.0, 0.0), spot_
     if calibrated:
         adhesion, heat_gain = DYNAMIC_CALIBRATED["adhesion"], DYNAMIC_CALIBRATED["heat_gain"]
     b = DiagramBuilder("serpenbot")
-    b.add("body", SerpenBotDynamics(), adhesion=np.asarray(adhesion, float), dt_max=float(dt_max))
+    # blocks are added in signal-flow order (laser, heat, ETA, body, feedback); the pose feedback
+    # closes a cycle that the Gauss-Seidel master enters at the heat blocks (no feed-through), so
+    # heat sees the laser's piecewise-constant output at the step start (exact between pulse
+    # edges), ETA and body see their upstream at the step end. All connections hold their values.
     laser = LaserSource(regions=REGIONS, mode=laser_mode)
-    _laser(b, laser, P_avg, offset, spot_frame, spot_size, ("body.x", "body.y", "body.phi"))
+    _laser(b, laser, P_avg, offset, spot_size)
     b.set("laser.rate", float(rate))
     b.set("laser.width", float(width))
     b.set("laser.duty", float(duty))
@@ -200,12 +267,16 @@ def serpenbot(P_avg: float = 0.1, rate: float = 1000.0, offset=(0.0, 0.0), spot_
     b.set("laser.burst_delay", float(burst_delay))
     tv = _thermal_values()
     tv["A_l"] = tv["A_l"] * float(heat_gain)
-    for side, idx, preset in (("L", 1, PRESET_LEFT), ("R", 2, PRESET_RIGHT)):
+    for side, idx in (("L", 1), ("R", 2)):
         b.add(f"heat_{side}", OptoThermalLumped("E"), **tv)
-        b.add(f"eta_{side}", ETA(), **{k: v for k, v in preset.items()})
         b.connect(f"laser.E_regions[{idx}]", f"heat_{side}.E")
-        b.connect(f"heat_{side}.dT", f"eta_{side}.dT", extrapolation="linear")
-        b.connect(f"eta_{side}.F", f"body.F_{side}", extrapolation="linear")
+    for side, preset in (("L", PRESET_LEFT), ("R", PRESET_RIGHT)):
+        b.add(f"eta_{side}", ETA(), **dict(preset))
+        b.connect(f"heat_{side}.dT", f"eta_{side}.dT")
+    b.add("body", SerpenBotDynamics(), adhesion=np.asarray(adhesion, float), dt_max=float(dt_max))
+    for side in ("L", "R"):
+        b.connect(f"eta_{side}.F", f"body.F_{side}")
+    _feedback(b, spot_frame, ("body.x", "body.y", "body.phi"))
     for p in ("x", "y", "phi", "v", "omega"):
         b.export_output(p, f"body.{p}")
     return b.build()
@@ -213,7 +284,7 @@ def serpenbot(P_avg: float = 0.1, rate: float = 1000.0, offset=(0.0, 0.0), spot_
 
 def serpenbot_kinematic(design: int = 28, rate: float | None = None, P_avg: float = 0.1,
                         offset=(0.0, 0.0), spot_frame: str = "body", spot_size=SPOT,
-                        K_l=None, zeta=None, calibrated: bool = False):
+                        K_l=None, zeta=None, calibrated: bool = False, schedule=None):
     """Laser (CW, mean power) → leg power → 6-9 leg speeds → 6-8 differential drive.
 
     ``design`` 28 | 29 selects the Table VIII leg resonances (our reading) and the travel sign;
@@ -221,6 +292,8 @@ def serpenbot_kinematic(design: int = 28, rate: float | None = None, P_avg: floa
     repetition rate entering 6-9. ``K_l`` [m/(s W)] (2,) and ``zeta`` override the 6-9 defaults
     (1e-4, 0.05 of :class:`plants.serpenbot.LegSpeeds`); ``calibrated=True`` takes
     :data:`CALIBRATED` (a fit, see module doc). The sign of ``K_l`` is the design's direction.
+    ``schedule=(times, rates)`` replaces the constant rate by a piecewise-constant one (block
+    ``rate`` becomes a :class:`Schedule`), e.g. :func:`fig_5_9a_schedule`.
     """
     d = TABLE_VIII[design]
     if rate is None:
@@ -231,16 +304,20 @@ def serpenbot_kinematic(design: int = 28, rate: float | None = None, P_avg: floa
     K = np.abs(np.broadcast_to(np.asarray(1e-4 if K_l is None else K_l, float), (2,))) * d["direction"]
     z = np.broadcast_to(np.asarray(0.05 if zeta is None else zeta, float), (2,)).copy()
     b = DiagramBuilder(f"serpenbot_kinematic_{design}")
+    laser = LaserSource(regions=REGIONS, mode="cw")
+    _laser(b, laser, P_avg, offset, spot_size)
+    if schedule is None:
+        b.add("rate", Constant(float(rate), unit="Hz"))
+    else:
+        b.add("rate", Schedule(schedule[0], schedule[1], unit="Hz"))
     b.add("legs", LegSpeeds(), K_l=K, f_n=np.array(d["f_n"], float), zeta=z)
     b.add("drive", DifferentialDrive(), l=LEG_DISTANCE)
-    laser = LaserSource(regions=REGIONS, mode="cw")
-    _laser(b, laser, P_avg, offset, spot_frame, spot_size, ("drive.x", "drive.y", "drive.theta"))
-    b.add("rate", Constant(float(rate), unit="Hz"))
     b.connect("laser.P_regions[1]", "legs.I_L", scale=1.0)
     b.connect("laser.P_regions[2]", "legs.I_R", scale=1.0)
     b.connect("rate.y", "legs.f")
     b.connect("legs.v_L", "drive.v_L")
     b.connect("legs.v_R", "drive.v_R")
+    _feedback(b, spot_frame, ("drive.x", "drive.y", "drive.theta"))
     for p, src in (("x", "drive.x"), ("y", "drive.y"), ("phi", "drive.theta"), ("v", "drive.v"),
                    ("omega", "drive.omega")):
         b.export_output(p, src)
@@ -343,6 +420,35 @@ def calibrate_dynamic(P_avg=0.1, adhesion=LEG_ADHESION, target=68e-6,
             "residual": float(vv[0] - target), "rel_residual": float((vv[0] - target) / target),
             "omega_left_leg_spot": float(ww[1]), "omega_right_leg_spot": float(ww[2]),
             "v_left_leg_spot": float(vv[1]), "v_right_leg_spot": float(vv[2])}
+
+
+def serpenbot_fig_5_9a():
+    """Calibrated kinematic design 28 driven by the Fig. 5-9a frequency sequence."""
+    times, freqs, _ = fig_5_9a_schedule()
+    return serpenbot_kinematic(28, calibrated=True, schedule=(times, freqs))
+
+
+def dynamic_summary(res, out=None):
+    """CLI postprocess: forward speed and turn rate of the dynamic model after half the run."""
+    v, w = mean_rates(res, "body", settle=0.5 * (res.time[-1] - res.time[0]))
+    return {"v_um_s (second half)": [round(float(x) * 1e6, 3) for x in v],
+            "omega_deg_s (second half)": [round(float(x) / DEG, 3) for x in w]}
+
+
+def kinematic_summary(res, out=None):
+    """CLI postprocess: mean path speed (signed by the travel direction) and turn rate of the
+    kinematic model over the run."""
+    t = res.time
+    x = res.batched("drive.x").reshape(len(t), -1)
+    y = res.batched("drive.y").reshape(len(t), -1)
+    th = res.batched("drive.theta").reshape(len(t), -1)
+    ds = np.hypot(np.diff(x, axis=0), np.diff(y, axis=0))
+    sgn = np.sign(np.cos(th[:-1]) * np.diff(x, axis=0) + np.sin(th[:-1]) * np.diff(y, axis=0))
+    v = (sgn * ds).sum(axis=0) / (t[-1] - t[0])
+    w = (th[-1] - th[0]) / (t[-1] - t[0])
+    return {"path_speed_um_s": [round(float(a) * 1e6, 3) for a in v],
+            "omega_deg_s": [round(float(a) / DEG, 3) for a in w],
+            "heading_end_deg": [round(float(x) / DEG, 2) for x in res.batched("drive.theta")[-1].ravel()]}
 
 
 def run_kinematic(t_end=10.0, step=0.01, n=1, values=None, **options):

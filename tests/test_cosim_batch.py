@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from cosim import DiagramBuilder, MultiRate, VariableStep, simulate
+from cosim import DiagramBuilder, MultiRate, Parameter, VariableStep, simulate
 from cosim.library import FirstOrder, Sine, Step
 
 
@@ -65,3 +65,39 @@ def test_batch_equals_single_runs_exactly_without_events():
         single = simulate(d, 0.3, step=1e-3, values={k: v[i] for k, v in vals.items()})
         for name in ("a.y", "b.y", "sin.y"):
             np.testing.assert_array_equal(batch[name][:, i], single[name])
+
+
+def test_linear_extrapolation_never_crosses_an_event():
+    """A lag driven by short pulses feeds an integrator through a linear connection. A second
+    instance with pulses at other times splits the batch's steps at its own events; extrapolating
+    a slope measured across a pulse into the next step would corrupt instance 0 (it did, by 15x)."""
+    from cosim.library import Integrator
+    from test_cosim_masters import Pulses
+
+    class ShiftedPulses(Pulses):
+        shift = Parameter(0.0, "s")
+
+        def output(self, s, t):
+            phase = (t - s.shift + 0.5e-12) % self.period
+            s.y = np.where(phase < self.width, 1e4, 0.0)
+
+        def next_event(self, s, t):
+            best = None
+            for sh in np.unique(s.shift):
+                tt = t - sh
+                k = np.floor((tt + 0.5e-12) / self.period)
+                start = k * self.period
+                e = (start + self.width if tt + 0.5e-12 < start + self.width else start + self.period) + sh
+                best = e if best is None else min(best, e)
+            return float(best)
+
+    b = DiagramBuilder("pulsed_lag")
+    b.add("p", ShiftedPulses())
+    b.add("lag", FirstOrder(), tau=1e-3)
+    b.add("i", Integrator())
+    b.connect("p.y", "lag.u")
+    b.connect("lag.y", "i.u", extrapolation="linear")
+    d = b.build()
+    alone = simulate(d, 2e-3, step=1e-5, values={"p.shift": 0.0})
+    batch = simulate(d, 2e-3, step=1e-5, n=2, values={"p.shift": [0.0, 5e-6]})
+    assert batch["i.y"][-1, 0] == pytest.approx(alone["i.y"][-1], rel=1e-3)

@@ -319,3 +319,16 @@ def test_simulator_advance_in_pieces_equals_one_run():
         s1.advance_to(t)
     r2 = simulate(pair(), 1.0, step=0.01)
     assert s1.result()["a.y"][-1] == pytest.approx(r2["a.y"][-1], rel=1e-13)
+
+
+@pytest.mark.parametrize("master", ["gauss-seidel", "jacobi"])
+def test_delay_block_is_exact_on_the_grid(master):
+    from cosim.library import Delay, Sine
+    b = DiagramBuilder("delay")
+    b.add("src", Sine(), frequency=3.0)
+    b.add("d", Delay(), delay=0.03)
+    b.connect("src.y", "d.u")
+    r = simulate(b.build(), 0.5, step=0.01, master=master)
+    late = r.time >= 0.03 - 1e-12
+    np.testing.assert_allclose(r["d.y"][late], np.sin(2 * np.pi * 3.0 * (r.time[late] - 0.03)), atol=1e-12)
+    assert np.all(r["d.y"][~late] == 0.0)

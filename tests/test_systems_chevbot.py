@@ -67,15 +67,20 @@ def test_friction_samples_range_and_unevenness():
 
 
 def test_fig_4_6_trends_2d():
-    """Higher friction -> faster; friction imbalance -> turning (printed 2D model, 2 ms)."""
+    """Fig. 4-6 text: higher friction -> faster; larger friction imbalance -> smaller turn radius.
+    The printed 2D model driven through eq. 4-19 reproduces both trends (it moves forward, +x,
+    unlike the 1D model: docs/reproduction.md)."""
     d = chevbot_2d()
-    mus = np.array([[0.1, 0.1, 0.1], [0.3, 0.3, 0.3], [0.3, 0.15, 0.3]])
-    r = simulate(d, 2e-3, step=1e-5, n=3, values={"body.mu_s": mus, "body.mu_d": 0.9 * mus},
+    mus = np.array([[0.1, 0.1, 0.1], [0.3, 0.3, 0.3], [0.3, 0.15, 0.3], [0.3, 0.25, 0.3]])
+    r = simulate(d, 2e-3, step=1e-5, n=4, values={"body.mu_s": mus, "body.mu_d": 0.9 * mus},
                  record=["body.x", "body.y", "body.theta"], interval=1e-4)
-    x, th = r["body.x"][-1] - r["body.x"][0], r["body.theta"][-1]
-    assert x[1] < x[0] < 0                       # backward, faster with more friction
-    assert abs(th[0]) < 1e-12 and abs(th[1]) < 1e-12   # symmetric: straight
-    assert abs(th[2]) > 1e-6                     # imbalance: it turns
+    dx = r["body.x"][-1] - r["body.x"][0]
+    th = r["body.theta"][-1]
+    assert abs(dx[1]) > abs(dx[0]) > 0                  # faster with more friction
+    assert abs(th[0]) < 1e-7 and abs(th[1]) < 1e-7      # symmetric friction: straight
+    radius = np.abs(dx[2:] / th[2:])                    # chord / heading change
+    assert radius[0] < radius[1]                        # larger imbalance: smaller turn radius
+    assert np.sign(th[2]) == np.sign(th[3]) != 0
 
 
 def test_tracking_loop_keeps_a_moving_robot_under_the_spot():
@@ -108,7 +113,7 @@ def test_printed_model_table_iv_far_below_measurement():
 
 
 def test_calibrated_variant_within_10_percent_of_fitted_tests():
-    v = -burst_velocities([CALIBRATED["G"]], [CALIBRATED["mu_s"]])[0]
+    v = -burst_velocities([CALIBRATED["G"]], [CALIBRATED["mu_s"]], rate=[CALIBRATED["rate"]])[0]
     meas = np.array([row[3] for row in TABLE_IV])
     err = v / meas - 1
     for i in CALIBRATED["fit_tests"]:
@@ -116,7 +121,7 @@ def test_calibrated_variant_within_10_percent_of_fitted_tests():
     # held-out tests: pinned to what the calibration gives (documented in docs/reproduction.md)
     held = [i for i in (1, 2, 3, 4) if i not in CALIBRATED["fit_tests"]]
     for i, expected in zip(held, CALIBRATED_HELD_OUT_ERRORS):
-        assert err[i - 1] == pytest.approx(expected, abs=0.05), (i, err)
+        assert err[i - 1] == pytest.approx(expected, abs=0.03), (i, err)
 
 
-CALIBRATED_HELD_OUT_ERRORS = (-0.43, -0.26)
+CALIBRATED_HELD_OUT_ERRORS = (-0.417, -0.190)   # tests 2 and 3, see docs/reproduction.md

@@ -1,0 +1,38 @@
+"""FMU import/export and SSP system files.
+
+* :class:`FmuBlock` — load any FMI 2.0 / 3.0 co-simulation FMU, or FMI 2.0 model-exchange FMU,
+  as a block (batch axis = FMU instances); see :mod:`fmus.fmu_block`.
+* :class:`SymbolicBlock` + :func:`export_native` — equations as CasADi expressions → native FMU
+  (C, compiled with the system compiler; FMI 2.0 CS+ME, FMI 3.0 CS); see :mod:`fmus.native`.
+* :func:`export_python` — any block or diagram → Python-backed FMI 2.0 CS FMU (pythonfmu).
+* :func:`write_ssp` / :func:`read_ssp` / :func:`validate_ssp` — SSP 1.0 archives.
+* :mod:`fmus.safety` — safe extraction, safe XML, provenance (:class:`Origin`).
+"""
+
+from .fmu_block import FmuBlock
+from .native import CompileError, export_native
+from .pyexport import export_python
+from .safety import (FmuError, ModelDescriptionError, Origin, PlatformError, UnsafeArchiveError,
+                     UnsupportedFmuError, safe_extract)
+from .ssp import read_ssp, validate_ssp, write_ssp
+from .symbolic import SymbolicBlock
+
+
+def export_fmu(block, path, *, route: str = "auto", fmi_version: str = "2.0", **options):
+    """Export ``block`` as an FMU: ``route="native"`` (SymbolicBlock only), ``"python"``, or
+    ``"auto"`` (native for a SymbolicBlock, Python-backed otherwise). FMI 3.0: native route only."""
+    if route == "auto":
+        route = "native" if isinstance(block, SymbolicBlock) else "python"
+    if route == "native":
+        return export_native(block, path, fmi_version=fmi_version, **options)
+    if route == "python":
+        if fmi_version != "2.0":
+            raise FmuError("the Python-backed route (pythonfmu) exports FMI 2.0 only; use the native "
+                           "route (SymbolicBlock) for FMI 3.0")
+        return export_python(block, path, **options)
+    raise ValueError(f"route must be 'auto', 'native' or 'python', got {route!r}")
+
+
+__all__ = ["FmuBlock", "SymbolicBlock", "export_native", "export_python", "export_fmu", "write_ssp",
+           "read_ssp", "validate_ssp", "safe_extract", "FmuError", "ModelDescriptionError",
+           "PlatformError", "UnsafeArchiveError", "UnsupportedFmuError", "CompileError", "Origin"]

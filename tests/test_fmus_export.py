@@ -1,0 +1,195 @@
+"""FMU export (native CasADi→C and Python-backed) and import round trips (issue 5)."""
+import numpy as np
+import pytest
+
+from cosim import DiagramBuilder, GaussSeidel, VariableStep, simulate
+from cosim.library import FirstOrder, Sine
+from fmus import FmuBlock, SymbolicBlock, export_native, export_python
+
+G, H0 = 9.81, 1.0
+
+
+def ball(max_substep=1e-2):
+    b = SymbolicBlock("ball", max_substep=max_substep, description="bouncing ball")
+    h = b.state("h", H0, "m", "height")
+    v = b.state("v", 0.0, "m/s", "velocity")
+    g = b.parameter("g", G, "m/s^2", "gravity")
+    e = b.parameter("e", 0.8, "1", "coefficient of restitution", min=0.0, max=1.0)
+    F = b.input("F", 0.0, "m/s^2", "extra acceleration")
+    b.der(h, v)
+    b.der(v, -g + F)
+    b.out("height", h, "m", "height above ground")
+    b.out("acc", -g + F, "m/s^2")
+    b.event(h, reset={v: -e * v}, direction=-1)
+    return b
+
+
+def exact_height(t, e, h0=H0, g=G):
+    """Closed form of the bouncing ball (F = 0)."""
+    out = []
+    for tt in np.atleast_1d(t):
+        T, hh, vv = 0.0, h0, 0.0
+        while True:
+            s = (vv + np.sqrt(vv * vv + 2 * g * hh)) / g
+            if T + s > tt:
+                dt = tt - T
+                out.append(hh + vv * dt - 0.5 * g * dt * dt)
+                break
+            T += s
+            vv = e * (g * s - vv)
+            hh = 0.0
+    return np.array(out)
+
+
+@pytest.fixture(scope="session")
+def fmus(tmp_path_factory):
+    d = tmp_path_factory.mktemp("fmus_export")
+    de = dict(start=0.0, stop=1.5, step=0.01)
+    return {
+        "native2": export_native(ball(), d / "ball2.fmu", fmi_version="2.0", default_experiment=de),
+        "native3": export_native(ball(), d / "ball3.fmu", fmi_version="3.0", default_experiment=de),
+        "python": export_python(ball(), d / "ballpy.fmu", default_experiment=de),
+        "dir": d,
+    }
+
+
+E = [0.8, 0.6]
+
+
+def test_symbolic_block_matches_closed_form():
+    r = simulate(ball(), 1.5, step=0.01, n=2, values={"ball.e": E})
+    for i, e in enumerate(E):
+        assert np.max(np.abs(r["ball.height"][:, i] - exact_height(r.time, e))) < 1e-12
+
+
+@pytest.mark.parametrize("kind", ["native2", "native3", "python"])
+def test_fmpy_validates_and_simulates(fmus, kind):
+    """FMPy validates the export (schema, names, structure, units) and simulates it."""
+    from fmpy import read_model_description, simulate_fmu
+    from fmpy.validation import validate_fmu
+    path = str(fmus[kind])
+    assert validate_fmu(path) == []
+    md = read_model_description(path)
+    v = {x.name: x for x in md.modelVariables}
+    assert v["height"].unit == "m" and v["g"].unit == "m/s^2" and v["g"].causality == "parameter"
+    assert v["e"].description == "coefficient of restitution" and float(v["e"].max) == 1.0
+    assert float(md.defaultExperiment.stopTime) == 1.5
+    units = {u.name: u for u in md.unitDefinitions}
+    assert units["m/s^2"].baseUnit.m == 1 and units["m/s^2"].baseUnit.s == -2
+    r = simulate_fmu(path, stop_time=1.0, step_size=0.01, output_interval=0.01, fmi_type="CoSimulation",
+                     start_values={"e": 0.6}, output=["height"])
+    assert np.max(np.abs(r["height"] - exact_height(r["time"], 0.6))) < 1e-10
+
+
+@pytest.mark.parametrize("kind", ["native2", "native3"])
+def test_native_me_with_fmpy_cvode(fmus, kind):
+    from fmpy import simulate_fmu
+    r = simulate_fmu(str(fmus[kind]), stop_time=1.5, output_interval=0.01, fmi_type="ModelExchange",
+                     solver="CVode", relative_tolerance=1e-8, output=["height"])
+    assert np.max(np.abs(r["height"] - exact_height(r["time"], 0.8))) < 1e-5
+
+
+@pytest.mark.parametrize("kind", ["native2", "native3", "python"])
+def test_roundtrip_block_fmu_block(fmus, kind):
+    """block -> FMU -> loaded block gives the original trajectory (batch of 2 instances)."""
+    ref = simulate(ball(), 1.5, step=0.01, n=2, values={"ball.e": E})
+    fb = FmuBlock(fmus[kind], name="ball")
+    assert fb.origin.sha256 and "microcosim" in fb.origin.generation_tool
+    assert fb.variables["g"].unit == "m/s^2" and fb.feedthrough() == {"height": (), "acc": ("F",)}
+    r = simulate(fb, 1.5, step=0.01, n=2, values={"ball.e": E})
+    assert np.max(np.abs(r["ball.height"] - ref["ball.height"])) < 1e-12
+
+
+@pytest.mark.parametrize("kind", ["native2", "native3"])
+def test_model_exchange_import_state_events(fmus, kind):
+    fb = FmuBlock(fmus[kind], interface="me", name="ball", rtol=1e-10, atol=1e-12)
+    assert fb.interface == "me" and fb.can_save_state
+    r = simulate(fb, 1.5, step=0.01, n=2, values={"ball.e": E})
+    for i, e in enumerate(E):
+        assert np.max(np.abs(r["ball.height"][:, i] - exact_height(r.time, e))) < 1e-6
+    assert r["ball.height"].min() > -1e-6            # the ball never falls through the floor
+
+
+def test_fmi3_early_return_honoured(fmus):
+    fb = FmuBlock(fmus["native3"], name="ball")
+    assert fb.can_return_early and fb.can_save_state
+    r = simulate(fb, 1.5, step=0.01, values={"ball.e": 0.8})
+    # the FMU stopped at every bounce; the master redid those steps up to the event
+    assert r.meta["block_steps"] > 150
+    assert np.max(np.abs(r["ball.height"] - exact_height(r.time, 0.8))) < 1e-12
+    fb_no = FmuBlock(fmus["native3"], name="ball", early_return=False)
+    r2 = simulate(fb_no, 1.5, step=0.01, values={"ball.e": 0.8})
+    assert r2.meta["block_steps"] == 150
+    assert np.max(np.abs(r2["ball.height"] - r["ball.height"])) < 1e-12
+
+
+def test_native_and_python_exports_agree(fmus):
+    a = simulate(FmuBlock(fmus["native2"], name="b"), 1.0, step=0.02, values={"b.F": 2.0, "b.e": 0.5})
+    b = simulate(FmuBlock(fmus["python"], name="b"), 1.0, step=0.02, values={"b.F": 2.0, "b.e": 0.5})
+    assert np.max(np.abs(a["b.height"] - b["b.height"])) < 1e-12
+    assert np.allclose(a["b.acc"], 2.0 - G)
+
+
+def _diagram(lag_block, ball_block):
+    b = DiagramBuilder("sys")
+    b.add("src", Sine(), frequency=1.5, amplitude=3.0)
+    b.add("lag", lag_block, tau=0.05, K=2.0)
+    b.add("ball", ball_block, e=0.7)
+    b.connect("src.y", "lag.u")
+    b.connect("lag.y", "ball.F", scale=1.0)
+    return b.build()
+
+
+def test_diagram_with_fmu_replacing_block_equals_native(fmus, tmp_path):
+    native = _diagram(FirstOrder(), ball())
+    lag_fmu = export_python(FirstOrder(), tmp_path / "lag.fmu")
+    d1 = native.replace("lag", FmuBlock(lag_fmu))
+    d2 = native.replace("ball", FmuBlock(fmus["native2"]))
+    ref = simulate(native, 1.0, step=0.01, record=["lag.y", "ball.height"])
+    for d in (d1, d2):
+        r = simulate(d, 1.0, step=0.01, record=["lag.y", "ball.height"])
+        assert np.max(np.abs(r["lag.y"] - ref["lag.y"])) < 1e-12
+        assert np.max(np.abs(r["ball.height"] - ref["ball.height"])) < 1e-12
+
+
+def test_rollback_uses_fmu_state(fmus):
+    """VariableStep rejects and redoes steps through save/restore (getFMUstate/setFMUstate)."""
+    m1 = VariableStep(step=0.05, rtol=1e-3, atol=1e-6)
+    m2 = VariableStep(step=0.05, rtol=1e-3, atol=1e-6)
+    d_ref = _diagram(FirstOrder(), ball())
+    d_fmu = d_ref.replace("ball", FmuBlock(fmus["native2"]))
+    r1 = simulate(d_ref, 0.8, master=m1, interval=0.1, record=["ball.height"])
+    r2 = simulate(d_fmu, 0.8, master=m2, interval=0.1, record=["ball.height"])
+    assert m1.rejected > 0 and (m1.accepted, m1.rejected) == (m2.accepted, m2.rejected)
+    assert np.max(np.abs(r1["ball.height"] - r2["ball.height"])) < 1e-12
+
+
+def test_python_export_of_diagram(tmp_path):
+    d = _diagram(FirstOrder(), ball())
+    b = DiagramBuilder("outer")
+    b.add("inner", d)
+    outer = b.build()
+    p = export_python(d, tmp_path / "sysd.fmu")
+    fb = FmuBlock(p, name="inner")
+    assert "lag.tau" in fb.parameters and fb.variables["ball.g"].unit == "m/s^2"
+    ref = simulate(outer, 0.5, step=0.01, record=["inner.ball.height"])
+    # a diagram without exported outputs: compare by exporting a diagram with an output
+    bb = d.to_builder()
+    bb.export_output("height", "ball.height")
+    d2 = bb.build()
+    fb2 = FmuBlock(export_python(d2, tmp_path / "sysd2.fmu"), name="sys")
+    r = simulate(fb2, 0.5, step=0.01, values={"sys.lag.tau": 0.05})
+    assert np.max(np.abs(r["sys.height"] - ref["inner.ball.height"])) < 1e-12
+
+
+def test_tunable_parameter_and_instances(fmus):
+    fb = FmuBlock(fmus["native2"], name="ball")
+    ctx = fb.create_context(3, e=[0.5, 0.6, 0.7])
+    fb.init(ctx, 0.0)
+    assert len(ctx._inst) == 3
+    fb.output(ctx, 0.0)
+    assert np.allclose(ctx.height, H0)
+    from cosim.errors import ParameterError
+    with pytest.raises(ParameterError):
+        fb.set(ctx, "e", 0.9)             # fixed parameter after initialization
+    fb.terminate(ctx)
