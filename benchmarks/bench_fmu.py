@@ -10,9 +10,12 @@ co-simulation step needs: set the input, doStep, get the output.
 * ``FmuBlock master`` ``Simulator`` + ``GaussSeidel`` advancing the FmuBlock (everything the engine
                       does per step: input pull, step, output, finiteness check; recording every
                       1000 steps)
-* ``FmuBlock direct`` the block's own ``step`` + ``output`` called in a loop (no master)
+* ``FmuBlock direct`` the block's own ``step`` + ``output`` called in a loop (no master); the block
+                      drives its instances through one call into a compiled helper per step
+                      (``MICROCOSIM_NO_STEPPER=1`` selects the pure-ctypes fallback)
 * ``raw ctypes``      the three FMI calls alone through ctypes (floor for any Python driver)
-* ``FmuBlock n=100``  master with a batch of 100 instances, cost per instance-step
+* ``FmuBlock n=100``  master with a batch of 100 instances, cost per instance-step (runs
+                      steps/50 steps, so its final y is earlier on the same response)
 
 Median of the repeats; the ratio is FMPy loop time over ours (higher = we are faster).
 """

@@ -4,12 +4,12 @@ with the models as printed and the calibrated variants. Run: ``python examples/r
 
 import numpy as np
 
-from plants.eta import PRESET_LEFT, PRESET_RIGHT, TABLE_V, beam_inertia, eta_poles, serpentine_kx, \
-    serpentine_ky, resonance_frequency
+from plants.eta import (PRESET_LEFT, PRESET_RIGHT, beam_inertia, eta_poles, resonance_frequency,
+                        serpentine_kx, serpentine_ky)
 from plants.serpenbot import TABLE_VIII, equal_speed_frequency
-from systems.serpenbot import (CALIBRATED, DEG, DYNAMIC_CALIBRATED, LEFT_LEG, LEG_ADHESION, RIGHT_LEG,
-                               calibrate_dynamic, calibrate_kinematic, dynamic_rates, kinematic_rates,
-                               leg_powers, run_kinematic)
+from systems.serpenbot import (DEG, DYNAMIC_CALIBRATED, LEFT_LEG, LEG_ADHESION, RIGHT_LEG,
+                               calibrate_dynamic, calibrate_kinematic, dynamic_rates, leg_powers,
+                               run_kinematic)
 
 
 def table_vi():

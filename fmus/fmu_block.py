@@ -11,8 +11,10 @@ exchange) through FMPy.
   copy: several instances of one FMU). Parameters may differ per instance; ``fixed`` ones are set
   before initialization, ``tunable`` ones may change between steps (``block.set``).
 * **Co-simulation**: the hot path calls the raw ``fmi2SetReal`` / ``fmi2DoStep`` / ``fmi2GetReal``
-  (FMI 3: ``fmi3SetFloat64`` / ``fmi3DoStep`` / ``fmi3GetFloat64``) with value-reference and value
-  buffers built once (ctypes), no per-step allocation beyond the output arrays the contract needs.
+  (FMI 3: ``fmi3SetFloat64`` / ``fmi3DoStep`` / ``fmi3GetFloat64``) on value-reference and value
+  buffers built once, for the whole batch in one ctypes call into a small compiled helper
+  (:mod:`fmus._stepper`; without a C compiler, one ctypes call per FMI function and instance),
+  with no per-step allocation beyond the output arrays the contract needs.
   FMI 3 early return is honoured: when ``fmi3DoStep`` reports ``earlyReturn`` the block's ``step``
   returns ``lastSuccessfulTime`` (rounded up to the master's tick) and the master rolls the other
   blocks back.
@@ -38,11 +40,10 @@ from __future__ import annotations
 import ctypes
 import keyword
 import math
-import os
 import re
 import shutil
 import weakref
-from ctypes import POINTER, byref, c_bool, c_double, c_int, c_size_t, c_uint, c_void_p
+from ctypes import byref, c_bool, c_double, c_int, c_size_t, c_uint, c_void_p
 from pathlib import Path
 
 import numpy as np
@@ -225,7 +226,10 @@ class FmuBlock(Block):
         taken: set = set()
         self.fmi_names: dict[str, str] = {}
         self.skipped: list[str] = []
-        self._groups = {k: {"float": [], "int": [], "bool": []} for k in ("parameter", "input", "output", "local")}
+        # "float": Real / Float64 (raw fast path); "other": Float32, integers, enumerations, Boolean
+        # (through FMPy's typed get/set, the FMI type of each in self._fmitype)
+        self._groups = {k: {"float": [], "other": []} for k in ("parameter", "input", "output", "local")}
+        self._fmitype: dict[str, str] = {}
         by_var = {}
         for v in md.modelVariables:
             kind = "float" if v.type in _FLOAT else "int" if v.type in _INT else "bool" if v.type in _BOOL else None
@@ -266,7 +270,9 @@ class FmuBlock(Block):
             else:
                 var = Local(start if start is not None else 0, unit, description=desc, type=kind)
             self.declare(pname, var)
-            self._groups[role][kind].append((pname, v.valueReference))
+            self._fmitype[pname] = v.type
+            fast = v.type in ("Real", "Float64")
+            self._groups[role]["float" if fast else "other"].append((pname, v.valueReference))
         # output dependencies from ModelStructure
         deps = {}
         for u in md.outputs:
@@ -387,7 +393,7 @@ class FmuBlock(Block):
             s._f3 = [c_bool(), c_bool(), c_bool(), c_double()]
             s._f3a = [ctypes.addressof(x) for x in s._f3]
         s._fast = None
-        typed = any(self._groups[r][k] for r in ("input", "output", "local") for k in ("int", "bool"))
+        typed = any(self._groups[r]["other"] for r in ("input", "output", "local"))
         if self.interface == "cs" and not typed:
             s._fast = self._make_fast(s)
 
@@ -408,6 +414,10 @@ class FmuBlock(Block):
             a0, a1, a2, a3 = s._f3a
             f3 = s._f3
         feed = self._feedthrough_any
+        from . import _stepper
+        lib = _stepper.load()
+        if lib is not None:
+            return self._make_stepper(s, lib)
 
         def push():
             if single:
@@ -477,28 +487,36 @@ class FmuBlock(Block):
                     d[fout[j]] = Yc[:, j]
         return step, output
 
-    def _set_typed(self, s, i, items, kind):
+    def _typed_method(self, fmu, verb, fmitype):
+        if self.fmi3:
+            name = {"Enumeration": "Int64"}.get(fmitype, fmitype)
+        else:
+            name = {"Enumeration": "Integer"}.get(fmitype, fmitype)
+        return getattr(fmu, verb + name)
+
+    def _set_typed(self, s, i, items, kind=None):
+        """Set variables ``items`` [(name, vr)] of instance ``i`` from the context (any FMI type)."""
+        if not items:
+            return
         fmu = s._inst[i]
         d = s.__dict__
-        vrs = [vr for _, vr in items]
-        vals = [d[nm][i].item() for nm, _ in items]
-        if not vrs:
-            return
-        if kind == "float":
-            fmu.setFloat64(vrs, vals) if self.fmi3 else fmu.setReal(vrs, vals)
-        elif kind == "int":
-            fmu.setInt32(vrs, [int(x) for x in vals]) if self.fmi3 else fmu.setInteger(vrs, [int(x) for x in vals])
-        else:
-            fmu.setBoolean(vrs, [bool(x) for x in vals])
+        by_type: dict[str, tuple[list, list]] = {}
+        for nm, vr in items:
+            t = self._fmitype[nm]
+            x = d[nm][i].item()
+            x = bool(x) if t == "Boolean" else float(x) if t in _FLOAT else int(x)
+            vrs, vals = by_type.setdefault(t, ([], []))
+            vrs.append(vr)
+            vals.append(x)
+        for t, (vrs, vals) in by_type.items():
+            self._typed_method(fmu, "set", t)(vrs, vals)
 
-    def _get_typed(self, s, i, items, kind):
+    def _get_typed(self, s, i, items, kind=None):
         fmu = s._inst[i]
-        vrs = [vr for _, vr in items]
-        if not vrs:
-            return []
-        if kind == "int":
-            return fmu.getInt32(vrs) if self.fmi3 else fmu.getInteger(vrs)
-        return fmu.getBoolean(vrs)
+        out = []
+        for nm, vr in items:
+            out.append(self._typed_method(fmu, "get", self._fmitype[nm])([vr])[0])
+        return out
 
     def init(self, s, t0):
         if s._inst:
@@ -514,9 +532,9 @@ class FmuBlock(Block):
             try:
                 if not self.fmi3:
                     fmu.setupExperiment(tolerance=tol, startTime=t0)
-                for kind in ("float", "int", "bool"):
-                    self._set_typed(s, i, g["parameter"][kind], kind)
-                    self._set_typed(s, i, g["input"][kind], kind)
+                for kind in ("float", "other"):
+                    self._set_typed(s, i, g["parameter"][kind])
+                    self._set_typed(s, i, g["input"][kind])
                 if self.fmi3:
                     fmu.enterInitializationMode(tolerance=tol, startTime=t0)
                 else:
@@ -554,15 +572,17 @@ class FmuBlock(Block):
                 if st > 1:
                     self._status(s, st, "setting inputs", i, s._t)
         g = self._groups["input"]
-        if g["int"] or g["bool"]:
+        if g["other"]:
             for i in range(s.n):
-                self._set_typed(s, i, g["int"], "int")
-                self._set_typed(s, i, g["bool"], "bool")
+                self._set_typed(s, i, g["other"])
 
     def output(self, s, t):
         fast = s._fast
         if fast is not None:
             return fast[1](t)
+        if not s._inst:
+            raise SimulationError(f"FMU block {s._path}: no FMU instances (init not called, or terminated)",
+                                  block=s._path, time=t)
         if self.interface == "me":
             return self._me_output(s, t)
         if self._feedthrough_any:
@@ -585,18 +605,94 @@ class FmuBlock(Block):
     def _pull_typed(self, s):
         d = s.__dict__
         for role in ("output", "local"):
-            for kind in ("int", "bool"):
+            for kind in ("other",):
                 items = self._groups[role][kind]
                 if items:
-                    rows = [self._get_typed(s, i, items, kind) for i in range(s.n)]
+                    rows = [self._get_typed(s, i, items) for i in range(s.n)]
                     arr = np.asarray(rows)
                     for j, (nm, _) in enumerate(items):
                         d[nm] = arr[:, j].astype(self.variables[nm].dtype)
+
+    def _make_stepper(self, s, lib):
+        """Hot path through the compiled helper: one ctypes call per step (and one per output
+        evaluation) for the whole batch, all constant arguments in one struct."""
+        from ._stepper import Job
+        d = s.__dict__
+        n, nu, ny = s.n, s._nu, s._ny
+        s._comps_arr = ca = (c_void_p * n)(*s._comps)
+        job = s._job = Job()
+        job.set, job.get, job.step = (ctypes.cast(f, c_void_p).value for f in (self._setR, self._getR, self._doStep))
+        job.comps, job.n, job.nu, job.ny = ctypes.addressof(ca), n, nu, ny
+        job.vin, job.vout = s._vin_addr, s._vout_addr
+        job.U, job.Y = ctypes.addressof(s._ubuf), ctypes.addressof(s._ybuf)
+        job.fmi3 = int(self.fmi3)
+        ja = ctypes.addressof(job)
+        ubuf, U, Y, Yflat = s._ubuf, s._U, s._Y, s._Yflat
+        va_in = s._vin_addr
+        fin, fout = tuple(self._fin), tuple(self._fout)
+        fmi3, status, single, feed = self.fmi3, self._status, n == 1, self._feedthrough_any
+        run, get = lib.mc_job_step, lib.mc_job_get
+        what = "fmi3SetFloat64/fmi3DoStep" if fmi3 else "fmi2SetReal/fmi2DoStep"
+        x_fin = fin[0] if nu == 1 else None
+
+        def fill():
+            if single:
+                if x_fin is not None:
+                    ubuf[0] = d[x_fin].item()
+                else:
+                    for j in range(nu):
+                        ubuf[j] = d[fin[j]].item()
+            else:
+                for j in range(nu):
+                    U[:, j] = d[fin[j]]
+
+        def step(t, h):
+            if nu:
+                fill()
+            st = run(ja, t, h)
+            if st:
+                status(s, st, what, job.bad, t)
+            if fmi3:
+                if job.term:
+                    raise SimulationError(f"FMU {s._path} instance {job.bad} requested termination at "
+                                          f"t={t:.12g} s", block=s._path, time=t)
+                r = job.reached
+                if r < t + h:
+                    k = math.ceil(r / TICK - 1e-6)
+                    if k * TICK < t + h - HALF_TICK:
+                        s._t = k * TICK
+                        return k * TICK
+            s._t = t + h
+            return None
+
+        def output(t):
+            if feed and nu:
+                fill()
+                for i in range(n):
+                    rc = self._setR(s._comps[i], va_in, nu, s._urow[i], nu) if fmi3 else \
+                        self._setR(s._comps[i], va_in, nu, s._urow[i])
+                    if rc > 1:
+                        status(s, rc, "setting inputs", i, t)
+            if not ny:
+                return
+            st = get(ja)
+            if st:
+                status(s, st, "getting outputs", job.bad, t)
+            if ny == 1:
+                d[fout[0]] = Yflat.copy()
+            else:
+                Yc = Y.copy()
+                for j in range(ny):
+                    d[fout[j]] = Yc[:, j]
+        return step, output
 
     def step(self, s, t, h):
         fast = s._fast
         if fast is not None:
             return fast[0](t, h)
+        if not s._inst:
+            raise SimulationError(f"FMU block {s._path}: no FMU instances (init not called, or terminated)",
+                                  block=s._path, time=t)
         if self.interface == "me":
             return self._me_step(s, t, h)
         self._push_inputs(s)
@@ -631,9 +727,8 @@ class FmuBlock(Block):
     def set(self, ctx, name, value):
         super().set(ctx, name, value)
         if ctx._inst and name in self.parameters:
-            var = self.variables[name]
             for i in range(ctx.n):
-                self._set_typed(ctx, i, [(name, self._vr_of(name))], var.type)
+                self._set_typed(ctx, i, [(name, self._vr_of(name))])
 
     def _vr_of(self, name):
         for role in self._groups.values():
@@ -678,6 +773,7 @@ class FmuBlock(Block):
         if not s._inst:
             return
         s._alive[0] = False
+        s._fast = None
         for fmu in s._inst:
             try:
                 fmu.terminate()

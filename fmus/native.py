@@ -7,8 +7,8 @@ the system C compiler (``gcc``/``cc``) against the FMI headers that FMPy ships:
 * **FMI 2.0**: one binary with both interfaces, *Co-Simulation* (``fmi2DoStep`` runs the same fixed
   RK4 substeps with event location as the in-process block, see :mod:`fmus.symbolic`) and *Model
   Exchange* (derivatives, event indicators, resets in ``fmi2NewDiscreteStates``).
-* **FMI 3.0**: Model Exchange (event indicators as variables) and Co-Simulation, with ``mightReturnEarlyFromDoStep``: when the importer allowed early
-  return, ``fmi3DoStep`` stops at a state event (after applying the reset) and reports
+* **FMI 3.0**: the same two interfaces (event indicators are variables there); Co-Simulation
+  declares ``mightReturnEarlyFromDoStep``: when the importer allowed early return, ``fmi3DoStep`` stops at a state event (after applying the reset) and reports
   ``earlyReturn`` / ``lastSuccessfulTime``.
 
 Both support get/set of the FMU state (``canGetAndSetFMUstate``). The modelDescription carries
@@ -600,19 +600,13 @@ def model_description(block: SymbolicBlock, fmi_version: str, model_identifier: 
     # derivative units
     der_units = {}
     for n in names["x"]:
-        u = _units.parse(v[n].unit)
-        if v[n].unit in ("1", ""):
-            du = "1/s"
-        else:
-            du = f"{v[n].unit}/s" if "/" not in v[n].unit else f"{v[n].unit}/s"
-            try:
-                _units.parse(du)
-            except Exception:
-                du = None
-        if du:
-            der_units[f"der({n})"] = du
-            units.add(du)
-    del u
+        du = "1/s" if v[n].unit in ("1", "") else f"{v[n].unit}/s"
+        try:
+            _units.parse(du)
+        except ValueError:
+            continue
+        der_units[f"der({n})"] = du
+        units.add(du)
     now = datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
     desc = block.description or (block.__doc__ or "").strip().splitlines()[0]
     head = (f'<?xml version="1.0" encoding="UTF-8"?>\n<fmiModelDescription fmiVersion="{fmi_version}" '
@@ -697,7 +691,6 @@ def model_description(block: SymbolicBlock, fmi_version: str, model_identifier: 
                 body.append(f'      <Unknown index="{idx}"/>')
             body.append("    </InitialUnknowns>")
     body.append("  </ModelStructure>")
-    del unames
     return head + "\n".join(body) + "\n</fmiModelDescription>\n"
 
 

@@ -29,7 +29,6 @@ description; vector inputs/outputs raise :class:`~fmus.safety.FmuError`).
 from __future__ import annotations
 
 import inspect
-import os
 import pickle
 import re
 import sys

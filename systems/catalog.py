@@ -10,14 +10,15 @@ from .montecarlo import friction_samples, plot_trajectories
 
 
 def _v_summary(res, out):
-    return {"mean_velocity_um_s (after 4 ms)": [round(float(v) * 1e6, 4)
-                                                for v in mean_velocity(res, settle=0.004)]}
+    settle = 0.5 * float(res.time[-1])
+    return {f"steady_velocity_um_s (after {settle * 1e3:g} ms)": [
+        round(float(v) * 1e6, 4) for v in mean_velocity(res, settle=settle)]}
 
 
 register_system(SystemSpec(
     "chevbot_1d", chevbot_1d,
     "ChevBot 1D stick-slip, Fig. 4-5 setting (5 kHz square wave, 1.74e7 W/m^2, eq. 4-19, Table III)",
-    duration=0.02, step=1e-5, interval=1e-5,
+    duration=0.04, step=1e-5, interval=1e-5,
     record=["laser.irradiance", "actuator.F", "body.x", "body.v", "body.x1_dot", "body.x2_dot",
             "body.stuck", "body.normal", "body.liftoff"],
     plots=[("ChevBot 1D stick-slip, printed model (cf. Fig. 4-5)",
@@ -36,13 +37,16 @@ def _calibrated_values(n):
     return {"actuator.K": CALIBRATED["G"] * K_FEA, "body.mu_s": [mu, mu], "body.mu_d": [0.825 * mu] * 2}
 
 
+_BURST_4 = TABLE_IV[3][0] / CALIBRATED["rate"] + TABLE_IV[3][1]   # burst period of test 4 [s]
+
 register_system(SystemSpec(
     "chevbot_1d_calibrated", _calibrated_test4,
-    "ChevBot 1D, burst mode of Table IV test 4, actuator gain and friction fitted to Table IV",
-    duration=0.12, step=1e-5, interval=5e-5, values=_calibrated_values,
-    record=["laser.power", "actuator.F", "body.x", "body.v", "body.stuck", "body.liftoff"],
-    plots=[("ChevBot 1D, calibrated to Table IV (test 4 setting)",
-            ["laser.power", "actuator.F", "body.x", "body.stuck", "body.liftoff"])],
+    "ChevBot 1D, Table IV test 4 burst setting, actuator gain and repetition rate fitted to Table IV "
+    "tests 1 and 4 (a fit: docs/reproduction.md)",
+    duration=2 * _BURST_4, step=1e-5, interval=5e-5, values=_calibrated_values,
+    record=["laser.energy", "actuator.F", "body.x", "body.v", "body.stuck", "body.liftoff"],
+    plots=[("ChevBot 1D, calibrated to Table IV (test 4 setting; 20 ns pulses: energy shown)",
+            ["laser.energy", "actuator.F", "body.x", "body.stuck", "body.liftoff"])],
     postprocess=lambda res, out: {"mean_velocity_um_s": [round(float(v) * 1e6, 3) for v in mean_velocity(res)]}))
 
 
@@ -68,3 +72,69 @@ register_system(SystemSpec(
     duration=2e-3, step=1e-5, interval=1e-5,
     record=["body.x", "body.y", "stage.pos", "camera.px", "servo.v_cmd", "laser.E_regions"],
     plots=[("ChevBot 2D with visual servoing", ["body.x", "body.y", "stage.pos", "camera.px"])]))
+
+
+# ---------------------------------------------------------------- SerpenBot and SolarPede
+from .serpenbot import (LEFT_LEG, RIGHT_LEG, dynamic_summary, fig_5_9a_schedule,  # noqa: E402
+                        kinematic_summary, serpenbot, serpenbot_fig_5_9a, serpenbot_kinematic)
+from .solarpede import solarpede  # noqa: E402
+
+_SB_RECORD = ["laser.power", "laser.P_regions", "heat_L.dT", "heat_R.dT", "eta_L.F", "eta_R.F",
+              "body.x", "body.y", "body.phi", "body.q"]
+register_system(SystemSpec(
+    "serpenbot", serpenbot,
+    "SerpenBot laser -> heat (6-1) -> ETA (5-1..5-7) -> body (6-3..6-6), printed model (gravity-only "
+    "contacts), 0.1 W, 1 kHz, spot on the body centre",
+    duration=0.03, step=1e-5, interval=1e-5, record=_SB_RECORD,
+    plots=[("SerpenBot dynamic model, as printed",
+            ["laser.P_regions", "heat_L.dT", "heat_R.dT", "eta_L.F", "eta_R.F", "body.x", "body.phi"])],
+    postprocess=dynamic_summary))
+register_system(SystemSpec(
+    "serpenbot_steering", lambda: serpenbot(calibrated=True),
+    "SerpenBot dynamic model, calibrated (leg adhesion, heat gain fitted to 68 um/s); spot on the "
+    "centre / left leg / right leg (selective irradiation, 6.3.2)",
+    duration=0.03, step=1e-5, interval=1e-5, n=3,
+    values=lambda n: {"spot.value": [(0.0, 0.0), LEFT_LEG, RIGHT_LEG][:n]}, record=_SB_RECORD,
+    plots=[("SerpenBot selective irradiation (centre, left leg, right leg)",
+            ["body.x", "body.y", "body.phi", "heat_L.dT", "heat_R.dT"])],
+    postprocess=dynamic_summary))
+register_system(SystemSpec(
+    "serpenbot_kinematic", lambda: serpenbot_kinematic(28, calibrated=True),
+    "SerpenBot kinematic model (6-8, 6-9), design 28, Table VIII frequencies 1000 / 600 / 1700 Hz "
+    "(forward, left, right), 6-9 gains fitted to 68 um/s and 2.3-3.8 deg/s",
+    duration=60.0, step=0.05, interval=0.05, n=3,
+    values=lambda n: {"rate.value": [1000.0, 600.0, 1700.0][:n]},
+    record=["drive.x", "drive.y", "drive.theta", "legs.v_L", "legs.v_R", "laser.P_regions"],
+    plots=[("SerpenBot kinematic, Table VIII frequencies",
+            ["drive.x", "drive.y", "drive.theta", "legs.v_L", "legs.v_R"])],
+    postprocess=kinematic_summary))
+register_system(SystemSpec(
+    "serpenbot_fig_5_9a", serpenbot_fig_5_9a,
+    "SerpenBot kinematic, calibrated, Fig. 5-9a frequency sequence 1000-600-1000-1700-1000-600-1000 Hz",
+    duration=fig_5_9a_schedule()[2], step=0.05, interval=0.05,
+    record=["rate.y", "drive.x", "drive.y", "drive.theta", "legs.v_L", "legs.v_R"],
+    plots=[("SerpenBot steered by frequency (cf. Fig. 5-9a)", ["rate.y", "drive.x", "drive.y", "drive.theta"])],
+    postprocess=kinematic_summary))
+
+
+def _speed(signal, label):
+    def post(res, out):
+        d = res.batched(signal)
+        return {label: [round(float(v) * 1e6, 3) for v in (d[-1] - d[0]).ravel() / (res.time[-1] - res.time[0])]}
+    return post
+
+
+register_system(SystemSpec(
+    "solarpede", solarpede,
+    "SolarPede crawler (3-26..3-28), trot gait, 5 V, 50 Hz",
+    duration=0.2, step=1e-4, interval=1e-4,
+    record=["robot.x", "robot.y", "robot.phi", "robot.v", "robot.F_sum", "robot.M_z", "robot.delta"],
+    plots=[("SolarPede crawler (cf. Fig. 3-10)", ["robot.y", "robot.v", "robot.F_sum", "robot.delta"])],
+    postprocess=_speed("robot.y", "speed_um_s")))
+register_system(SystemSpec(
+    "solarpede_conveyor", lambda: solarpede(mode="conveyor"),
+    "SolarPede conveyor (robot upside down, 10 ug payload on the feet), trot gait, 5 V, 50 Hz",
+    duration=0.2, step=1e-4, interval=1e-4,
+    record=["robot.p", "robot.v_p", "robot.F_sum", "robot.delta"],
+    plots=[("SolarPede conveyor: payload", ["robot.p", "robot.v_p", "robot.F_sum"])],
+    postprocess=_speed("robot.p", "payload_speed_um_s")))

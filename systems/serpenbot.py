@@ -154,7 +154,8 @@ CALIBRATED = {"K_l": (3.019e-2, 8.094e-2), "zeta": 1.236, "P_avg": 0.1}
 
 class SpotTracker(Block):
     """Laser-spot offset from the robot frame to the lab frame, eqs. 6-23 / 6-24 in metres:
-    ``offset = pos + R(phi) s_Ro`` (R the CCW rotation of the robot heading). Direct feed-through."""
+    ``offset = pos + R(phi) s_Ro`` (R the CCW rotation of the robot heading, lab frame with y up;
+    the printed 6-24 matrix acts in image coordinates, see :mod:`plants.servo`). Direct feed-through."""
 
     s_Ro = Input(np.zeros(2), "m", shape=(2,), description="spot offset in the robot frame")
     pos = Input(np.zeros(2), "m", shape=(2,), description="robot centre, lab frame")

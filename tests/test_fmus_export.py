@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from cosim import DiagramBuilder, GaussSeidel, VariableStep, simulate
+from cosim import DiagramBuilder, VariableStep, simulate
 from cosim.library import FirstOrder, Sine
 from fmus import FmuBlock, SymbolicBlock, export_native, export_python
 
@@ -193,3 +193,56 @@ def test_tunable_parameter_and_instances(fmus):
     with pytest.raises(ParameterError):
         fb.set(ctx, "e", 0.9)             # fixed parameter after initialization
     fb.terminate(ctx)
+
+
+class Counter(__import__("cosim").Block):
+    """Counts steps modulo N (integer parameter), with a Boolean and an integer output."""
+    from cosim import Input as _I, Output as _O, Parameter as _P, State as _S
+    N = _P(3, type="int", description="modulus")
+    gain = _P(1.5, "m", variability="tunable")
+    u = _I(0.0, "m")
+    k = _S(0, type="int")
+    count = _O(type="int", variability="discrete", depends_on=())
+    odd = _O(type="bool", variability="discrete", depends_on=())
+    y = _O("m", depends_on=("u",))
+
+    def output(self, s, t):
+        s.count = s.k % s.N
+        s.odd = (s.k % 2) == 1
+        s.y = s.gain * s.u
+
+    def step(self, s, t, h):
+        s.k = s.k + 1
+
+
+def test_integer_boolean_and_feedthrough_via_python_fmu(tmp_path):
+    p = export_python(Counter(), tmp_path / "counter.fmu")
+    fb = FmuBlock(p, name="c")
+    assert fb.variables["N"].type == "int" and fb.variables["odd"].type == "bool"
+    assert fb.feedthrough() == {"count": (), "odd": (), "y": ("u",)}
+    vals = {"c.N": 4, "c.u": 2.0}
+    native = Counter()
+    native.name = "c"
+    a = simulate(native, 0.1, step=0.01, values=vals, n=2)
+    b = simulate(fb, 0.1, step=0.01, values=vals, n=2)
+    assert np.array_equal(a["c.count"], b["c.count"]) and np.array_equal(a["c.odd"], b["c.odd"])
+    assert a["c.count"].max() == 3 and a["c.odd"].any()
+    assert np.allclose(b["c.y"], 3.0)
+    # a tunable parameter set between steps reaches every FMU instance
+    ctx = fb.create_context(2, u=2.0)
+    fb.init(ctx, 0.0)
+    fb.set(ctx, "gain", [2.0, 3.0])
+    fb.output(ctx, 0.0)
+    assert np.allclose(ctx.y, [4.0, 6.0])
+    fb.terminate(ctx)
+
+
+def test_terminated_block_refuses_to_step(fmus):
+    from cosim.errors import SimulationError
+    fb = FmuBlock(fmus["native2"], name="ball")
+    ctx = fb.create_context(1)
+    fb.init(ctx, 0.0)
+    fb.step(ctx, 0.0, 0.01)
+    fb.terminate(ctx)
+    with pytest.raises(SimulationError, match="no FMU instances"):
+        fb.step(ctx, 0.01, 0.01)

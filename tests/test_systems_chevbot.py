@@ -11,17 +11,18 @@ from systems.montecarlo import friction_samples
 from systems.tracking import add_tracking, tracking_error_px
 
 
-def v_1d(E_peak=1.74e7, t_end=0.01, step=1e-5, **kw):
+def v_1d(E_peak=1.74e7, t_end=0.04, step=1e-5, **kw):
+    """Steady velocity: over 20-40 ms, after the actuator's warm-up (tau = 1.8 ms) has settled."""
     r = simulate(chevbot_1d(E_peak=E_peak, **kw), t_end, step=step, record=["body.x"], interval=1e-4)
-    return float(mean_velocity(r, settle=0.004)[0])
+    return float(mean_velocity(r, settle=0.02)[0])
 
 
 def test_fig_4_5_printed_model_moves_backward_and_is_pinned():
-    """Printed model at the Fig. 4-5 setting: backward, as the thesis says, but -0.260 um/s, not
+    """Printed model at the Fig. 4-5 setting: backward, as the thesis says, but -0.092 um/s, not
     -55.59 um/s (docs/reproduction.md explains the gap)."""
     v = v_1d()
     assert v < 0
-    assert v == pytest.approx(-0.2602e-6, rel=0.03)
+    assert v == pytest.approx(-0.0921e-6, rel=0.03)
 
 
 def test_result_independent_of_master_step():
@@ -41,9 +42,9 @@ def test_average_power_matches_peak_irradiance():
 
 
 def test_lumped_physics_variant_moves_backward():
-    r = simulate(chevbot_1d(physics="lumped"), 0.01, step=1e-5, record=["body.x", "heat.dT"], interval=1e-4)
+    r = simulate(chevbot_1d(physics="lumped"), 0.02, step=1e-5, record=["body.x", "heat.dT"], interval=1e-4)
     assert r["heat.dT"][-1] > 1.0
-    assert mean_velocity(r, settle=0.004)[0] < 0
+    assert mean_velocity(r, settle=0.01)[0] < 0
 
 
 def test_friction_monte_carlo_batched_equals_single_runs():
