@@ -5,10 +5,11 @@ communication steps by
   (a) a plain Python loop calling the same ``step``/``output`` functions and passing values, and
   (b) the microcosim Gauss-Seidel master (``Simulator.run``, recording only at the end),
 at batch 1 and batch 10,000. Overhead per block-step = (t_master - t_plain) / (M K).
-With ``--fmu`` it also steps an equivalent FMU (the same chain exported natively to C) with FMPy's
-own Python loop, the reference the issue names.
+It also compares with FMPy stepping equivalent C FMUs: a chain of M native FMUs (a first-order
+lag exported from CasADi to C) stepped by FMPy's own Python loop — what an FMPy user writes, since
+FMPy cannot connect FMUs — against the same FMUs as FmuBlocks in the master.
 
-    python benchmarks/bench_engine.py            # prints a table, medians of 5 repeats
+    python benchmarks/bench_engine.py            # prints the tables, medians of 5 repeats
 """
 
 from __future__ import annotations
@@ -78,31 +79,57 @@ def master_run(M, K, n, h=1e-3, check_finite=True):
     return dt, sim.result()[f"b{M - 1}.y"][-1]
 
 
-def fmpy_loop(fmu_path, K, h=1e-3):
+def fmu_chain_fmpy(fmu_path, M, K, h=1e-3):
+    """What an FMPy user writes for M connected FMUs (FMPy cannot connect FMUs): M instances of
+    the same FMU stepped in a Python loop, each input set from the previous output."""
     from fmpy import extract, read_model_description
     from fmpy.fmi2 import FMU2Slave
-    md = read_model_description(fmu_path)
-    unzipdir = extract(fmu_path)
-    fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir, modelIdentifier=md.coSimulation.modelIdentifier,
-                    instanceName="bench")
-    fmu.instantiate()
-    fmu.setupExperiment(startTime=0.0)
-    fmu.enterInitializationMode()
-    fmu.exitInitializationMode()
-    vr_out = [v.valueReference for v in md.modelVariables if v.causality == "output"]
-    vr_in = [v.valueReference for v in md.modelVariables if v.causality == "input"]
+    md = read_model_description(str(fmu_path))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    unzipdir = extract(str(fmu_path))
+    fmus = []
+    for i in range(M):
+        f = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir, modelIdentifier=md.coSimulation.modelIdentifier,
+                      instanceName=f"b{i}")
+        f.instantiate()
+        f.setupExperiment(startTime=0.0)
+        f.enterInitializationMode()
+        f.exitInitializationMode()
+        fmus.append(f)
+    vu, vy = [vr["u"]], [vr["y"]]
     t0 = time.perf_counter()
     t = 0.0
     for k in range(K):
-        if vr_in:
-            fmu.setReal(vr_in, [0.0] * len(vr_in))
-        fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
-        fmu.getReal(vr_out)
+        y = 1.0
+        for f in fmus:
+            f.setReal(vu, [y])
+            f.doStep(currentCommunicationPoint=t, communicationStepSize=h)
+            y = f.getReal(vy)[0]
         t += h
     dt = time.perf_counter() - t0
-    fmu.terminate()
-    fmu.freeInstance()
-    return dt
+    for f in fmus:
+        f.terminate()
+        f.freeInstance()
+    return dt, y
+
+
+def fmu_chain_master(fmu_path, M, K, h=1e-3):
+    """The same M FMUs as FmuBlocks wired in a microcosim diagram, stepped by the master."""
+    from cosim.library import Constant
+    from fmus import FmuBlock
+    b = DiagramBuilder("fmu_chain")
+    b.add("c", Constant(1.0, unit="m"))
+    for i in range(M):
+        b.add(f"b{i}", FmuBlock(fmu_path, name=f"b{i}"))
+        b.connect("c.y" if i == 0 else f"b{i - 1}.y", f"b{i}.u")
+    sim = Simulator(b.build(), step=h, record=[f"b{M - 1}.y"], interval=K * h, progress=False)
+    sim.initialize(0.0)
+    t0 = time.perf_counter()
+    sim.advance_to(K * h)
+    dt = time.perf_counter() - t0
+    y = sim.result()[f"b{M - 1}.y"][-1]
+    sim.close()
+    return dt, y
 
 
 def median(f, repeats):
@@ -118,7 +145,7 @@ def main(argv=None):
     ap.add_argument("--blocks", type=int, default=10)
     ap.add_argument("--steps", type=int, default=20000, help="steps at batch 1")
     ap.add_argument("--repeats", type=int, default=5)
-    ap.add_argument("--fmu", action="store_true", help="also step an equivalent C FMU with FMPy")
+    ap.add_argument("--no-fmu", action="store_true", help="skip the comparison with FMPy stepping C FMUs")
     args = ap.parse_args(argv)
     M = args.blocks
     rows = []
@@ -138,14 +165,23 @@ def main(argv=None):
     per1, per10k = rows[0][3], rows[1][3] / 10_000
     print(f"overhead at batch 1: {(rows[0][3] - rows[0][2]) * 1e6:.3f} µs per block-step (target <= 1 µs)")
     print(f"per-instance cost, batch 1 / batch 10,000: {per1 / per10k:.0f}x (target >= 100x)")
-    if args.fmu:
-        from fmus.export import export_native_fmu_for_bench
-        path = export_native_fmu_for_bench(M)
-        K = args.steps
-        tf = statistics.median(fmpy_loop(path, K) for _ in range(args.repeats))
-        print(f"FMPy Python loop over an equivalent C FMU ({M}-block chain inside): {tf / K * 1e6:.3f} µs "
-              f"per FMU step = {tf / (K * M) * 1e6:.3f} µs per block-step; microcosim master / FMPy: "
-              f"{rows[0][3] * M / (tf / K):.2f}")
+    if not args.no_fmu:
+        import tempfile
+        sys.path.insert(0, str(Path(__file__).resolve().parent))
+        from bench_fmu import lag_block
+        from fmus import export_native
+        K = max(1000, args.steps // 10)
+        with tempfile.TemporaryDirectory() as tmp:
+            path = export_native(lag_block(), Path(tmp) / "lag.fmu")
+            tf, yf = median(lambda: fmu_chain_fmpy(path, M, K), args.repeats)
+            tm, ym = median(lambda: fmu_chain_master(path, M, K), args.repeats)
+        assert abs(yf - ym) < 1e-9 * max(1.0, abs(yf)), (yf, ym)
+        bs = M * K
+        print(f"equivalent C FMUs (native first-order lag, {M} in a chain, {K} steps):")
+        print(f"  FMPy Python loop over {M} FMU instances: {tf / bs * 1e6:.3f} µs per block-step")
+        print(f"  the same FMUs as FmuBlocks in the master: {tm / bs * 1e6:.3f} µs per block-step")
+        print(f"  FMPy / microcosim master: {tf / tm:.2f}x; pure-Python blocks in the master are "
+              f"{tf / bs / rows[0][3]:.1f}x cheaper per block-step than FMPy's loop")
     return 0
 
 

@@ -208,6 +208,39 @@ class Engine:
             self.evaluate_outputs(t + h)
         self.t = t + h
 
+    def run_fixed_gauss_seidel(self, k: int, k_end: int, H: int, k_grid: int) -> int:
+        """Fast path of :meth:`gauss_seidel_step` repeated on a fixed grid (in ticks), for diagrams
+        without time events or early return: the same operations, with the per-step lookups hoisted
+        out of the loop. Returns the tick reached (``k_end``)."""
+        from .timebase import TICK
+        plan = [(self._pulls[n], self._blocks[n].step, self._blocks[n].output, self.contexts[n],
+                 n in self._hist_ports, n) for n in self.diagram.step_order]
+        final = self.diagram.gs_outputs_final
+        note = self._note_outputs
+        steps = 0
+        while k < k_end:
+            k_next = min(k_end, k_grid + ((k - k_grid) // H + 1) * H)
+            t = k * TICK
+            h = k_next * TICK - t
+            t1 = t + h          # the same float arithmetic as gauss_seidel_step
+            for pulls, step, output, ctx, hist, name in plan:
+                for p in pulls:
+                    p(t)
+                reached = step(ctx, t, h)
+                if reached is not None and reached < t + h:
+                    self.stats["block_steps"] += steps
+                    raise EarlyReturn(name, float(reached))
+                output(ctx, t1)
+                if hist:
+                    note(name, t1)
+            steps += len(plan)
+            if not final:
+                self.evaluate_outputs(t1)
+            self.t = t1
+            k = k_next
+        self.stats["block_steps"] += steps
+        return k
+
     def jacobi_step(self, t: float, h: float):
         """One macro step: every block sees its inputs at t, then outputs are evaluated at t + h."""
         for name in self._blocks:

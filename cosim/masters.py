@@ -65,6 +65,8 @@ class Master:
             raise ValueError(f"{self.name}: communication step must be positive, got {self.step!r}")
         may_return_early = engine.diagram.can_return_early
         k_grid = getattr(engine, "_grid_origin", k)
+        if type(self) is GaussSeidel and not may_return_early and not engine.event_blocks:
+            return to_seconds(engine.run_fixed_gauss_seidel(k, k_end, H, k_grid))
         while k < k_end:
             k_next = min(k_end, k_grid + ((k - k_grid) // H + 1) * H)
             k_next, at_event = self._event_cap(engine, k, k_next)

@@ -782,6 +782,11 @@ class FmuBlock(Block):
         s._inst = []
         s._comps = []
 
+    @property
+    def has_events(self) -> bool:
+        """Only model-exchange FMUs announce time events (co-simulation FMUs handle them inside)."""
+        return self.interface == "me"
+
     def next_event(self, s, t):
         if self.interface != "me":
             return None

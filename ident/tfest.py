@@ -488,6 +488,12 @@ class TfEstimate:
         b.export_output("y", "tf.y")
         return b.build()
 
+    def to_fmu(self, path, unit_in: str = "1", unit_out: str = "1", name: str = "identified", **options):
+        """The model as an FMI 2.0 co-simulation FMU at ``path`` (the block of :meth:`to_block`,
+        exported through :func:`fmus.export_fmu`); returns the path."""
+        from fmus import export_fmu
+        return export_fmu(self.to_block(unit_in, unit_out, name), path, **options)
+
 
 def _poly_str(c) -> str:
     n = len(c) - 1

@@ -332,3 +332,18 @@ def test_delay_block_is_exact_on_the_grid(master):
     late = r.time >= 0.03 - 1e-12
     np.testing.assert_allclose(r["d.y"][late], np.sin(2 * np.pi * 3.0 * (r.time[late] - 0.03)), atol=1e-12)
     assert np.all(r["d.y"][~late] == 0.0)
+
+
+def test_directional_derivative_default_matches_closed_form():
+    from cosim.library import Sum
+    blk = Sum((2.0, -3.0))
+    s = blk.create_context(4, u0=np.arange(4.0), u1=np.ones(4))
+    blk.output(s, 0.0)
+    y_before = s.y.copy()
+    d = blk.directional_derivative(s, 0.0, ["y"], ["u0", "u1"], [np.ones(4), 2 * np.ones(4)])
+    np.testing.assert_allclose(d[0], 2.0 * 1 - 3.0 * 2, rtol=1e-8)
+    np.testing.assert_array_equal(s.y, y_before)      # the context is left as it was
+    t = Tanh()
+    s = t.create_context(3, u=np.array([-1.0, 0.0, 2.0]))
+    d = t.directional_derivative(s, 0.0, ["y"], ["u"], [np.ones(3)])
+    np.testing.assert_allclose(d[0], 1 - np.tanh([-1.0, 0.0, 2.0]) ** 2, rtol=1e-7)

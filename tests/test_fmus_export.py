@@ -246,3 +246,13 @@ def test_terminated_block_refuses_to_step(fmus):
     fb.terminate(ctx)
     with pytest.raises(SimulationError, match="no FMU instances"):
         fb.step(ctx, 0.01, 0.01)
+
+
+def test_pure_ctypes_fallback_matches_helper(fmus, monkeypatch):
+    """Without the compiled batch helper the block calls the FMI functions one by one: same result."""
+    import fmus._stepper as stepper
+    ref = simulate(FmuBlock(fmus["native3"], name="b"), 1.0, step=0.01, n=2, values={"b.e": E})
+    monkeypatch.setattr(stepper, "_lib", None)
+    monkeypatch.setattr(stepper, "_tried", True)
+    r = simulate(FmuBlock(fmus["native3"], name="b"), 1.0, step=0.01, n=2, values={"b.e": E})
+    assert np.array_equal(r["b.height"], ref["b.height"]) and r.meta["block_steps"] == ref.meta["block_steps"]

@@ -83,3 +83,16 @@ def test_fractional_delay_block_is_exact_for_any_step():
         y = _run(blk, t, u, h)
         ref = simulate_tf(num, den, t, u, delay=delay)
         assert np.max(np.abs(y - ref)) < 1e-9 * np.max(np.abs(ref)), delay
+
+
+def test_identified_model_becomes_an_fmu_in_one_call(tmp_path):
+    """tfest -> FMU (Python-backed FMI 2.0 co-simulation) -> loaded back as a block: same response."""
+    from fmus import FmuBlock
+    t, u, y, h = _data()
+    est = tfest((t, u, y), 2, 0)
+    path = est.to_fmu(tmp_path / "identified.fmu")
+    from fmpy.validation import validate_fmu
+    assert validate_fmu(str(path)) == []
+    y_fmu = _run(FmuBlock(path, name="model"), t, u, h)
+    y_block = _run(est.to_block(), t, u, h)
+    np.testing.assert_allclose(y_fmu, y_block, rtol=1e-9, atol=1e-12)
