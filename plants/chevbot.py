@@ -349,16 +349,14 @@ def square_force(t, amplitude, frequency, duty=0.5):
     return np.where(ph < duty, amplitude, 0.0)
 
 
-def run_1d(force, t_end, h, n=1, printed_signs=False, record_every=1, **params):
-    """Drive a :class:`ChevBot1D` context directly (no diagram): ``force(t)`` -> (n,) array held
-    over each master step ``h``. Returns (times, dict of recorded outputs, each (T, n[, 2]))."""
-    body = ChevBot1D(printed_signs=printed_signs)
+def _drive(body, force, t_end, h, n, names, record_every, params):
+    """Step ``body`` directly (no diagram) with ``F = force(t)`` held over each step ``h``; record
+    ``names`` every ``record_every`` steps. Returns (times, recorded arrays, applied forces)."""
     s = body.create_context(n, **params)
     body.init(s, 0.0)
     body.output(s, 0.0)
-    names = ("x", "v", "x1", "x2", "x1_dot", "x2_dot", "length", "normal", "friction", "stuck", "liftoff")
     rec = {k: [np.array(s[k])] for k in names}
-    rec["F"] = []
+    forces = []
     times = [0.0]
     steps = int(round(t_end / h))
     for i in range(steps):
@@ -370,9 +368,18 @@ def run_1d(force, t_end, h, n=1, printed_signs=False, record_every=1, **params):
             times.append(t + h)
             for k in names:
                 rec[k].append(np.array(s[k]))
-        rec["F"].append(np.array(s.F))
-    out = {k: np.array(v) for k, v in rec.items()}
-    return np.array(times), out
+        forces.append(np.array(s.F))
+    return np.array(times), {k: np.array(v) for k, v in rec.items()}, np.array(forces)
+
+
+def run_1d(force, t_end, h, n=1, printed_signs=False, record_every=1, **params):
+    """Drive a :class:`ChevBot1D` context directly (no diagram): ``force(t)`` -> (n,) array held
+    over each master step ``h``. Returns (times, dict of recorded outputs, each (T, n[, 2]))."""
+    names = ("x", "v", "x1", "x2", "x1_dot", "x2_dot", "length", "normal", "friction", "stuck", "liftoff")
+    times, out, forces = _drive(ChevBot1D(printed_signs=printed_signs), force, t_end, h, n, names,
+                                record_every, params)
+    out["F"] = forces
+    return times, out
 
 
 def fig45_velocity(t_end=20e-3, h=1e-6, irradiance=1.74e7, frequency=5e3, duty=0.5,
@@ -659,21 +666,7 @@ class ChevBot2D(Block):
 def run_2d(force, t_end, h, n=1, tilt_loading=True, spring_torque=False, record_every=1, **params):
     """Drive a :class:`ChevBot2D` context directly: ``force(t)`` -> (n,) axial force held over
     each master step. Returns (times, dict of recorded outputs)."""
-    body = ChevBot2D(tilt_loading=tilt_loading, spring_torque=spring_torque)
-    s = body.create_context(n, **params)
-    body.init(s, 0.0)
-    body.output(s, 0.0)
     names = ("x", "y", "theta", "vx", "vy", "omega", "x_feet", "normal", "stuck", "liftoff")
-    rec = {k: [np.array(s[k])] for k in names}
-    times = [0.0]
-    steps = int(round(t_end / h))
-    for i in range(steps):
-        t = i * h
-        s.F = np.broadcast_to(np.asarray(force(t), float), (n,)).copy()
-        body.step(s, t, h)
-        body.output(s, t + h)
-        if (i + 1) % record_every == 0 or i == steps - 1:
-            times.append(t + h)
-            for k in names:
-                rec[k].append(np.array(s[k]))
-    return np.array(times), {k: np.array(v) for k, v in rec.items()}
+    times, out, _ = _drive(ChevBot2D(tilt_loading=tilt_loading, spring_torque=spring_torque), force, t_end,
+                           h, n, names, record_every, params)
+    return times, out
