@@ -75,12 +75,13 @@ Calibration
 -----------
 :data:`CALIBRATED` is a **fit**, not a prediction: 6-9 gains ``K_l`` (left, right) and a shared
 damping ``zeta`` of the kinematic model, design 28, estimated with
-``scipy.optimize.least_squares`` on four measured values of 5.4 (68 um/s forward at 1000 Hz,
-straight at 1000 Hz, left turn 3.8 deg/s at 600 Hz, right turn 2.3 deg/s at 1700 Hz — the
-assignment of 3.8 to the small-radius left turn and 2.3 to the large-radius right turn is our
-reading of the Fig. 5-9a description), with the default laser (0.1 W, 692.8 um spot on the body
-centre). Held out: the backward speed of design 29 (57 um/s at 1100 Hz) with the same |K_l| and
-zeta. Numbers and residuals: :func:`calibrate_kinematic`, docs/reproduction_serpenbot_solarpede.md.
+``scipy.optimize.least_squares`` on the three published numbers of 5.4 (68 um/s forward at
+1000 Hz, left turn 3.8 deg/s at 600 Hz, right turn 2.3 deg/s at 1700 Hz — the assignment of 3.8 to
+the small-radius left turn and 2.3 to the large-radius right turn is our reading of the Fig. 5-9a
+description), with the default laser (0.1 W, 692.8 um spot on the body centre): an exact fit.
+Held out: the backward speed of design 29 (57 um/s at 1100 Hz) with the same |K_l| and zeta, and
+Table VIII's "straight" at 1000 Hz. Numbers and residuals: :func:`calibrate_kinematic`,
+docs/reproduction.md.
 
 :data:`DYNAMIC_CALIBRATED` is a **fit** of the dynamic model: with :data:`LEG_ADHESION`, the
 ``heat_gain`` (heated area A_l over the ETA square) that makes the forward speed at 0.1 W 68 um/s
@@ -123,10 +124,11 @@ SPOT = (float(np.sqrt(LASER_RIG["spot_dx"].value * LASER_RIG["spot_dy"].value)),
 THICKNESS = 20e-6                                #: SerpenBot body/ETA thickness [m] (6.1)
 DEG = np.pi / 180.0
 
-#: Measured SerpenBot values of 5.4 used for the fit (design 28; 2.3/3.8 assignment: see doc).
-FIT_TARGETS = {"v_forward": 68e-6, "omega_forward": 0.0, "omega_left": 3.8 * DEG, "omega_right": -2.3 * DEG}
-#: Measured value held out of the fit (design 29 backward, same |K_l| and zeta).
-HELD_OUT = {"v_backward": -57e-6}
+#: Measured SerpenBot numbers of 5.4 used for the fit (design 28; 2.3/3.8 assignment: see doc).
+FIT_TARGETS = {"v_forward": 68e-6, "omega_left": 3.8 * DEG, "omega_right": -2.3 * DEG}
+#: Held out of the fit: design 29 backward (same |K_l| and zeta), and Table VIII's statement that
+#: design 28 goes straight at its forward frequency (1000 Hz).
+HELD_OUT = {"v_backward": -57e-6, "omega_forward": 0.0}
 
 #: Leg-contact adhesion [N] (dimple, left, right) of the calibrated dynamic variant: our choice inside
 #: the band 1e-9 … 3e-8 N on the legs where the robot walks and the speed hardly depends on it.
@@ -142,14 +144,14 @@ LEG_ADHESION = (0.0, 1e-8, 1e-8)
 #: Regenerate with ``calibrate_dynamic()`` (value below is its output, rounded to 4 digits).
 DYNAMIC_CALIBRATED = {"adhesion": LEG_ADHESION, "heat_gain": 11.46, "P_avg": 0.1}
 #: Calibrated 6-9 parameters (a FIT, not a prediction): scipy.optimize.least_squares of K_l (left,
-#: right) [m/(s W)] and a shared zeta on FIT_TARGETS (design 28; default laser 0.1 W, 692.8 um
-#: circular spot on the body centre, 3.679 mW on each ETA region; unique minimum from 21 starts).
-#: Residuals (model - measured): v_fwd +0.0003 um/s, omega at 1000 Hz -0.42 deg/s (measured:
-#: straight), left turn at 600 Hz +0.14 deg/s (3.94 vs 3.8), right turn at 1700 Hz +0.38 deg/s
-#: (-1.92 vs -2.3, 17 %). Held out: design 29 backward speed -72.2 um/s vs -57 um/s measured
-#: (27 % too fast). The fitted zeta > 1: no resonance peak is left, only the roll-off of 6-9.
+#: right) [m/(s W)] and a shared zeta on the three published numbers FIT_TARGETS (design 28; default
+#: laser 0.1 W, 692.8 um circular spot on the body centre, 3.679 mW on each ETA region). Three
+#: parameters, three values: an exact fit (residuals < 1e-15 relative). Held out: design 29
+#: backward speed -72.1 um/s vs -57 um/s measured (27 % too fast), and the turn rate at design
+#: 28's forward frequency 1000 Hz, -0.81 deg/s where Table VIII says straight (a 4.8 mm radius at
+#: 68 um/s). The fitted zeta > 1: no resonance peak is left, only the roll-off of 6-9.
 #: Regenerate with ``calibrate_kinematic()`` (values below are its output, rounded to 4 digits).
-CALIBRATED = {"K_l": (3.019e-2, 8.094e-2), "zeta": 1.236, "P_avg": 0.1}
+CALIBRATED = {"K_l": (2.910e-2, 7.458e-2), "zeta": 1.152, "P_avg": 0.1}
 
 
 class SpotTracker(Block):
@@ -365,16 +367,15 @@ def _fit_residuals(p, I):
     _, wl = kinematic_rates(28, 600.0, (KL, KR), z, I)
     _, wr = kinematic_rates(28, 1700.0, (KL, KR), z, I)
     T = FIT_TARGETS
-    s_w = 3.8 * DEG
-    return np.array([(v - T["v_forward"]) / T["v_forward"], (w0 - T["omega_forward"]) / s_w,
-                     (wl - T["omega_left"]) / s_w, (wr - T["omega_right"]) / s_w])
+    return np.array([(v - T["v_forward"]) / T["v_forward"], (wl - T["omega_left"]) / abs(T["omega_left"]),
+                     (wr - T["omega_right"]) / abs(T["omega_right"])])
 
 
 def calibrate_kinematic(P_avg=0.1, offset=(0.0, 0.0), spot_size=SPOT, x0=(1e-2, 1e-2, 0.3)):
     """Fit K_l (left, right) and zeta of 6-9 (design 28) to :data:`FIT_TARGETS` by
-    ``scipy.optimize.least_squares`` (residuals: speed relative to 68 um/s, turn rates relative to
-    3.8 deg/s). Returns a dict with the parameters, the model values, residuals and the held-out
-    design-29 backward speed."""
+    ``scipy.optimize.least_squares`` (residuals relative to each measured value). Returns a dict
+    with the parameters, the model values, residuals and the held-out values (design-29 backward
+    speed, turn rate at design 28's forward frequency)."""
     from scipy.optimize import least_squares
     I = leg_powers(P_avg, offset, spot_size)[1:]
     sol = least_squares(_fit_residuals, x0, args=(I,), bounds=([0, 0, 1e-3], [np.inf, np.inf, 2.0]),
@@ -386,11 +387,12 @@ def calibrate_kinematic(P_avg=0.1, offset=(0.0, 0.0), spot_size=SPOT, x0=(1e-2, 
     vb, wb = kinematic_rates(29, 1100.0, (KL, KR), z, I)
     _, wl29 = kinematic_rates(29, 2000.0, (KL, KR), z, I)
     _, wr29 = kinematic_rates(29, 700.0, (KL, KR), z, I)
-    model = {"v_forward": v, "omega_forward": w0, "omega_left": wl, "omega_right": wr}
+    model = {"v_forward": v, "omega_left": wl, "omega_right": wr}
     return {"K_l": (KL, KR), "zeta": z, "leg_power": tuple(I), "model": model,
             "residuals": {k: model[k] - FIT_TARGETS[k] for k in model}, "cost": sol.cost,
             "held_out": {"v_backward": vb, "error": vb - HELD_OUT["v_backward"],
-                         "rel_error": (vb - HELD_OUT["v_backward"]) / abs(HELD_OUT["v_backward"])},
+                         "rel_error": (vb - HELD_OUT["v_backward"]) / abs(HELD_OUT["v_backward"]),
+                         "omega_forward": w0},
             "design29": {"omega_backward": wb, "omega_left": wl29, "omega_right": wr29}}
 
 

@@ -58,7 +58,9 @@ def test_kinematic_directions_and_table_viii_turns(calibrated):
                                 calibrated=calibrated)
         assert w[0] > 0 and w[1] < 0                            # Table VIII: left, right
         assert np.all(np.sign(v) == d["direction"])             # 28 forward, 29 backward
-        assert abs(w[2]) < 0.15 * max(abs(w[0]), abs(w[1]))     # straight(ish) at the drive frequency
+        # much straighter at the drive frequency than when steering (calibrated: the held-out
+        # -0.81 deg/s, 21 % of the 3.8 deg/s turn, pinned in test_calibration_reproduces_...)
+        assert abs(w[2]) < 0.25 * max(abs(w[0]), abs(w[1]))
 
 
 def test_kinematic_simulation_matches_closed_form():
@@ -111,17 +113,16 @@ def test_calibration_reproduces_preset_and_residuals():
     _, v, w = run_kinematic(5.0, step=0.05, n=3, values={"rate.value": [1000.0, 600.0, 1700.0]},
                             calibrated=True)
     m = {"v_forward": v[0], "omega_forward": w[0], "omega_left": w[1], "omega_right": w[2]}
-    T = FIT_TARGETS
-    assert m["v_forward"] == pytest.approx(T["v_forward"], rel=0.10)        # fitted: within 10 %
-    assert m["omega_left"] == pytest.approx(T["omega_left"], rel=0.10)
-    # the right turn is the worst fitted value: -1.92 vs -2.3 deg/s (17 %), pinned at +-1 %
-    assert m["omega_right"] / DEG == pytest.approx(-1.920, abs=0.02)
-    assert m["omega_forward"] / DEG == pytest.approx(-0.424, abs=0.01)     # measured: straight
-    # held out: design 29 backward speed, same |K_l| and zeta: -72.2 vs -57 um/s (+27 %)
+    for k, target in FIT_TARGETS.items():            # fitted: within 10 % (exact in closed form)
+        assert m[k] == pytest.approx(target, rel=0.10), k
+    # held out: Table VIII says straight at 1000 Hz; the fit turns at -0.81 deg/s there
+    assert m["omega_forward"] / DEG == pytest.approx(-0.811, abs=0.01)
+    assert c["held_out"]["omega_forward"] / DEG == pytest.approx(-0.811, abs=0.005)
+    # held out: design 29 backward speed, same |K_l| and zeta: -72.1 vs -57 um/s (+27 %)
     _, vb, _ = run_kinematic(5.0, step=0.05, design=29, rate=1100.0, calibrated=True)
     err = (vb[0] - HELD_OUT["v_backward"]) / abs(HELD_OUT["v_backward"])
     assert vb[0] < 0 and err == pytest.approx(c["held_out"]["rel_error"], rel=1e-3)   # chord: sinc
-    assert err == pytest.approx(-0.266, abs=0.005)
+    assert err == pytest.approx(-0.265, abs=0.005)
 
 
 # ------------------------------------------------------------------ dynamic model (6-1 … 6-6)
@@ -244,6 +245,6 @@ def test_fig_5_9a_sequence_turns_the_described_angles():
     edges = list(times) + [T]
     dth = [np.interp(b, t, th) - np.interp(a, t, th) for a, b in zip(edges[:-1], edges[1:])]
     # left ~45 deg, right ~180 deg, left ~90 deg (durations from the calibrated rates), and the
-    # 1000 Hz sections drift by the fit residual -0.42 deg/s x 20 s
+    # 1000 Hz sections drift by the held-out turn rate there, -0.81 deg/s x 20 s
     assert np.array(dth)[[1, 3, 5]] / DEG == pytest.approx([45.0, -180.0, 90.0], abs=0.5)
-    assert np.array(dth)[[0, 2, 4, 6]] / DEG == pytest.approx([-8.5] * 4, abs=0.1)
+    assert np.array(dth)[[0, 2, 4, 6]] / DEG == pytest.approx([-16.2] * 4, abs=0.2)
