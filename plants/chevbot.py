@@ -87,12 +87,30 @@ def _nsub(h, dt):
     return max(1, int(math.ceil(h / dt - 1e-9)))
 
 
+@njit(cache=True)
+def _fly(r, m, z, vz, ds, e):
+    """One sub-step of a contact's vertical motion. ``r`` is the reaction the substrate would have
+    to supply to keep the contact down (weight minus the upward actuator component). On the ground
+    with ``r >= 0`` it stays (normal force r); otherwise it accelerates upward/downward with
+    ``-r / m`` (symplectic Euler) and lands at z = 0 with ``vz -> -e vz``. Returns
+    (normal force, airborne flag, z, vz)."""
+    if z <= 0.0 and vz <= 0.0 and r >= 0.0:
+        return r, 0.0, 0.0, 0.0
+    vz = vz - ds * r / m
+    z = z + ds * vz
+    if z <= 0.0:
+        z = 0.0
+        vz = -e * vz if vz < 0.0 else 0.0
+    return 0.0, 1.0, z, vz
+
+
 # ================================================================================== 1D kernel
 @njit(cache=True)
 def _kernel_1d(u1, u2, v1, v2, F0, dF, m1, m2, k, b, hd, l0, mu_s, mu_d, kv, v_s, eps_v, g,
-               h, dt, printed, out_n, out_f, out_st, out_lift):
+               h, dt, printed, out_n, out_f, out_st, out_lift, flight, z, vz, restitution):
     n = u1.shape[0]
     for i in range(n):
+        z1, z2, vz1, vz2 = z[i, 0], z[i, 1], vz[i, 0], vz[i, 1]
         nsub = max(1, int(math.ceil(h / dt[i] - 1e-9)))
         ds = h / nsub
         D0 = math.sqrt(l0[i] * l0[i] - hd[i] * hd[i])
@@ -108,9 +126,12 @@ def _kernel_1d(u1, u2, v1, v2, F0, dF, m1, m2, k, b, hd, l0, mu_s, mu_d, kv, v_s
         f2 = 0.0
         for j in range(nsub):
             D = D0 + a2 - a1
-            L = math.sqrt(D * D + hd[i] * hd[i])
+            # the push unloads the feet and loads the dimple (4-8, 4-9): the feet end of the line is
+            # h_d above the dimple end, so lifting the feet lengthens the line (restoring)
+            hh = hd[i] + z1 - z2 if flight else hd[i]
+            L = math.sqrt(D * D + hh * hh)
             cb = D / L
-            sb = hd[i] / L
+            sb = hh / L
             Fa = F0[i] + dF[i] * (j + 0.5) * ds
             P = Fa - k[i] * (L - l0[i])            # axial push of the CTA line (eqs. 4-6, 4-7)
             Fh1 = -P * cb + b[i] * (w2 - w1)
@@ -121,8 +142,14 @@ def _kernel_1d(u1, u2, v1, v2, F0, dF, m1, m2, k, b, hd, l0, mu_s, mu_d, kv, v_s
             else:
                 r1 = m1[i] * g[i] - P * sb         # eq. 4-8
                 r2 = m2[i] * g[i] + P * sb         # eq. 4-9 with the statics sign
-            n1, l_a = clamp_normal(r1)
-            n2, l_b = clamp_normal(r2)
+            if flight:
+                # a contact whose reaction would pull it down into the substrate leaves the ground
+                # and flies (vertical Newton's law, no friction) until it lands (restitution e)
+                n1, l_a, z1, vz1 = _fly(r1, m1[i], z1, vz1, ds, restitution[i])
+                n2, l_b, z2, vz2 = _fly(r2, m2[i], z2, vz2, ds, restitution[i])
+            else:
+                n1, l_a = clamp_normal(r1)
+                n2, l_b = clamp_normal(r2)
             lift0 = max(lift0, l_a)
             lift1 = max(lift1, l_b)
             # contact 0: feet (mass m1)
@@ -155,6 +182,7 @@ def _kernel_1d(u1, u2, v1, v2, F0, dF, m1, m2, k, b, hd, l0, mu_s, mu_d, kv, v_s
         u2[i] = a2
         v1[i] = w1
         v2[i] = w2
+        z[i, 0], z[i, 1], vz[i, 0], vz[i, 1] = z1, z2, vz1, vz2
         out_n[i, 0] = n1
         out_n[i, 1] = n2
         out_f[i, 0] = f1
@@ -237,6 +265,13 @@ class ChevBot1D(Block):
     * ``printed_signs=True`` (constructor) uses both printed forms (normal signs and viscous terms).
     * Lift-off: a normal force that would go negative is clamped to 0 (the contact then has no
       friction) and flagged on ``liftoff`` (1.0 when it happened in any sub-step of the last step).
+    * ``contact="flight"`` (constructor; physics the printed model lacks, issue 4): the contact
+      really leaves the substrate. Each contact gets a height ``z`` (state, output ``height``): while
+      the substrate would have to pull it down it accelerates with ``-r/m`` (``r`` the reaction of
+      4-8/4-9), flies with no friction until it lands (``restitution`` e, default 0: plastic), and
+      the tilt of 4-10 uses the actual height difference ``h_d + z_feet - z_dimple`` (the push
+      unloads the feet and loads the dimple, so the feet end of the line is the upper one). Below
+      the lift-off threshold it equals the clamped model exactly.
 
     Algorithm 4-1 stick/slip: see :mod:`plants.contact` (static test ``|F_applied| <= mu_s N``
     on a stuck contact, dynamic ``mu_d`` (or Stribeck curve with ``v_stribeck > 0``) plus ``k_v``
@@ -287,8 +322,20 @@ class ChevBot1D(Block):
     stuck = Output(shape=(2,), depends_on=(), description="1 = stuck, 0 = slipping [feet, dimple]")
     liftoff = Output(shape=(2,), depends_on=(), description="1 = normal force clamped at 0 in the last step")
 
-    def __init__(self, printed_signs: bool = False):
+    def __init__(self, printed_signs: bool = False, contact: str = "clamp"):
         self.printed_signs = bool(printed_signs)
+        if contact not in ("clamp", "flight"):
+            raise ValueError(f"ChevBot1D: contact must be 'clamp' or 'flight', got {contact!r}")
+        self.flight = contact == "flight"
+        if self.flight:
+            self.declare("restitution", Parameter(0.0, min=0.0, max=1.0,
+                                                  description="vertical restitution at landing (0: plastic)"))
+            self.declare("z", State((0.0, 0.0), "m", shape=(2,), description="height of [feet, dimple]"))
+            self.declare("vz", State((0.0, 0.0), "m/s", shape=(2,), description="vertical velocity"))
+            self.declare("height", Output("m", shape=(2,), depends_on=(),
+                                          description="height of [feet, dimple] above the substrate"))
+            self.declare("liftoff", Output(shape=(2,), depends_on=(),
+                                           description="1 = contact airborne during the last step"))
 
     def init(self, s, t0):
         if np.any(s.l0 <= s.h_d):
@@ -319,8 +366,15 @@ class ChevBot1D(Block):
         u1, u2, v1, v2 = (np.array(a, float) for a in (s.u1, s.u2, s.v1, s.v2))
         on, of, ost, ol = (np.zeros((n, 2)) for _ in range(4))
         dt = np.array(np.broadcast_to(np.asarray(s.dt_internal, float), (n,)), order="C")
+        if self.flight:
+            z, vz = np.array(s.z, float), np.array(s.vz, float)
+            e = np.array(np.broadcast_to(np.asarray(s.restitution, float), (n,)), order="C")
+        else:
+            z, vz, e = np.zeros((n, 2)), np.zeros((n, 2)), np.zeros(n)
         _kernel_1d(u1, u2, v1, v2, F0, dF, *self._arrays(s), np.array(np.broadcast_to(np.asarray(s.g, float), (n,)), order="C"), float(h),
-                   dt, self.printed_signs, on, of, ost, ol)
+                   dt, self.printed_signs, on, of, ost, ol, self.flight, z, vz, e)
+        if self.flight:
+            s.z, s.vz = z, vz
         s.u1, s.u2, s.v1, s.v2 = u1, u2, v1, v2
         s.k_normal, s.k_fric, s.k_stuck, s.k_lift = on, of, ost, ol
 
@@ -340,6 +394,11 @@ class ChevBot1D(Block):
         s.friction = s.k_fric.copy()
         s.stuck = s.k_stuck.copy()
         s.liftoff = s.k_lift.copy()
+        if self.flight:
+            s.height = s.z.copy()
+            hh = s.h_d + s.z[:, 0] - s.z[:, 1]
+            s.beta = np.arctan2(hh, D)
+            s.length = np.sqrt(D ** 2 + hh ** 2)
 
 
 def square_force(t, amplitude, frequency, duty=0.5):

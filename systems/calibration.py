@@ -61,7 +61,8 @@ K_FEA = FIRST_ORDER["untethered"].K
 CALIBRATED = {"G": 43.08, "rate": 1238.0, "mu_s": 0.4, "fit_tests": (1, 4)}
 
 
-def burst_velocities(G, mu_s, tests=(1, 2, 3, 4), rate=RATE, power="mid", step=1e-5, dt_internal=5e-9):
+def burst_velocities(G, mu_s, tests=(1, 2, 3, 4), rate=RATE, power="mid", step=1e-5, dt_internal=5e-9,
+                     contact="clamp", extra=None):
     """Velocities [m/s] (negative = backward) of the printed 1D model for each (G, mu_s, rate) set and
     each Table IV test, from ONE batched run. ``G``, ``mu_s`` (and ``rate``) are scalars or arrays of
     equal length m; returns (m, len(tests)). ``G = 1`` is the model as printed."""
@@ -79,8 +80,9 @@ def burst_velocities(G, mu_s, tests=(1, 2, 3, 4), rate=RATE, power="mid", step=1
         "body.mu_d": np.array([[MU_D_RATIO * r[1]] * 2 for r in rows]),
         "body.dt_internal": dt_internal,
     }
+    values.update(extra or {})
     t_end = max(r[3][0] / r[2] for r in rows) + SETTLE
-    d = chevbot_1d(rate=RATE, duty=0.0, width=WIDTH, mode=2, P_avg=0.4)
+    d = chevbot_1d(rate=RATE, duty=0.0, width=WIDTH, mode=2, P_avg=0.4, contact=contact)
     res = simulate(d, t_end, step=step, n=n, values=values, record=["body.x"], interval=t_end, progress=False)
     x = res.batched("body.x")
     disp = x[-1] - x[0]

@@ -61,12 +61,15 @@ def _actuator(b: DiagramBuilder, physics: str, preset: str, irradiance: str = "l
 
 def chevbot_1d(rate: float = 5e3, duty: float = 0.5, width: float = 20e-9, E_peak: float = E_FIG_4_5,
                physics: str = "identified", preset: str = "untethered", printed_signs: bool = False,
-               mode: int = 1, pulses_per_burst: int = 50, burst_delay: float = 0.1, P_avg=None):
-    """Laser → actuator → ChevBot 1D body (Fig. 4-5 setting by default)."""
+               mode: int = 1, pulses_per_burst: int = 50, burst_delay: float = 0.1, P_avg=None,
+               contact: str = "clamp"):
+    """Laser → actuator → ChevBot 1D body (Fig. 4-5 setting by default). ``contact="flight"``
+    lets lifted contacts fly instead of clamping their normal force (physics the printed model
+    lacks; :class:`plants.chevbot.ChevBot1D`)."""
     b = DiagramBuilder("chevbot_1d")
     _laser(b, rate, duty, width, E_peak, mode, pulses_per_burst, burst_delay, P_avg)
     force = _actuator(b, physics, preset)
-    b.add("body", ChevBot1D(printed_signs=printed_signs))
+    b.add("body", ChevBot1D(printed_signs=printed_signs, contact=contact))
     # the actuator force is smooth (first-order lag): interpolate it linearly over each step, so the
     # body's sub-steps see a ramp, not a staircase that would ring the ~140 kHz mechanical mode
     b.connect(force, "body.F", extrapolation="linear")

@@ -241,3 +241,40 @@ def test_2d_through_the_engine():
     _, r = run_2d(lambda t: AMP, 5e-6, 1e-6, mu_s=[0.4, 0.3, 0.4], mu_d=[0.36, 0.27, 0.36])
     np.testing.assert_allclose(res["body.x"], r["x"][:, 0], rtol=1e-8, atol=1e-30)
     np.testing.assert_allclose(res["body.theta"], r["theta"][:, 0], rtol=1e-8, atol=1e-30)
+
+
+def test_flight_variant_equals_clamp_below_liftoff_and_lands():
+    """contact='flight': identical to the clamped model while no contact lifts off; a contact lifted
+    by 1 nm with no drive is pulled back by the actuator line and lands (plastic) within a
+    quarter period of the vertical mode sqrt(k sin^2(beta) / m1) (~14 kHz)."""
+    from plants.chevbot import ChevBot1D, square_force
+    # 20 nN steps: the push P sin(beta) < 2.4 nN stays below the feet's weight m1 g = 10.7 nN
+    f = lambda t: square_force(t, 2e-8, 5e3)
+    for contact in ("clamp", "flight"):
+        body = ChevBot1D(contact=contact)
+        s = body.create_context(1)
+        body.init(s, 0.0)
+        for i in range(400):
+            s.F = np.atleast_1d(f(i * 1e-6)).astype(float)
+            body.step(s, i * 1e-6, 1e-6)
+        body.output(s, 4e-4)
+        if contact == "clamp":
+            ref = (s.u1.copy(), s.u2.copy(), s.v1.copy(), s.v2.copy())
+            assert np.all(s.liftoff == 0.0) and abs(s.u2[0]) > 0   # it moved, without lift-off
+        else:
+            np.testing.assert_array_equal((s.u1, s.u2, s.v1, s.v2), ref)
+            assert np.all(s.height == 0.0) and np.all(s.liftoff == 0.0)
+    body = ChevBot1D(contact="flight")
+    s = body.create_context(1, z=[1e-9, 0.0])
+    body.init(s, 0.0)
+    s.F = np.array([0.0])
+    airborne = []
+    for i in range(100):
+        body.step(s, i * 1e-6, 1e-6)
+        body.output(s, (i + 1) * 1e-6)
+        airborne.append(s.liftoff[0, 0])
+    sb = 20e-6 / 170e-6
+    omega = np.sqrt(645.578 * sb ** 2 / 1.095e-9)
+    t_land = np.argmin(airborne) * 1e-6
+    assert t_land == pytest.approx(0.5 * np.pi / omega, rel=0.15)
+    assert s.height[0, 0] == 0.0 and s.vz[0, 0] == 0.0 and airborne[-1] == 0.0
