@@ -76,6 +76,7 @@ class Context:
         self._n = n
         self._path = path
         self._slopes: dict[str, np.ndarray] = {}
+        self._initialized = False     # set once init ran: fixed parameters are frozen from then on
 
     @property
     def n(self) -> int:
@@ -214,7 +215,7 @@ class Block:
             raise ParameterError(f"block {ctx._path!r} ({self.type_name}) has no variable {name!r}; "
                                  f"it has {sorted(self.variables)}")
         if var.causality == "parameter" and var.variability in ("constant", "fixed") and \
-                getattr(ctx, "_initialized", False):
+                ctx._initialized:
             raise ParameterError(f"block {ctx._path!r}: parameter {name!r} is {var.variability} and "
                                  f"cannot change after initialization")
         try:

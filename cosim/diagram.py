@@ -23,6 +23,7 @@ it runs an inner master, so diagrams nest and export as FMUs like any block.
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
 import heapq
 import re
@@ -129,13 +130,18 @@ def _unknown_msg(prefix: str, name: str, known) -> str:
 
 @dataclass
 class Connection:
-    """``src`` output → ``dst`` input, with ``dst = scale * src + offset`` and an extrapolation."""
+    """``src`` output → ``dst`` input, with ``dst = scale * src + offset`` and an extrapolation.
+
+    ``explicit``: the user gave ``scale``/``offset`` (units are then not checked);
+    ``convert_units``: compatible units may be converted (build sets scale and offset)."""
 
     src: PortRef
     dst: PortRef
     scale: float = 1.0
     offset: float = 0.0
     extrapolation: str = "hold"
+    explicit: bool = False
+    convert_units: bool = False
 
     def __str__(self):
         return f"{self.src} -> {self.dst}{self.annotation()}"
@@ -226,11 +232,10 @@ class DiagramBuilder:
         if extrapolation not in EXTRAPOLATIONS:
             raise DiagramError(f"extrapolation must be one of {EXTRAPOLATIONS}, got {extrapolation!r}")
         c = Connection(PortRef.parse(src), PortRef.parse(dst), 1.0 if scale is None else float(scale),
-                       float(offset), extrapolation)
+                       float(offset), extrapolation, explicit=scale is not None or offset != 0.0,
+                       convert_units=bool(convert_units))
         self._port(c.src, "output")   # fail now on unknown names (checked again at build)
         self._port(c.dst, "input")
-        c._auto_units = bool(convert_units)  # type: ignore[attr-defined]
-        c._explicit = scale is not None or offset != 0.0  # type: ignore[attr-defined]
         self._connections.append(c)
         return c
 
@@ -291,10 +296,10 @@ class DiagramBuilder:
             if s_shape != d_shape:
                 raise ShapeMismatchError(f"connection {c}: source {c.src} has shape {s_shape or 'scalar'} "
                                          f"but destination {c.dst} has shape {d_shape or 'scalar'}")
-            if not c._explicit:
+            if not c.explicit:
                 if not _units.same(sv.unit, dv.unit):
                     compatible = _units.parse(sv.unit).compatible(_units.parse(dv.unit))
-                    if not (c._auto_units and compatible):
+                    if not (c.convert_units and compatible):
                         hint = ("pass convert_units=True to convert" if compatible else
                                 "the dimensions differ; pass an explicit scale= if this is intended")
                         raise UnitMismatchError(f"connection {c}: unit of {c.src} is {sv.unit!r} but "
@@ -426,7 +431,6 @@ class Diagram(Block):
         self.exported_inputs = dict(builder._inputs)
         self.exported_outputs = dict(builder._outputs)
         self.loop_policy = loops
-        self._builder = builder
         self._analyse()
         # the diagram's own variables: exported ports and every block parameter as "blk.param"
         for ex in self.exported_inputs.values():
@@ -604,9 +608,7 @@ class Diagram(Block):
     def to_builder(self) -> DiagramBuilder:
         b = DiagramBuilder(self.name)
         b._blocks = dict(self.blocks)
-        b._connections = [Connection(c.src, c.dst, c.scale, c.offset, c.extrapolation) for c in self.connections]
-        for new, old in zip(b._connections, self.connections):
-            new._auto_units, new._explicit = old._auto_units, old._explicit
+        b._connections = [dataclasses.replace(c) for c in self.connections]
         b._values = {k: dict(v) for k, v in self.values.items()}
         b._inputs = dict(self.exported_inputs)
         b._outputs = dict(self.exported_outputs)

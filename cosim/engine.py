@@ -53,6 +53,11 @@ class Engine:
             self._hist_ports.setdefault(b, []).append(p)
         self.event_blocks = [b for b, blk in diagram.blocks.items() if blk.has_events]
         self.t = None
+        # master bookkeeping, kept with the run state so that a nested diagram's engine has its own
+        self.grid_origin: int | None = None     # tick the fixed communication grids start from
+        self.k_final: int | None = None         # tick the whole run ends at (multi-rate look-ahead)
+        self.local_ticks: dict | None = None    # multi-rate: each block's own time
+        self.vs_step: float | None = None       # variable step: the step size to try next
         self.loop_tol = (1e-10, 1e-8)   # (atol, rtol)
         self.loop_max_iter = 50
         self.loop_method = "newton"

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 
 from .engine import EarlyReturn, Engine
 from .errors import DiagramError, StepRejectedError
-from .timebase import TICK, to_seconds, to_ticks
+from .timebase import to_seconds, to_ticks
 
 
 @dataclass
@@ -64,9 +64,12 @@ class Master:
         if H <= 0:
             raise ValueError(f"{self.name}: communication step must be positive, got {self.step!r}")
         may_return_early = engine.diagram.can_return_early
-        k_grid = getattr(engine, "_grid_origin", k)
+        k_grid = k if engine.grid_origin is None else engine.grid_origin
         if type(self) is GaussSeidel and not may_return_early and not engine.event_blocks:
-            return to_seconds(engine.run_fixed_gauss_seidel(k, k_end, H, k_grid))
+            try:
+                return to_seconds(engine.run_fixed_gauss_seidel(k, k_end, H, k_grid))
+            except EarlyReturn as er:
+                raise _undeclared_early_return(engine, er) from None
         while k < k_end:
             k_next = min(k_end, k_grid + ((k - k_grid) // H + 1) * H)
             k_next, at_event = self._event_cap(engine, k, k_next)
@@ -84,7 +87,7 @@ class Master:
                 return k_next
             except EarlyReturn as er:
                 if snap is None:
-                    raise
+                    raise _undeclared_early_return(engine, er) from None
                 kr = to_ticks(er.t_reached)
                 if not (k < kr < k_next):
                     raise StepRejectedError(
@@ -96,6 +99,14 @@ class Master:
     def macro_step(self, engine: Engine, t: float, h: float, at_event: bool = False):
         """One communication step of every block from t over h."""
         engine.jacobi_step(t, h)
+
+
+def _undeclared_early_return(engine, er) -> StepRejectedError:
+    block = engine.diagram.blocks[er.block]
+    return StepRejectedError(
+        f"block {er.block!r} ({block.type_name}) returned early from step at t={er.t_reached!r} s but does "
+        f"not declare can_return_early = True, so no state was saved to roll the other blocks back to",
+        block=er.block, time=er.t_reached)
 
 
 @dataclass
@@ -151,11 +162,11 @@ class MultiRate(Master):
                 raise DiagramError(f"multi-rate master: no communication step for block {name!r}; give "
                                    f"MultiRate(steps={{'{name}': ...}}) or step=")
             H[name] = to_ticks(h)
-        local = getattr(engine, "_local_ticks", None) or {name: k0 for name in d.blocks}
-        origin = getattr(engine, "_grid_origin", k0)
+        local = engine.local_ticks or {name: k0 for name in d.blocks}
+        origin = k0 if engine.grid_origin is None else engine.grid_origin
         # blocks may run ahead of an intermediate t_end (a record point) up to their own grid point,
         # so that recording does not change the grids; only the run's final time caps them.
-        k_final = max(k_end, getattr(engine, "_k_final", k_end))
+        k_final = max(k_end, engine.k_final or k_end)
         order = d.step_order
         pending = None
         while True:
@@ -186,7 +197,7 @@ class MultiRate(Master):
                 engine.evaluate_outputs(to_seconds(pending))
                 engine.mark_event()
                 pending = None
-        engine._local_ticks = local
+        engine.local_ticks = local
         engine.t = to_seconds(k_end)
         return engine.t
 
@@ -226,7 +237,7 @@ class VariableStep(Master):
 
         k = to_ticks(engine.t)
         k_end = to_ticks(t_end)
-        H = to_ticks(getattr(engine, "_vs_step", None) or self.step or (t_end - engine.t) / 100)
+        H = to_ticks(engine.vs_step or self.step or (t_end - engine.t) / 100)
         H = max(H, 2)
         hmin, hmax = max(2, to_ticks(self.min_step)), to_ticks(min(self.max_step, 1e6))
         while k < k_end:
@@ -264,7 +275,7 @@ class VariableStep(Master):
                     raise StepRejectedError(
                         f"variable-step master: step fell below min_step={self.min_step:g} s at t={t:.9g} s "
                         f"(error estimate {err:.3g} × tolerance)", time=t)
-        engine._vs_step = to_seconds(H)
+        engine.vs_step = to_seconds(H)
         engine.t = to_seconds(k_end)
         return engine.t
 

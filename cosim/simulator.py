@@ -124,7 +124,7 @@ class Simulator:
     # ------------------------------------------------------------------ running
     def initialize(self, t0: float = 0.0):
         self._t0 = t0
-        self.engine._grid_origin = to_ticks(t0)
+        self.engine.grid_origin = to_ticks(t0)
         getters, specs = [], []
         for name in self._record_names:
             g, var = self._getter(name)
@@ -167,7 +167,7 @@ class Simulator:
         if self.recorder is None:
             self.initialize(0.0)
         eng, master = self.engine, self.master
-        eng._k_final = to_ticks(t_end)
+        eng.k_final = to_ticks(t_end)
         t0 = eng.t
         span = max(t_end - t0, 1e-300)
         interval = self.interval or span / 1000.0

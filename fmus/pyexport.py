@@ -126,7 +126,7 @@ class McSlave(Fmi2Slave):
         self.mc_engine = Engine(d, n=1)
         self.mc_ctx = self.mc_engine.contexts["b"]
         self.mc_master = GaussSeidel()
-        self.mc_engine._grid_origin = to_ticks(self.mc_t)
+        self.mc_engine.grid_origin = to_ticks(self.mc_t)
         self.mc_engine.initialize(self.mc_t)
         self.mc_dirty = False
 

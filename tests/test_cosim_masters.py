@@ -347,3 +347,17 @@ def test_directional_derivative_default_matches_closed_form():
     s = t.create_context(3, u=np.array([-1.0, 0.0, 2.0]))
     d = t.directional_derivative(s, 0.0, ["y"], ["u"], [np.ones(3)])
     np.testing.assert_allclose(d[0], 1 - np.tanh([-1.0, 0.0, 2.0]) ** 2, rtol=1e-7)
+
+
+def test_undeclared_early_return_is_a_clear_error():
+    from cosim import StepRejectedError
+
+    class Sneaky(Bouncer):
+        can_return_early = False
+
+    b = DiagramBuilder("sneaky")
+    b.add("bo", Sneaky())
+    b.add("i", Integrator())
+    b.connect("bo.y", "i.u")
+    with pytest.raises(StepRejectedError, match=r"block 'bo' \(Sneaky\) returned early .* can_return_early"):
+        simulate(b.build(), 1.5, step=0.4)
