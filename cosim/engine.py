@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from .block import Context
-from .errors import LoopConvergenceError, ParameterError, SimulationError
+from .errors import LoopConvergenceError, NonFiniteError, ParameterError, SimulationError
 
 
 class EarlyReturn(Exception):
@@ -52,6 +52,7 @@ class Engine:
         for (b, p) in self._hist:
             self._hist_ports.setdefault(b, []).append(p)
         self.event_blocks = [b for b, blk in diagram.blocks.items() if blk.has_events]
+        self._finite: list = []                 # outputs checked for NaN/Inf (enable_finite_check)
         self.t = None
         # master bookkeeping, kept with the run state so that a nested diagram's engine has its own
         self.grid_origin: int | None = None     # tick the fixed communication grids start from
@@ -144,6 +145,28 @@ class Engine:
             else:
                 h[3] = y
 
+    def enable_finite_check(self, on: bool = True):
+        """Check every float output for NaN/Inf after each macro step (:meth:`check_outputs`)."""
+        self._finite = [(self.contexts[b].__dict__, p, b) for b, blk in self._blocks.items()
+                        for p, v in blk.outputs.items() if v.type == "float"] if on else []
+
+    def check_outputs(self, t: float):
+        """Raise :class:`NonFiniteError` naming block, port, instance, value and time at the first
+        non-finite output (in block order). One sum per array; the exact search only on a hit."""
+        for dd, p, b in self._finite:
+            v = dd[p]
+            s = v.item() if v.size == 1 else float(np.add.reduce(v, axis=None))
+            if s - s != 0.0:   # NaN or +-Inf (or an overflowing sum: checked exactly below)
+                bad = ~np.isfinite(np.asarray(v, float))
+                if not bad.any():
+                    continue
+                idx = np.argwhere(bad)[0]
+                elem = "" if len(idx) == 1 else ", element " + str(tuple(int(i) for i in idx[1:]))
+                raise NonFiniteError(
+                    f"non-finite value {np.asarray(v)[tuple(idx)].item()!r} in output {b}.{p} "
+                    f"(block {b!r}, {self._blocks[b].type_name}) at t={t:.12g} s, instance {int(idx[0])}{elem}",
+                    block=b, port=p, time=t)
+
     def mark_event(self):
         """The run just landed on an event: signals may have kinks or jumps here, so linear
         extrapolation restarts from the samples taken from now on (hold until there are two)."""
@@ -215,16 +238,18 @@ class Engine:
 
     def run_fixed_gauss_seidel(self, k: int, k_end: int, H: int, k_grid: int) -> int:
         """Fast path of :meth:`gauss_seidel_step` repeated on a fixed grid (in ticks), for diagrams
-        without time events or early return: the same operations, with the per-step lookups hoisted
-        out of the loop. Returns the tick reached (``k_end``)."""
+        without time events or early return: the same operations (including the NaN/Inf check of
+        :meth:`check_outputs`), with the per-step lookups hoisted out of the loop. Returns the tick
+        reached (``k_end``)."""
         from .timebase import TICK
         plan = [(self._pulls[n], self._blocks[n].step, self._blocks[n].output, self.contexts[n],
                  n in self._hist_ports, n) for n in self.diagram.step_order]
         final = self.diagram.gs_outputs_final
         note = self._note_outputs
+        finite = self._finite
         steps = 0
+        k_next = min(k_end, k_grid + ((k - k_grid) // H + 1) * H)   # first grid point after k
         while k < k_end:
-            k_next = min(k_end, k_grid + ((k - k_grid) // H + 1) * H)
             t = k * TICK
             h = k_next * TICK - t
             t1 = t + h          # the same float arithmetic as gauss_seidel_step
@@ -232,7 +257,7 @@ class Engine:
                 for p in pulls:
                     p(t)
                 reached = step(ctx, t, h)
-                if reached is not None and reached < t + h:
+                if reached is not None and reached < t1:
                     self.stats["block_steps"] += steps
                     raise EarlyReturn(name, float(reached))
                 output(ctx, t1)
@@ -242,7 +267,13 @@ class Engine:
             if not final:
                 self.evaluate_outputs(t1)
             self.t = t1
+            for dd, port, _ in finite:                  # inlined check_outputs (fast exit)
+                v = dd[port]
+                x = v.item() if v.size == 1 else float(np.add.reduce(v, axis=None))
+                if x - x != 0.0:
+                    self.check_outputs(t1)
             k = k_next
+            k_next = k_next + H if k_next + H < k_end else k_end
         self.stats["block_steps"] += steps
         return k
 

@@ -82,6 +82,7 @@ class Master:
         while True:
             try:
                 self.macro_step(engine, t, to_seconds(k_next) - t, at_event)
+                engine.check_outputs(engine.t)
                 if at_event:
                     engine.mark_event()
                 return k_next
@@ -188,6 +189,7 @@ class MultiRate(Master):
                 try:
                     engine.step_block(name, t, to_seconds(k_next) - t, pull=False,
                                       with_output=not on_event)
+                    engine.check_outputs(to_seconds(k_next))
                 except EarlyReturn as er:
                     raise StepRejectedError(f"multi-rate master cannot roll back block {er.block!r}, which "
                                             f"returned early at t={er.t_reached!r} s; use GaussSeidel",
@@ -262,6 +264,7 @@ class VariableStep(Master):
             if err <= 1.0:
                 k = k_next
                 self.accepted += 1
+                engine.check_outputs(engine.t)
                 if at_event:
                     engine.mark_event()
                 fac = 2.0 if err == 0 else min(2.0, self.safety * err ** -0.5)

@@ -26,7 +26,7 @@ import numpy as np
 from .block import Block
 from .diagram import Diagram, DiagramBuilder
 from .engine import Engine
-from .errors import NonFiniteError, SimulationError
+from .errors import SimulationError
 from .masters import Master, VariableStep, make_master
 from .recording import Recorder, Result, SignalSpec
 from .timebase import to_seconds, to_ticks
@@ -80,9 +80,7 @@ class Simulator:
             interval = base * max(1, int(decimation))
         self.interval = interval
         self.recorder: Recorder | None = None
-        self._checks = [(self.engine.contexts[b].__dict__, p, b)
-                        for b, blk in self.diagram.blocks.items()
-                        for p, v in blk.outputs.items() if v.type == "float"]
+        self.engine.enable_finite_check(check_finite)
         self._t0 = None
 
     # ------------------------------------------------------------------ set-up
@@ -146,21 +144,7 @@ class Simulator:
         return self
 
     def _check(self, t):
-        if not self.check_finite:
-            return
-        for dd, p, b in self._checks:
-            v = dd[p]
-            s = v.item() if v.size == 1 else float(np.add.reduce(v, axis=None))
-            if s - s != 0.0:   # NaN or +-Inf (or an overflowing sum: checked exactly below)
-                bad = ~np.isfinite(np.asarray(v, float))
-                if not bad.any():
-                    continue
-                idx = np.argwhere(bad)[0]
-                raise NonFiniteError(
-                    f"non-finite value {np.asarray(v)[tuple(idx)].item()!r} in output {b}.{p} "
-                    f"(block {b!r}, {self.diagram.blocks[b].type_name}) at t={t:.12g} s, instance "
-                    f"{int(idx[0])}{'' if len(idx) == 1 else ', element ' + str(tuple(int(i) for i in idx[1:]))}",
-                    block=b, port=p, time=t)
+        self.engine.check_outputs(t)
 
     def advance_to(self, t_end: float) -> "Simulator":
         """Advance to ``t_end``, recording every ``interval`` seconds of simulated time."""

@@ -263,3 +263,25 @@ def test_diagram_as_block_exports_parameters():
     r = simulate(outer.build(), 1.0, step=0.01, values={"sub.f.K": 4.0}, record=["sub.y", "sub.f.x"])
     assert r["sub.y"][-1] == pytest.approx(4.0 * (1 - np.exp(-10.0)), rel=1e-9)
     assert r["sub.f.x"][-1] == pytest.approx(r["sub.y"][-1])
+
+
+class Spike(Block):
+    """NaN for one step at t = 0.23 s, finite again afterwards: caught only by a per-step check."""
+
+    y = Output(depends_on=())
+
+    def output(self, s, t):
+        s.y = np.full(s.n, np.nan if abs(t - 0.23) < 1e-9 else 1.0)
+
+
+@pytest.mark.parametrize("master", ["gauss-seidel", "jacobi", "multi-rate", "variable-step"])
+def test_transient_nan_between_record_points_is_caught_at_its_step(master):
+    b = DiagramBuilder("d")
+    b.add("sp", Spike())
+    b.add("g", Gain(2.0))
+    b.connect("sp.y", "g.u")
+    opts = {"step": 0.01} if master != "variable-step" else {"master": __import__("cosim").VariableStep(step=0.01, max_step=0.01)}
+    opts.setdefault("master", master)
+    with pytest.raises(NonFiniteError) as e:
+        simulate(b.build(), 1.0, interval=0.5, **opts)    # record points at 0, 0.5, 1.0 only
+    assert e.value.block == "sp" and e.value.time == pytest.approx(0.23)
