@@ -52,7 +52,7 @@ def get_system(name: str) -> SystemSpec:
 def block_classes() -> dict[str, type]:
     """Every Block subclass defined in the cosim, plants and fmus packages, by qualified name."""
     from .block import Block
-    for mod in ("cosim.library", "plants", "fmus"):
+    for mod in ("cosim.library", "plants", "fmus", "hw", "ident"):
         try:
             importlib.import_module(mod)
         except ImportError:
