@@ -138,6 +138,27 @@ class _States:
         return self
 
 
+
+def _early_stop(s, reached: float, t: float, h: float) -> bool:
+    """An FMU stopped early at ``reached``: round up to the master's tick (so the redone step
+    contains the event) and record it as the context's time. False when that tick is the step's
+    end anyway (the step then counts as complete)."""
+    k = math.ceil(reached / TICK - 1e-6)
+    if k * TICK < t + h - HALF_TICK:
+        s._t = k * TICK
+        return True
+    return False
+
+
+def _publish(d, fout, Y, Yflat):
+    """Rebind the output arrays from the (n, ny) value buffer (copies: the buffer is reused)."""
+    if len(fout) == 1:
+        d[fout[0]] = Yflat.copy()
+    else:
+        Yc = Y.copy()
+        for j, name in enumerate(fout):
+            d[name] = Yc[:, j]
+
 class FmuBlock(Block):
     """An FMU as a block. ``interface``: ``"cs"`` (default when available) or ``"me"``.
 
@@ -448,11 +469,8 @@ class FmuBlock(Block):
                                               f"t={t:.12g} s", block=s._path, time=t)
                     if f3[2].value and f3[3].value < reached:
                         reached = f3[3].value
-                if reached < t + h:
-                    k = math.ceil(reached / TICK - 1e-6)
-                    if k * TICK < t + h - HALF_TICK:
-                        s._t = k * TICK
-                        return k * TICK
+                if reached < t + h and _early_stop(s, reached, t, h):
+                    return s._t
             elif single:
                 st = doStep(c0, t, h, 1)
                 if st > 1:
@@ -479,12 +497,7 @@ class FmuBlock(Block):
                     st = getR(comps[i], va_out, ny, yrow[i], ny) if fmi3 else getR(comps[i], va_out, ny, yrow[i])
                     if st > 1:
                         status(s, st, "getting outputs", i, t)
-            if ny == 1:
-                d[fout[0]] = Yflat.copy()
-            else:
-                Yc = Y.copy()
-                for j in range(ny):
-                    d[fout[j]] = Yc[:, j]
+            _publish(d, fout, Y, Yflat)
         return step, output
 
     def _typed_method(self, fmu, verb, fmitype):
@@ -597,9 +610,7 @@ class FmuBlock(Block):
                 st = getR(c, va, ny, s._yrow[i], ny) if f3 else getR(c, va, ny, s._yrow[i])
                 if st > 1:
                     self._status(s, st, "getting outputs", i, t)
-            Y = s._Y.copy()
-            for j, nm in enumerate(self._fout):
-                d[nm] = Y[:, j]
+            _publish(d, self._fout, s._Y, s._Yflat)
         self._pull_typed(s)
 
     def _pull_typed(self, s):
@@ -656,12 +667,8 @@ class FmuBlock(Block):
                 if job.term:
                     raise SimulationError(f"FMU {s._path} instance {job.bad} requested termination at "
                                           f"t={t:.12g} s", block=s._path, time=t)
-                r = job.reached
-                if r < t + h:
-                    k = math.ceil(r / TICK - 1e-6)
-                    if k * TICK < t + h - HALF_TICK:
-                        s._t = k * TICK
-                        return k * TICK
+                if job.reached < t + h and _early_stop(s, job.reached, t, h):
+                    return s._t
             s._t = t + h
             return None
 
@@ -678,12 +685,7 @@ class FmuBlock(Block):
             st = get(ja)
             if st:
                 status(s, st, "getting outputs", job.bad, t)
-            if ny == 1:
-                d[fout[0]] = Yflat.copy()
-            else:
-                Yc = Y.copy()
-                for j in range(ny):
-                    d[fout[j]] = Yc[:, j]
+            _publish(d, fout, Y, Yflat)
         return step, output
 
     def step(self, s, t, h):
@@ -715,12 +717,8 @@ class FmuBlock(Block):
                 st = doStep(c, t, h, 1)
                 if st > 1:
                     self._status(s, st, "fmi2DoStep", i, t)
-        if reached < t + h:
-            # round up to the master's tick so the redone step contains the event
-            k = math.ceil(reached / TICK - 1e-6)
-            if k * TICK < t + h - HALF_TICK:
-                s._t = k * TICK
-                return k * TICK
+        if reached < t + h and _early_stop(s, reached, t, h):
+            return s._t
         s._t = t + h
         return None
 
@@ -842,9 +840,7 @@ class FmuBlock(Block):
                     self._getR(c, s._vout_addr, ny, s._yrow[i])
                 if st > 1:
                     self._status(s, st, "getting outputs", i, t)
-            Y = s._Y.copy()
-            for j, nm in enumerate(self._fout):
-                d[nm] = Y[:, j]
+            _publish(d, self._fout, s._Y, s._Yflat)
         self._pull_typed(s)
 
     def _me_step(self, s, t, h):

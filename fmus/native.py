@@ -485,7 +485,7 @@ _FMI3_IMPLEMENTED = {"fmi3GetVersion", "fmi3SetDebugLogging", "fmi3InstantiateCo
                      "fmi3GetEventIndicators", "fmi3GetContinuousStates", "fmi3GetNominalsOfContinuousStates"}
 
 
-def _fmi3_stubs() -> str:
+def _fmi3_unsupported_functions() -> str:
     """Definitions for the FMI 3 functions this wrapper does not support (they report an error, or
     accept an empty request), generated from the signatures in FMPy's fmi3FunctionTypes.h."""
     text = (fmi_headers_dir() / "fmi3FunctionTypes.h").read_text()
@@ -540,7 +540,7 @@ def generate_sources(block: SymbolicBlock, out_dir: Path, fmi_version: str, toke
         sz_arg=max(f.sz_arg() for f in fns), sz_res=max(f.sz_res() for f in fns),
         sz_iw=max(f.sz_iw() for f in fns), sz_w=max(f.sz_w() for f in fns))
     src = _C_CORE.format(**info)
-    src += _C_FMI3 + _fmi3_stubs() if fmi_version.startswith("3") else _C_FMI2
+    src += _C_FMI3 + _fmi3_unsupported_functions() if fmi_version.startswith("3") else _C_FMI2
     (out_dir / "model.c").write_text(src)
     return info
 

@@ -29,7 +29,8 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
-from scipy import stats
+
+from ._stats import intervals
 
 
 # ------------------------------------------------------------------------------ symbolic form
@@ -158,9 +159,7 @@ def _finish(names, theta, J, r, nparam_total, confidence, yhat, ys, method, iter
         cov = s2 * cov_override
     else:
         cov = s2 * np.linalg.pinv(J.T @ J)
-    stderr = np.sqrt(np.maximum(np.diag(cov), 0.0))
-    tq = stats.t.ppf(0.5 + confidence / 2, dof)
-    ci = np.column_stack((theta - tq * stderr, theta + tq * stderr))
+    stderr, ci = intervals(theta, cov, dof, confidence)
     yall = np.concatenate(ys)
     yb = np.concatenate([y - y.mean() for y in ys])
     fit = float(100 * (1 - np.linalg.norm(r) / np.linalg.norm(yb))) if np.any(yb) else float("nan")

@@ -38,6 +38,7 @@ import numpy as np
 from scipy import stats
 from scipy.optimize import least_squares
 
+from ._stats import intervals
 from ._lti import Grid, companion, lsq, make_grid, propagate
 from .data import Experiment, as_experiments
 
@@ -667,9 +668,7 @@ def _finish(pr: _Problem, theta_n, tau_n, tau_free, confidence, residual_lags, t
     except np.linalg.LinAlgError:
         cov_n = s2_n * np.linalg.pinv(JtJ)
     cov = cov_n * np.outer(scale, scale)
-    stderr = np.sqrt(np.maximum(np.diag(cov), 0.0))
-    tq = stats.t.ppf(0.5 + confidence / 2, dof)
-    ci = np.column_stack((theta - tq * stderr, theta + tq * stderr))
+    stderr, ci = intervals(theta, cov, dof, confidence)
     if tau_free:
         ci[-1, 0] = max(ci[-1, 0], 0.0)      # a delay is not negative
     a, b = theta[:n], theta[n:n + m + 1]
