@@ -7,8 +7,12 @@
 * :func:`export_python` — any block or diagram → Python-backed FMI 2.0 CS FMU (pythonfmu).
 * :func:`write_ssp` / :func:`read_ssp` / :func:`validate_ssp` — SSP 1.0 archives.
 * :mod:`fmus.safety` — safe extraction, safe XML, provenance (:class:`Origin`).
+
+Importing this package installs an exit-time guard for pythonfmu FMU binaries loaded into the
+process (pythonfmu's native layer double-frees its state at exit; see :mod:`fmus._pythonfmu_exit`).
 """
 
+from . import _pythonfmu_exit
 from .fmu_block import FmuBlock
 from .native import CompileError, export_native
 from .pyexport import export_python
@@ -16,6 +20,8 @@ from .safety import (FmuError, ModelDescriptionError, Origin, PlatformError, Uns
                      UnsupportedFmuError, safe_extract)
 from .ssp import read_ssp, validate_ssp, write_ssp
 from .symbolic import SymbolicBlock
+
+_pythonfmu_exit.install()
 
 
 def export_fmu(block, path, *, route: str = "auto", fmi_version: str = "2.0", **options):

@@ -24,6 +24,12 @@ by reference, so their classes must be importable too. The exporter records the 
 ``cosim`` and the block's module in ``resources/mc_paths.txt`` and the slave adds them to
 ``sys.path``. Non-scalar variables are not exported (parameters are skipped and listed in the FMU
 description; vector inputs/outputs raise :class:`~fmus.safety.FmuError`).
+
+Exit-time caveat (pythonfmu 0.6-0.7, NTNU-IHB/PythonFMU#228): a Linux process that loaded the
+binary frees pythonfmu's state twice at exit and may abort with ``free(): corrupted unsorted chunks``
+(status 134) after all its work is done. ``import fmus`` installs a guard against it
+(:mod:`fmus._pythonfmu_exit`); a tool that hosts these FMUs without it can still hit the abort. The
+native route (:func:`~fmus.native.export_native`) has no such issue.
 """
 
 from __future__ import annotations

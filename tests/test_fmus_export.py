@@ -256,3 +256,67 @@ def test_pure_ctypes_fallback_matches_helper(fmus, monkeypatch):
     monkeypatch.setattr(stepper, "_tried", True)
     r = simulate(FmuBlock(fmus["native3"], name="b"), 1.0, step=0.01, n=2, values={"b.e": E})
     assert np.array_equal(r["b.height"], ref["b.height"]) and r.meta["block_steps"] == ref.meta["block_steps"]
+
+
+_PYTHONFMU_EXIT_SCRIPT = """
+import atexit, pathlib, sys
+import fmus
+if sys.argv[2] == "off":
+    atexit.unregister(fmus._pythonfmu_exit.release_pythonfmu_state)
+from cosim.library import FirstOrder
+p = fmus.export_python(FirstOrder(), pathlib.Path(sys.argv[1]) / "lag.fmu")
+fb = fmus.FmuBlock(p, name="lag")
+s = fb.create_context(2)
+fb.init(s, 0.0)
+fb.step(s, 0.0, 0.1)
+fb.terminate(s)
+"""
+
+
+def test_pythonfmu_state_released_and_recreated(tmp_path):
+    """The exit guard finds every loaded pythonfmu binary, releases its interpreter state, and an
+    FMU instantiated afterwards from the same binary still runs (pythonfmu re-creates the state)."""
+    from fmus import _pythonfmu_exit as guard
+    fb = FmuBlock(export_python(FirstOrder(), tmp_path / "lag.fmu"), name="lag")
+    s = fb.create_context(1, tau=0.5)
+    fb.init(s, 0.0)
+    loaded = guard.pythonfmu_binaries()
+    assert any(str(fb.unzipdir) in name for name in loaded)
+    assert guard.release_pythonfmu_state() == len(loaded)
+    assert guard.release_pythonfmu_state() == len(loaded)          # idempotent
+    fb.terminate(s)
+    s2 = fb.create_context(1, tau=0.5)
+    fb.init(s2, 0.0)
+    fb.set(s2, "u", 1.0)
+    fb.step(s2, 0.0, 0.5)
+    fb.output(s2, 0.5)
+    assert s2["y"][0] == pytest.approx(1.0 - np.exp(-1.0), rel=1e-3)
+    fb.terminate(s2)
+
+
+@pytest.mark.skipif(__import__("shutil").which("valgrind") is None, reason="needs valgrind")
+@pytest.mark.parametrize("guard", ["on", "off"])
+def test_pythonfmu_exit_has_no_invalid_access(tmp_path, guard):
+    """Regression for the CI abort (``free(): corrupted unsorted chunks``, exit 134, after all tests
+    passed): pythonfmu's binary frees its state twice at process exit (NTNU-IHB/PythonFMU#228).
+    Under valgrind, a process that ran a Python-backed FMU must show no invalid access inside an FMU
+    binary with the guard installed -- and does show it without (so this test can fail)."""
+    import os
+    import re
+    import subprocess
+    import sys
+    log = tmp_path / "vg.log"
+    script = tmp_path / "run.py"
+    script.write_text(_PYTHONFMU_EXIT_SCRIPT)
+    env = dict(os.environ, PYTHONMALLOC="malloc")
+    r = subprocess.run(["valgrind", "--undef-value-errors=no", f"--log-file={log}", sys.executable,
+                        str(script), str(tmp_path), guard], env=env, capture_output=True, text=True,
+                       timeout=240)
+    assert r.returncode == 0, r.stderr[-2000:]
+    # valgrind separates error reports with a bare "==pid==" line
+    reports = re.split(r"^==\d+==\s*$", log.read_text(), flags=re.M)
+    in_fmu = [rep for rep in reports if "Invalid" in rep and "binaries/linux64" in rep]
+    if guard == "on":
+        assert not in_fmu, in_fmu[0]
+    else:
+        assert in_fmu and "finalizePythonInterpreter" in in_fmu[0]

@@ -40,8 +40,7 @@ def oscillator():
 
 @pytest.fixture(scope="session")
 def system(tmp_path_factory):
-    # one Python-backed FMU (lag) and native ones: FMPy's loop unloads every FMU library at the end,
-    # and two different pythonfmu libraries unloaded from one process can abort it (pythonfmu)
+    # one Python-backed FMU (lag) and native ones
     d = tmp_path_factory.mktemp("ssp")
     bb = ball()
     b = DiagramBuilder("sys")
@@ -109,18 +108,18 @@ def first_order():
     return b
 
 
-def test_fmpy_simulates_our_ssp(system, tmp_path):
-    """FMPy's own SSP reader and simulation loop run a written archive, in a fresh process.
-    All components native here: FMPy unloads each FMU's library after its run, and pythonfmu's
-    native layer is not robust to that in one process (observed heap corruption at exit)."""
+@pytest.mark.parametrize("lag", ["python-backed", "native"])
+def test_fmpy_simulates_our_ssp(system, tmp_path, lag):
+    """FMPy's own SSP reader and simulation loop run a written archive, in a fresh process that
+    must exit cleanly (``import fmus`` installs the exit guard for pythonfmu binaries)."""
     import json
     import subprocess
     import sys
     diagram0, _, _ = system
-    diagram = diagram0.replace("lag", first_order())
-    path = write_ssp(diagram, tmp_path / "native.ssp", stop_time=1.0)
+    diagram = diagram0.replace("lag", first_order()) if lag == "native" else diagram0
+    path = write_ssp(diagram, tmp_path / "sys.ssp", stop_time=1.0)
     # FMPy's loop applies only an explicit parameter set: pass the archive's own bindings
-    code = ("import json, sys; from fmpy.ssp.simulation import simulate_ssp; "
+    code = ("import json, sys, fmus; from fmpy.ssp.simulation import simulate_ssp; "
             "from fmpy.ssp.ssd import read_ssd, ParameterSet, Parameter; "
             f"ssd = read_ssd({str(path)!r}); "
             "ps = ParameterSet(parameters=[Parameter(name=c.name + '.' + p.name, type=p.type, value=p.value) "
