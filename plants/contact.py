@@ -158,7 +158,7 @@ def _newton(a, g, V, px, py, c, delta, H, grad, step, Vn, tol, maxit):
 
 
 @njit(cache=True)
-def two_contact_body(M, I, vx_s, vy_s, w_s, px, py, c, hkv, out):
+def two_contact_body(M, I, vx_s, vy_s, w_s, px, py, c, hkv, out, fast=True):
     """Implicit stick-slip of a planar rigid body resting on two point contacts.
 
     The body has mass ``M`` (kg), inertia ``I`` (kg m^2) and free velocities ``(vx_s, vy_s, w_s)``
@@ -169,8 +169,11 @@ def two_contact_body(M, I, vx_s, vy_s, w_s, px, py, c, hkv, out):
     The new velocity minimises ``1/2 |V - V*|_M^2 + sum_j (c_j |u_j| + 1/2 hkv_j |u_j|^2)``
     (strictly convex; its optimality conditions are Coulomb's law at both contacts). The minimiser
     is found by checking, in order, both contacts stuck (V = 0), a pivot on contact 0 or 1 (closed
-    form), and otherwise both slipping (Newton with backtracking on the smoothed objective, the
-    smoothing decreased to zero).
+    form), and otherwise both slipping: first plain Newton from V* (``fast``; accepted only when
+    it ends at a stationary point with both contacts slipping, the usual case in steady sliding),
+    else Newton with backtracking on the smoothed objective, the smoothing decreased to zero.
+    ``fast=False`` always takes the continuation (the reference the fast path is tested and
+    benchmarked against: ``benchmarks/bench_contact.py``).
 
     ``out`` (length 5) receives ``vx, vy, w, stuck0, stuck1``.
     """
@@ -272,6 +275,22 @@ def two_contact_body(M, I, vx_s, vy_s, w_s, px, py, c, hkv, out):
     if scale == 0.0:
         scale = 1e-30 + abs(vx_s) + abs(vy_s)
     tol = 1e-14 * math.sqrt(a[0, 0]) * scale
+    # fast path: plain Newton (delta = 0) from V*. In steady sliding both slip speeds stay far from
+    # zero, the objective is smooth around the minimiser and this converges in a few iterations;
+    # accepted only when converged with both contacts slipping, else the continuation below runs.
+    if fast:
+        _newton(a, g, V, px, py, c, 0.0, H, grad, step, Vn, tol, 8)
+        if _slipping(V, px, py, 1e-9 * scale) and \
+                _newton_step_size(a, g, V, px, py, c, H, grad, step) <= 10.0 * tol:
+            out[0] = V[0]
+            out[1] = V[1]
+            out[2] = V[2]
+            out[3] = 0.0
+            out[4] = 0.0
+            return
+        V[0] = vx_s
+        V[1] = vy_s
+        V[2] = w_s
     delta = scale
     for stage in range(40):
         _newton(a, g, V, px, py, c, delta, H, grad, step, Vn, tol, 30)
@@ -285,6 +304,29 @@ def two_contact_body(M, I, vx_s, vy_s, w_s, px, py, c, hkv, out):
     out[2] = V[2]
     out[3] = 0.0
     out[4] = 0.0
+
+
+@njit(cache=True)
+def _slipping(V, px, py, vmin):
+    """Both contacts' slip speeds at V exceed ``vmin``."""
+    for j in range(2):
+        ux = V[0] - V[2] * py[j]
+        uy = V[1] + V[2] * px[j]
+        if ux * ux + uy * uy <= vmin * vmin:
+            return False
+    return True
+
+
+@njit(cache=True)
+def _newton_step_size(a, g, V, px, py, c, H, grad, step):
+    """Scaled size of the full Newton step of the unsmoothed objective at V: ~0 only at its
+    stationary point (the minimiser, where the objective is differentiable)."""
+    _grad_hess(a, g, V, px, py, c, 0.0, grad, H)
+    _solve3(H, grad, step)
+    d = 0.0
+    for r_ in range(3):
+        d = max(d, abs(step[r_]) * math.sqrt(a[r_, r_]))
+    return d
 
 
 @njit(cache=True)

@@ -102,3 +102,28 @@ def test_two_contact_body_sticks_below_static_friction():
                      np.array([0.0, 1.0]), np.zeros(2), out)
     assert out[4] == 1.0 and out[3] == 0.0 and out[2] != 0.0
     assert abs(out[0] - out[2] * (-1.0)) < 1e-15 and abs(out[1]) < 1e-15   # u_1 = 0
+
+
+@pytest.mark.parametrize("inertia_ratio", [1.0, 1e-5])
+def test_two_contact_body_fast_path_equals_continuation(inertia_ratio):
+    """The plain-Newton fast path for two slipping contacts finds the continuation's minimiser
+    (strictly convex objective: one minimiser), stuck cases included, and is never worse: the
+    continuation stops up to ~1e-8 short (its last Newton step), the fast path at round-off."""
+    rng = np.random.default_rng(11)
+    worst = 0.0
+    for trial in range(400):
+        M = rng.uniform(0.5, 2)
+        I = inertia_ratio * 10 ** rng.uniform(-1, 1)
+        px, py = rng.normal(size=2), rng.normal(size=2)
+        Vs = rng.normal(size=3) * np.array([1, 1, 1 / np.sqrt(inertia_ratio)])
+        c = rng.uniform(0, 2, size=2) * 10 ** rng.uniform(-3, 0)
+        hk = rng.uniform(0, 0.5, size=2) * (trial % 2)
+        fast, ref = np.zeros(5), np.zeros(5)
+        two_contact_body(M, I, Vs[0], Vs[1], Vs[2], px, py, c, hk, fast)
+        two_contact_body(M, I, Vs[0], Vs[1], Vs[2], px, py, c, hk, ref, False)
+        assert fast[3] == ref[3] and fast[4] == ref[4]
+        sc = np.array([np.sqrt(M), np.sqrt(M), np.sqrt(I)])
+        worst = max(worst, np.max(np.abs(fast[:3] - ref[:3]) * sc) / np.max(np.abs(Vs) * sc))
+        pf, pr = (_phi(v[:3], M, I, Vs, px, py, c, hk) for v in (fast, ref))
+        assert pf <= pr + 1e-14 * (1 + abs(pr))
+    assert worst < 1e-7

@@ -1,0 +1,115 @@
+"""Two-contact stick-slip solve of the ChevBot 2D body: fast path vs continuation, side by side.
+
+:func:`plants.contact.two_contact_body` solves the implicit Coulomb step of the feet body. When both
+feet slip it used to run Newton with a smoothing continuation (about 14 stages); it now first tries
+plain Newton from the free velocity and keeps the continuation as the fallback (``fast=False``
+forces it, the baseline here). Timed in this run:
+
+1. per call, on the solver inputs recorded from a real ChevBot2D run (Table III, 20 µN square wave
+   at 5 kHz, uneven feet friction), both variants compiled, median of repeats; the two results
+   are compared (largest difference relative to the velocity scale);
+2. the whole ChevBot2D body (default solver) in seconds per simulated millisecond per instance,
+   batch 1 and 8, sliding and mostly-stuck friction.
+
+Run: ``python benchmarks/bench_contact.py [--repeats 5]``.
+"""
+
+import argparse
+import os
+import statistics
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+
+import plants.chevbot as cb  # noqa: E402
+from plants.contact import two_contact_body  # noqa: E402
+
+F_DRIVE = 20e-6          # N, square wave amplitude
+FREQ = 5e3               # Hz
+MU_UNEVEN = np.array([0.39, 0.3, 0.3])
+
+
+def _square(n):
+    return lambda t: np.full(n, F_DRIVE if (t * FREQ) % 1.0 < 0.5 else 0.0)
+
+
+def record_solver_inputs(t_end=4e-6):
+    """Run the 2D kernel in Python mode for a few master steps with a recording wrapper around the
+    contact solver; returns an (N, 13) array of its scalar inputs."""
+    rows = []
+    jitted, kernel = cb.two_contact_body, cb._kernel_2d
+
+    def wrap(M, I, vx, vy, w, px, py, c, hk, out):
+        rows.append([M, I, vx, vy, w, *px, *py, *c, *hk])
+        jitted(M, I, vx, vy, w, px, py, c, hk, out)
+
+    cb.two_contact_body, cb._kernel_2d = wrap, kernel.py_func
+    try:
+        cb.run_2d(_square(1), t_end, 1e-6, n=1, mu_s=MU_UNEVEN, mu_d=MU_UNEVEN)
+    finally:
+        cb.two_contact_body, cb._kernel_2d = jitted, kernel
+    return np.array(rows)
+
+
+def _make_loop():
+    from numba import njit
+
+    @njit(cache=False)
+    def loop(P, reps, fast, res):
+        out = np.empty(5)
+        px, py, c, hk = np.empty(2), np.empty(2), np.empty(2), np.empty(2)
+        for _ in range(reps):
+            for i in range(P.shape[0]):
+                px[0], px[1], py[0], py[1] = P[i, 5], P[i, 6], P[i, 7], P[i, 8]
+                c[0], c[1], hk[0], hk[1] = P[i, 9], P[i, 10], P[i, 11], P[i, 12]
+                two_contact_body(P[i, 0], P[i, 1], P[i, 2], P[i, 3], P[i, 4], px, py, c, hk, out, fast)
+                for k in range(5):
+                    res[i, k] = out[k]
+    return loop
+
+
+def _median(fn, repeats):
+    ts = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+    return statistics.median(ts)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=5)
+    args = ap.parse_args(argv)
+
+    cb.run_2d(_square(1), 2e-6, 1e-6)                          # JIT warm-up of the kernel
+    P = record_solver_inputs()
+    loop = _make_loop()
+    res_f, res_c = np.zeros((len(P), 5)), np.zeros((len(P), 5))
+    loop(P, 1, True, res_f)
+    loop(P, 1, False, res_c)
+    reps = 50
+    tf = _median(lambda: loop(P, reps, True, res_f), args.repeats) / (reps * len(P))
+    tc = _median(lambda: loop(P, reps, False, res_c), args.repeats) / (reps * len(P))
+    both_slip = np.mean((res_f[:, 3] == 0) & (res_f[:, 4] == 0))
+    sc = np.sqrt(P[:, [0, 0, 1]])
+    diff = np.max(np.abs(res_f[:, :3] - res_c[:, :3]) * sc) / np.max(np.abs(P[:, 2:5]) * sc)
+    print(f"two_contact_body on {len(P)} recorded ChevBot2D calls ({both_slip:.0%} both feet slipping), "
+          f"median of {args.repeats}:")
+    print(f"  continuation (baseline) {tc * 1e6:8.3f} us/call")
+    print(f"  fast path (default)     {tf * 1e6:8.3f} us/call   ratio {tc / tf:5.1f}x")
+    print(f"  largest difference      {diff:.1e} (relative to the velocity scale)")
+    print("ChevBot2D body, default solver, s per simulated ms per instance:")
+    for label, mu in (("sliding, uneven feet", MU_UNEVEN), ("mostly stuck (mu x 100)", 100 * MU_UNEVEN)):
+        for n in (1, 8):
+            t_end = 0.4e-3
+            dt = _median(lambda: cb.run_2d(_square(n), t_end, 1e-6, n=n, mu_s=mu, mu_d=mu),
+                         max(1, args.repeats // 2))
+            print(f"  {label:25s} n={n}: {dt / (t_end * 1e3) / n:6.3f}")
+
+
+if __name__ == "__main__":
+    main()
