@@ -17,7 +17,14 @@ binary that exports ``finalizePythonInterpreter`` calls it once. That releases t
 valid and leaves a null pointer behind, so the two exit-time resets have nothing to free. Hosted in
 Python, pythonfmu never initialized the interpreter itself, so releasing its state joins an already
 finished helper thread and touches no Python object; instances still alive keep their own reference.
-Only already-loaded objects are opened (``RTLD_NOLOAD``). Installed on ``import fmus``.
+Only already-loaded objects are opened (``RTLD_NOLOAD``). Installed on ``import fmus`` and by the
+slave module of every FMU exported with :func:`fmus.export_python`, so a plain FMPy process running
+such an FMU is covered too.
+
+Not installed in an embedded interpreter (``sys.orig_argv`` empty), e.g. the one pythonfmu starts
+inside a non-Python host: there the hook would run inside pythonfmu's own ``Py_Finalize``, which
+its state's destructor calls, and resetting that state from within its destructor is not safe. Such
+hosts keep pythonfmu's exit bug.
 """
 
 from __future__ import annotations
@@ -81,9 +88,10 @@ def release_pythonfmu_state() -> int:
 
 
 def install() -> None:
-    """Register :func:`release_pythonfmu_state` to run at interpreter exit (once; Linux only)."""
+    """Register :func:`release_pythonfmu_state` to run at interpreter exit (once; Linux only;
+    only in a process started as a Python program)."""
     global _installed
-    if _installed or not sys.platform.startswith("linux"):
+    if _installed or not sys.platform.startswith("linux") or not getattr(sys, "orig_argv", None):
         return
     atexit.register(release_pythonfmu_state)
     _installed = True

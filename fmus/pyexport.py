@@ -27,9 +27,10 @@ description; vector inputs/outputs raise :class:`~fmus.safety.FmuError`).
 
 Exit-time caveat (pythonfmu 0.6-0.7, NTNU-IHB/PythonFMU#228): a Linux process that loaded the
 binary frees pythonfmu's state twice at exit and may abort with ``free(): corrupted unsorted chunks``
-(status 134) after all its work is done. ``import fmus`` installs a guard against it
-(:mod:`fmus._pythonfmu_exit`); a tool that hosts these FMUs without it can still hit the abort. The
-native route (:func:`~fmus.native.export_native`) has no such issue.
+(status 134) after all its work is done. The exported slave installs a guard against it
+(:mod:`fmus._pythonfmu_exit`, also installed by ``import fmus``) in any Python host process, e.g.
+plain FMPy. A non-Python host (pythonfmu then starts its own interpreter) is not covered and can still
+hit the abort. The native route (:func:`~fmus.native.export_native`) has no such issue.
 """
 
 from __future__ import annotations
@@ -66,6 +67,11 @@ import numpy as np
 from pythonfmu import Fmi2Slave
 from pythonfmu.enums import Fmi2Causality, Fmi2Variability
 from pythonfmu.variables import Boolean, Integer, Real
+
+# pythonfmu's binary frees its state twice at process exit (NTNU-IHB/PythonFMU#228): install
+# microcosim's exit guard in the host process (a no-op in an interpreter the binary started itself)
+from fmus._pythonfmu_exit import install as _install_exit_guard
+_install_exit_guard()
 
 
 class McSlave(Fmi2Slave):

@@ -260,6 +260,11 @@ def test_pure_ctypes_fallback_matches_helper(fmus, monkeypatch):
 
 _PYTHONFMU_EXIT_SCRIPT = """
 import atexit, pathlib, sys
+if sys.argv[2] == "fmpy-only":        # a plain FMPy host: never imports microcosim itself
+    from fmpy import simulate_fmu
+    r = simulate_fmu(sys.argv[3], stop_time=0.5, step_size=0.01)
+    assert "fmus" in sys.modules      # the FMU's slave installed the guard
+    sys.exit(0)
 import fmus
 if sys.argv[2] == "off":
     atexit.unregister(fmus._pythonfmu_exit.release_pythonfmu_state)
@@ -295,12 +300,13 @@ def test_pythonfmu_state_released_and_recreated(tmp_path):
 
 
 @pytest.mark.skipif(__import__("shutil").which("valgrind") is None, reason="needs valgrind")
-@pytest.mark.parametrize("guard", ["on", "off"])
+@pytest.mark.parametrize("guard", ["on", "fmpy-only", "off"])
 def test_pythonfmu_exit_has_no_invalid_access(tmp_path, guard):
     """Regression for the CI abort (``free(): corrupted unsorted chunks``, exit 134, after all tests
     passed): pythonfmu's binary frees its state twice at process exit (NTNU-IHB/PythonFMU#228).
     Under valgrind, a process that ran a Python-backed FMU must show no invalid access inside an FMU
-    binary with the guard installed -- and does show it without (so this test can fail)."""
+    binary with the guard installed, by ``import fmus`` or by the FMU itself in a plain FMPy process
+    -- and does show it without the guard (so this test can fail)."""
     import os
     import re
     import subprocess
@@ -309,14 +315,15 @@ def test_pythonfmu_exit_has_no_invalid_access(tmp_path, guard):
     script = tmp_path / "run.py"
     script.write_text(_PYTHONFMU_EXIT_SCRIPT)
     env = dict(os.environ, PYTHONMALLOC="malloc")
+    fmu = export_python(FirstOrder(), tmp_path / "lag_fmpy.fmu")
     r = subprocess.run(["valgrind", "--undef-value-errors=no", f"--log-file={log}", sys.executable,
-                        str(script), str(tmp_path), guard], env=env, capture_output=True, text=True,
-                       timeout=240)
+                        str(script), str(tmp_path), guard, str(fmu)], env=env, capture_output=True,
+                       text=True, timeout=240, cwd=str(tmp_path))
     assert r.returncode == 0, r.stderr[-2000:]
     # valgrind separates error reports with a bare "==pid==" line
     reports = re.split(r"^==\d+==\s*$", log.read_text(), flags=re.M)
     in_fmu = [rep for rep in reports if "Invalid" in rep and "binaries/linux64" in rep]
-    if guard == "on":
+    if guard != "off":
         assert not in_fmu, in_fmu[0]
     else:
         assert in_fmu and "finalizePythonInterpreter" in in_fmu[0]
