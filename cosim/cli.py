@@ -196,7 +196,8 @@ def main(argv=None) -> int:
         ap.print_usage(sys.stderr)
         print(f"microcosim: error: {e}", file=sys.stderr)
         return 2
-    except (MicrocosimError, KeyError, FileNotFoundError, AttributeError, TypeError, ValueError) as e:
+    except (MicrocosimError, KeyError, FileNotFoundError, AttributeError, TypeError, ValueError,
+            ImportError) as e:           # ImportError: an optional extra (e.g. torch) is missing
         msg = e.args[0] if isinstance(e, KeyError) and e.args else e
         print(f"microcosim: error: {msg}", file=sys.stderr)
         if "MICROCOSIM_DEBUG" in __import__("os").environ:

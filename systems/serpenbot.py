@@ -207,16 +207,17 @@ def fig_5_9a_schedule(forward=20.0):
 
 
 def _laser(b, laser, P_avg, offset, spot_size):
-    """Add the laser with its power and spot-offset sources."""
+    """Add the laser with its power and (unless ``offset`` is None) spot-offset sources."""
     b.add("laser", laser, spot_dx=spot_size[0], spot_dy=spot_size[1])
     b.add("power", Constant(float(P_avg), unit="W"))
     b.connect("power.y", "laser.P_avg")
-    b.add("spot", Constant(np.asarray(offset, float), unit="m", shape=(2,)))
+    if offset is not None:
+        b.add("spot", Constant(np.asarray(offset, float), unit="m", shape=(2,)))
 
 
-def _feedback(b, spot_frame, pose):
+def _feedback(b, spot_frame, pose, spot="spot.y"):
     """Robot pose ``(x, y, phi)`` output names → laser robot_pos / robot_phi, and the spot offset
-    (body frame through :class:`SpotTracker`, or a fixed lab-frame offset)."""
+    ``spot`` (an output name; body frame through :class:`SpotTracker`, or a lab-frame offset)."""
     b.add("pos", Mux(2, unit="m"))
     b.connect(pose[0], "pos.u0")
     b.connect(pose[1], "pos.u1")
@@ -224,12 +225,12 @@ def _feedback(b, spot_frame, pose):
     b.connect(pose[2], "laser.robot_phi")
     if spot_frame == "body":
         b.add("track", SpotTracker())
-        b.connect("spot.y", "track.s_Ro")
+        b.connect(spot, "track.s_Ro")
         b.connect("pos.y", "track.pos")
         b.connect(pose[2], "track.phi")
         b.connect("track.offset", "laser.offset")
     elif spot_frame == "lab":
-        b.connect("spot.y", "laser.offset")
+        b.connect(spot, "laser.offset")
     else:
         raise ValueError(f"spot_frame must be 'body' or 'lab', got {spot_frame!r}")
 
@@ -287,7 +288,8 @@ def serpenbot(P_avg: float = 0.1, rate: float = 1000.0, offset=(0.0, 0.0), spot_
 
 def serpenbot_kinematic(design: int = 28, rate: float | None = None, P_avg: float = 0.1,
                         offset=(0.0, 0.0), spot_frame: str = "body", spot_size=SPOT,
-                        K_l=None, zeta=None, calibrated: bool = False, schedule=None):
+                        K_l=None, zeta=None, calibrated: bool = False, schedule=None,
+                        controller=None):
     """Laser (CW, mean power) → leg power → 6-9 leg speeds → 6-8 differential drive.
 
     ``design`` 28 | 29 selects the Table VIII leg resonances (our reading) and the travel sign;
@@ -297,6 +299,9 @@ def serpenbot_kinematic(design: int = 28, rate: float | None = None, P_avg: floa
     :data:`CALIBRATED` (a fit, see module doc). The sign of ``K_l`` is the design's direction.
     ``schedule=(times, rates)`` replaces the constant rate by a piecewise-constant one (block
     ``rate`` becomes a :class:`Schedule`), e.g. :func:`fig_5_9a_schedule`.
+    ``controller``: a goal controller block (:class:`controllers.PIDNRFL`, added as ``ctrl``) that
+    reads the pose (``drive.x``/``y``/``theta``) and sets the body-frame spot offset
+    (``ctrl.offset``, replacing ``spot``) and the shutter (``ctrl.laser_on``).
     """
     d = TABLE_VIII[design]
     if rate is None:
@@ -308,7 +313,7 @@ def serpenbot_kinematic(design: int = 28, rate: float | None = None, P_avg: floa
     z = np.broadcast_to(np.asarray(0.05 if zeta is None else zeta, float), (2,)).copy()
     b = DiagramBuilder(f"serpenbot_kinematic_{design}")
     laser = LaserSource(regions=REGIONS, mode="cw")
-    _laser(b, laser, P_avg, offset, spot_size)
+    _laser(b, laser, P_avg, offset if controller is None else None, spot_size)
     if schedule is None:
         b.add("rate", Constant(float(rate), unit="Hz"))
     else:
@@ -320,7 +325,14 @@ def serpenbot_kinematic(design: int = 28, rate: float | None = None, P_avg: floa
     b.connect("rate.y", "legs.f")
     b.connect("legs.v_L", "drive.v_L")
     b.connect("legs.v_R", "drive.v_R")
-    _feedback(b, spot_frame, ("drive.x", "drive.y", "drive.theta"))
+    spot = "spot.y"
+    if controller is not None:
+        b.add("ctrl", controller)
+        for p in ("x", "y", "theta"):
+            b.connect(f"drive.{p}", f"ctrl.{p}")
+        b.connect("ctrl.laser_on", "laser.shutter")
+        spot = "ctrl.offset"
+    _feedback(b, spot_frame, ("drive.x", "drive.y", "drive.theta"), spot)
     for p, src in (("x", "drive.x"), ("y", "drive.y"), ("phi", "drive.theta"), ("v", "drive.v"),
                    ("omega", "drive.omega")):
         b.export_output(p, src)

@@ -1,0 +1,271 @@
+"""PID-N-RFL goal controller of the SerpenBot (PID-Bayes controller, sections 6.2.4, 6.3.3, 6.4.2).
+
+Seed: eqs. 6-15 … 6-19 (PID-Bayes: a PID on the configuration error, then a learned inverse
+kinematics ``g`` mapping the PID's velocity command to a semi-discrete control), 6-25 … 6-27
+(PID-N-RFL: ``v = K_v |e_xy|``, ``omega = PID(e_theta)``, desired heading towards the goal) and
+6-28 (velocities by backward differences of the measured poses, used for training).
+
+The control variable is semi-discrete (6.4.2): an action ``A`` in {-1, 0, +1} (right turn,
+forward, left turn: which side of the robot the laser spot is moved to) and a normalized offset
+``s`` in [0, 1] of at most ``max_offset`` (80 px, 6.4.2; 100 um at the camera's 1.25 um/px). The
+inverse kinematics is a neural network with two hidden layers of 128 tanh units, a softmax over
+the three actions and a sigmoid for ``s`` (6.3.3), trained by supervised learning on random
+actions applied to the robot (Fig. 6-10; :func:`train_inverse`, PyTorch, learning rate 1.7e-4).
+
+Decisions (each with its alternative)
+-------------------------------------
+**Desired heading (6-27).** Printed ``theta_d = atan2(e_x, e_y)`` with ``e = x_c - x_d``: the
+arguments are in (x, y) order and the error points *away* from the goal. We use the heading of the
+vector towards the goal, ``theta_d = atan2(y_d - y_c, x_d - x_c)`` (alternative: the printed form,
+which with atan2's (y, x) convention is a different angle).
+
+**Sign of the PID (6-26).** ``omega = PID(e_theta)`` with ``e_theta = theta_c - theta_d`` and the
+printed positive gains would turn the robot away from the goal; we command
+``omega = -(K_P e + K_I int e + K_D de/dt)`` with ``e_theta`` wrapped to (-pi, pi]. The derivative
+is the backward difference of ``e_theta`` over one sample period (6-28), zero at the first sample.
+
+**Goal heading.** The goal configurations of 6.5.3 include an angle, but 6-25 … 6-27 never use it:
+the controller drives the position only (as printed); ``goal[2]`` is reported, not controlled.
+
+**Arrival.** 6-25 … 6-27 have no stopping rule; the seed reports the steady-state error (0.1 to
+0.5 mm). ``tolerance`` (default 0: never stop) closes the shutter (output ``laser_on`` = 0) once the
+robot is within that distance, and keeps it closed. With ``tolerance = 0`` a robot whose turn rate
+is bounded circles the goal at about its smallest turn radius (``v / omega_max``), which is what
+the reproduction reports (docs/reproduction.md).
+
+**Offset side.** In the kinematic SerpenBot (systems/serpenbot.py) a spot moved towards the right
+leg (body-frame -y) heats it more and turns the robot counter-clockwise. Here ``A = +1`` means a
+counter-clockwise turn (positive angular velocity, as Fig. 6-18: positive offset, positive angular
+velocity), so the body-frame offset is ``(0, -A s max_offset)``. The network learns whichever sign
+the plant has; this only names the classes.
+
+**Network at run time.** Training uses PyTorch; the trained weights are copied into
+:class:`InverseNet`, a numpy forward pass batched over instances, so a diagram with the controller
+runs (and exports) without torch. Inputs outside the training range are clipped to it (the PID's
+``v = K_v |e|`` with ``K_v = 1 /s`` asks for mm/s, far beyond the robot's ~70 um/s).
+
+Gains (6.5.3): ``K_v = 1 /s``, ``K_omega,P = 10``, ``K_omega,I = 0.001``, ``K_omega,D = 0.1``
+(units of 1/s, 1/s^2 and 1 on a heading error in rad). Sample period: the camera frame, 1/30 s
+(the camera defaults of :mod:`plants.camera`, an assumption).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from cosim import Block, Input, Output, Parameter, State
+from cosim.timebase import HALF_TICK
+
+__all__ = ["InverseNet", "PIDNRFL", "wrap_angle", "train_inverse", "ACTIONS"]
+
+ACTIONS = (-1, 0, 1)            #: class order of the network: right turn, forward, left turn
+MAX_OFFSET = 80 * 1.25e-6       #: 80 px (6.4.2) at 1.25 um/px (plants.camera default) [m]
+
+
+def wrap_angle(a):
+    """Angle wrapped to (-pi, pi]."""
+    a = np.asarray(a, float)
+    return np.pi - np.mod(np.pi - a, 2.0 * np.pi)
+
+
+@dataclass(frozen=True)
+class InverseNet:
+    """The trained inverse kinematics ``g`` (6-19): (v [m/s], omega [rad/s]) -> action
+    probabilities (3, order :data:`ACTIONS`) and offset gain ``s`` in [0, 1].
+
+    ``weights``: three (W, b) pairs (tanh, tanh, linear head of 4 = 3 logits + 1 gain logit);
+    ``lo`` / ``hi``: the training range of (v, omega), inputs are clipped to it and scaled to
+    [-1, 1]. Forward pass in numpy, batched over the leading axis.
+    """
+
+    weights: tuple
+    lo: tuple
+    hi: tuple
+
+    def __call__(self, v, omega):
+        x = np.stack([np.asarray(v, float), np.asarray(omega, float)], axis=-1)
+        lo, hi = np.asarray(self.lo), np.asarray(self.hi)
+        z = 2.0 * (np.clip(x, lo, hi) - lo) / (hi - lo) - 1.0
+        (W1, b1), (W2, b2), (W3, b3) = self.weights
+        h = np.tanh(z @ W1.T + b1)
+        h = np.tanh(h @ W2.T + b2)
+        out = h @ W3.T + b3
+        logits = out[..., :3] - out[..., :3].max(axis=-1, keepdims=True)
+        p = np.exp(logits)
+        p /= p.sum(axis=-1, keepdims=True)
+        gain = 1.0 / (1.0 + np.exp(-out[..., 3]))
+        return p, gain
+
+    def control(self, v, omega):
+        """The semi-discrete control: (action in {-1, 0, 1}, gain in [0, 1])."""
+        p, gain = self(v, omega)
+        return np.asarray(ACTIONS)[np.argmax(p, axis=-1)], gain
+
+
+def train_inverse(v, omega, action, gain, *, hidden: int = 128, lr: float = 1.7e-4,
+                  epochs: int = 60, batch: int = 256, seed: int = 0, weight_gain: float = 1.0,
+                  decouple: bool = True):
+    """Supervised learning of the inverse kinematics (Fig. 6-10): inputs the measured (v, omega)
+    of random actions, targets the action class (cross-entropy on a softmax) and the offset gain
+    (squared error on a sigmoid). Adam, learning rate ``lr`` (1.7e-4, 6.3.3), minibatches of
+    ``batch``. Returns (:class:`InverseNet`, per-epoch mean loss array). Needs PyTorch
+    (``pip install -e '.[nn]'``).
+
+    ``decouple`` (default): within each action class the speeds ``v`` are shuffled among the
+    samples before training, so the network learns from the product of the per-action marginals
+    p(v | u) p(omega | u) -- the independence that the naive Bayes classifier of 6-19 assumes. The
+    robot's reachable (v, omega) set is a thin curve (speed hardly changes with the offset), and a
+    network trained on the curve alone extrapolates arbitrarily to the commands the PID actually
+    sends (``v = K_v |e|`` saturates at the top speed while omega saturates too: a corner with no
+    data; seen as a 0.23 gain for a maximal turn command). ``decouple=False``: the raw pairs."""
+    try:
+        import torch
+    except ImportError:  # pragma: no cover - exercised only without the extra
+        raise ImportError("train_inverse needs PyTorch: pip install -e '.[nn]' (torch==2.13.0, CPU)") from None
+    v, omega = np.asarray(v, float).ravel(), np.asarray(omega, float).ravel()
+    action, gain = np.asarray(action).ravel(), np.asarray(gain, float).ravel()
+    if not (v.size == omega.size == action.size == gain.size) or v.size < 10:
+        raise ValueError("train_inverse: v, omega, action and gain must have one equal length >= 10")
+    if not np.all(np.isin(action, ACTIONS)):
+        raise ValueError(f"train_inverse: actions must be in {ACTIONS}")
+    if not np.all(np.isfinite(np.concatenate([v, omega, gain]))):
+        raise ValueError("train_inverse: non-finite training data")
+    if decouple:
+        rng = np.random.default_rng(seed)
+        v = v.copy()
+        for a in ACTIONS:
+            idx = np.flatnonzero(action == a)
+            v[idx] = v[rng.permutation(idx)]
+    x = np.stack([v, omega], axis=1)
+    lo, hi = x.min(axis=0), x.max(axis=0)
+    hi = np.where(hi > lo, hi, lo + 1.0)
+    z = 2.0 * (x - lo) / (hi - lo) - 1.0
+    cls = np.searchsorted(np.asarray(ACTIONS), action)
+    g = torch.Generator().manual_seed(int(seed))
+    torch.manual_seed(int(seed))
+    net = torch.nn.Sequential(torch.nn.Linear(2, hidden), torch.nn.Tanh(), torch.nn.Linear(hidden, hidden),
+                              torch.nn.Tanh(), torch.nn.Linear(hidden, 4)).double()
+    opt = torch.optim.Adam(net.parameters(), lr=lr)
+    Z = torch.from_numpy(z)
+    C = torch.from_numpy(cls.astype(np.int64))
+    S = torch.from_numpy(gain)
+    ce = torch.nn.CrossEntropyLoss()
+    losses = []
+    for _ in range(int(epochs)):
+        perm = torch.randperm(Z.shape[0], generator=g)
+        total, count = 0.0, 0
+        for i in range(0, Z.shape[0], batch):
+            idx = perm[i:i + batch]
+            out = net(Z[idx])
+            loss = ce(out[:, :3], C[idx]) + weight_gain * torch.mean((torch.sigmoid(out[:, 3]) - S[idx]) ** 2)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            total += loss.item() * idx.numel()
+            count += idx.numel()
+        losses.append(total / count)
+    layers = [m for m in net if isinstance(m, torch.nn.Linear)]
+    weights = tuple((m.weight.detach().numpy().copy(), m.bias.detach().numpy().copy()) for m in layers)
+    return InverseNet(weights, tuple(lo), tuple(hi)), np.array(losses)
+
+
+class PIDNRFL(Block):
+    """PID-N-RFL goal controller (eqs. 6-25 … 6-27 with the learned inverse kinematics 6-19).
+
+    Sampled every ``period`` (time events at ``k * period``; outputs held in between). At each
+    sample, from the measured pose (inputs ``x``, ``y`` [m], ``theta`` [rad]):
+    ``e_xy = |p_c - p_d|``, ``v_cmd = K_v e_xy`` (6-25), ``theta_d`` towards the goal (6-27, see
+    module doc), ``e_theta = wrap(theta_c - theta_d)``,
+    ``omega_cmd = -(K_P e_theta + K_I sum e_theta dt + K_D (e_theta - e_prev)/dt)`` (6-26), then
+    ``(action, gain) = net(v_cmd, omega_cmd)`` and the body-frame spot offset
+    ``(0, -action gain max_offset)``.
+
+    Outputs: ``offset`` (m, (2,), body frame: connect to the spot tracker's ``s_Ro``), ``laser_on``
+    (1/0: connect to the laser's ``shutter``), ``action``, ``gain``, ``v_cmd``, ``omega_cmd``,
+    ``distance`` (to the goal at the last sample), ``heading_error``.
+    """
+
+    goal = Parameter(np.zeros(3), "m", shape=(3,), description="goal (x_d, y_d, theta_d); theta_d reported only")
+    K_v = Parameter(1.0, "1/s", description="linear-velocity gain", source="6.5.3")
+    K_P = Parameter(10.0, "1/s", description="K_omega,P", source="6.5.3")
+    K_I = Parameter(0.001, "1/s^2", description="K_omega,I", source="6.5.3")
+    K_D = Parameter(0.1, "1", description="K_omega,D", source="6.5.3")
+    period = Parameter(1.0 / 30.0, "s", min=1e-9, description="sample period (camera frame)")
+    max_offset = Parameter(MAX_OFFSET, "m", min=0.0, description="largest spot offset (80 px)", source="6.4.2")
+    tolerance = Parameter(0.0, "m", min=0.0, description="close the shutter within this distance (0: never)")
+
+    x = Input(None, "m", description="measured robot x")
+    y = Input(None, "m", description="measured robot y")
+    theta = Input(None, "rad", description="measured robot heading")
+
+    integral = State(0.0, "rad*s")
+    e_prev = State(0.0, "rad")
+    k = State(0, type="int", description="samples taken")
+    arrived = State(0.0, "1")
+    held = State(0.0, shape=(7,), description="held outputs: action, gain, v, omega, distance, e_theta, laser_on")
+
+    offset = Output("m", shape=(2,), depends_on=("x", "y", "theta"))
+    laser_on = Output("1", depends_on=("x", "y", "theta"))
+    action = Output("1", depends_on=("x", "y", "theta"))
+    gain = Output("1", depends_on=("x", "y", "theta"))
+    v_cmd = Output("m/s", depends_on=("x", "y", "theta"))
+    omega_cmd = Output("rad/s", depends_on=("x", "y", "theta"))
+    distance = Output("m", depends_on=("x", "y", "theta"))
+    heading_error = Output("rad", depends_on=("x", "y", "theta"))
+
+    def __init__(self, net: InverseNet):
+        if not isinstance(net, InverseNet):
+            raise TypeError(f"PIDNRFL needs a trained InverseNet (controllers.train_inverse), got {type(net).__name__}")
+        self.net = net
+
+    def init(self, s, t0):
+        s.t0 = float(t0)
+        s.tent = None
+
+    def _due(self, s, t):
+        """Instances whose next sample time k * period (from t0) has come."""
+        return s.t0 + s.k * s.period <= t + HALF_TICK
+
+    def _sample(self, s, t):
+        due = self._due(s, t)
+        if not due.any():
+            return None
+        dx, dy = s.goal[:, 0] - s.x, s.goal[:, 1] - s.y
+        dist = np.hypot(dx, dy)
+        e = wrap_angle(s.theta - np.arctan2(dy, dx))
+        first = s.k == 0
+        dt = s.period
+        integral = s.integral + np.where(first, 0.0, e * dt)
+        de = np.where(first, 0.0, wrap_angle(e - s.e_prev) / dt)
+        v = s.K_v * dist
+        w = -(s.K_P * e + s.K_I * integral + s.K_D * de)
+        act, gain = self.net.control(v, w)
+        arrived = np.maximum(s.arrived, (dist <= s.tolerance).astype(float))
+        on = 1.0 - arrived
+        held = np.stack([act * on, gain * on, v, w, dist, e, on], axis=1)
+        d = due[:, None]
+        return {"integral": np.where(due, integral, s.integral), "e_prev": np.where(due, e, s.e_prev),
+                "k": s.k + due, "arrived": np.where(due, arrived, s.arrived),
+                "held": np.where(d, held, s.held)}
+
+    def output(self, s, t):
+        tent = self._sample(s, t)
+        s.tent = tent
+        h = (tent or {"held": s.held})["held"]
+        s.action, s.gain, s.v_cmd, s.omega_cmd = h[:, 0].copy(), h[:, 1].copy(), h[:, 2].copy(), h[:, 3].copy()
+        s.distance, s.heading_error, s.laser_on = h[:, 4].copy(), h[:, 5].copy(), h[:, 6].copy()
+        s.offset = np.stack([np.zeros(s.n), -h[:, 0] * h[:, 1] * s.max_offset], axis=1)
+
+    def step(self, s, t, h):
+        if s.tent is not None:
+            for k, v in s.tent.items():
+                s[k] = v
+            s.tent = None
+        return None
+
+    def next_event(self, s, t):
+        nxt = s.t0 + s.k * s.period
+        later = np.where(nxt > t + HALF_TICK, nxt, s.t0 + (s.k + 1) * s.period)
+        return float(later.min())
