@@ -25,7 +25,7 @@ printed positive gains would turn the robot away from the goal; we command
 is the backward difference of ``e_theta`` over one sample period (6-28), zero at the first sample.
 
 **Goal heading.** The goal configurations of 6.5.3 include an angle, but 6-25 … 6-27 never use it:
-the controller drives the position only (as printed); ``goal[2]`` is reported, not controlled.
+the controller drives the position only (as printed); ``goal_heading`` is recorded, not controlled.
 
 **Arrival.** 6-25 … 6-27 have no stopping rule; the seed reports the steady-state error (0.1 to
 0.5 mm). ``tolerance`` (default 0: never stop) closes the shutter (output ``laser_on`` = 0) once the
@@ -187,7 +187,8 @@ class PIDNRFL(Block):
     ``distance`` (to the goal at the last sample), ``heading_error``.
     """
 
-    goal = Parameter(np.zeros(3), "m", shape=(3,), description="goal (x_d, y_d, theta_d); theta_d reported only")
+    goal = Parameter(np.zeros(2), "m", shape=(2,), description="goal position (x_d, y_d)")
+    goal_heading = Parameter(0.0, "rad", description="goal heading theta_d^G (not used by 6-25 ... 6-27)")
     K_v = Parameter(1.0, "1/s", description="linear-velocity gain", source="6.5.3")
     K_P = Parameter(10.0, "1/s", description="K_omega,P", source="6.5.3")
     K_I = Parameter(0.001, "1/s^2", description="K_omega,I", source="6.5.3")

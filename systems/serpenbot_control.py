@@ -83,10 +83,11 @@ def experiment_values(experiment: str = "fig_6_20a", tolerance: float = 0.0) -> 
     """Start pose and goal of one of :data:`EXPERIMENTS` as simulation values."""
     e = EXPERIMENTS[experiment]
     return {"drive.px": e["start"][0], "drive.py": e["start"][1], "drive.th": e["start"][2],
-            "ctrl.goal": np.asarray(e["goal"], float), "ctrl.tolerance": float(tolerance)}
+            "ctrl.goal": np.asarray(e["goal"][:2], float), "ctrl.goal_heading": e["goal"][2],
+            "ctrl.tolerance": float(tolerance)}
 
 
-RECORD = ["drive.x", "drive.y", "drive.theta", "drive.omega", "ctrl.action", "ctrl.gain",
+RECORD = ["ctrl.goal", "drive.x", "drive.y", "drive.theta", "drive.omega", "ctrl.action", "ctrl.gain",
           "ctrl.distance", "ctrl.heading_error", "ctrl.laser_on", "ctrl.omega_cmd"]
 
 
@@ -125,9 +126,12 @@ def plot_goal(res, path):
     dist = res.batched("ctrl.distance").reshape(len(t), -1) / MM
     act = res.batched("ctrl.action").reshape(len(t), -1)
     fig, (a0, a1) = plt.subplots(1, 2, figsize=(11, 4.5))
+    goal = res.batched("ctrl.goal")[0].reshape(-1, 2) / MM if "ctrl.goal" in res.signals else None
     for i in range(x.shape[1]):
-        a0.plot(x[:, i], y[:, i], lw=1)
+        line, = a0.plot(x[:, i], y[:, i], lw=1)
         a0.plot(x[0, i], y[0, i], "ko", ms=4)
+        if goal is not None:
+            a0.plot(goal[i, 0], goal[i, 1], "*", ms=12, color=line.get_color())
     a0.set_xlabel("x [mm]")
     a0.set_ylabel("y [mm]")
     a0.set_aspect("equal", adjustable="datalim")
@@ -137,7 +141,7 @@ def plot_goal(res, path):
     a1.set_ylabel("distance to goal [mm]")
     a2 = a1.twinx()
     a2.plot(t, act[:, 0], "k", lw=0.5, alpha=0.4)
-    a2.set_ylabel("action (-1 right, 0 forward, +1 left)")
+    a2.set_ylabel("action of run 1 (-1 right, 0 forward, +1 left)")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

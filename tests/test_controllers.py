@@ -92,7 +92,7 @@ def test_controller_law_and_sampling():
     derivative of the heading error as stated; offset = (0, -A s max_offset)."""
     net = random_net()
     c = PIDNRFL(net)
-    s = c.create_context(2, goal=np.array([[1e-3, 2e-3, 0.0], [-1e-3, 0.0, 0.0]]), period=0.1)
+    s = c.create_context(2, goal=np.array([[1e-3, 2e-3], [-1e-3, 0.0]]), period=0.1)
     c.init(s, 0.0)
     poses = [((0.0, 0.0), (0.3, 2.0)), ((1e-4, 2e-4), (0.5, 2.5))]
     hist = []
@@ -139,7 +139,7 @@ def test_closed_loop_reaches_the_goals(net):
         vals["drive.px"].append(e["start"][0])
         vals["drive.py"].append(e["start"][1])
         vals["drive.th"].append(e["start"][2])
-        vals["ctrl.goal"].append(np.asarray(e["goal"]))
+        vals["ctrl.goal"].append(np.asarray(e["goal"][:2]))
     r = run_goal(net, duration=150.0, n=3, values=vals)
     d = r.batched("ctrl.distance").reshape(len(r.time), -1)
     assert np.all(d[0] > 7e-3) and np.all(d.min(axis=0) < 0.5e-3)
