@@ -60,9 +60,9 @@ def loaded_objects() -> list[str]:
     return names
 
 
-def pythonfmu_binaries() -> list[str]:
-    """Loaded FMU binaries (``.../binaries/<platform>/*.so``) that carry pythonfmu's native layer."""
-    found = []
+def _pythonfmu_libs():
+    """(path, handle) of each loaded FMU binary (``.../binaries/<platform>/*.so``) that carries
+    pythonfmu's native layer."""
     for name in loaded_objects():
         if "/binaries/" not in name or not name.endswith(".so"):
             continue
@@ -71,16 +71,20 @@ def pythonfmu_binaries() -> list[str]:
         except OSError:
             continue
         if hasattr(lib, SYMBOL) and hasattr(lib, "fmi2Instantiate"):
-            found.append(name)
-    return found
+            yield name, lib
+
+
+def pythonfmu_binaries() -> list[str]:
+    """Paths of the loaded FMU binaries that carry pythonfmu's native layer."""
+    return [name for name, _ in _pythonfmu_libs()]
 
 
 def release_pythonfmu_state() -> int:
     """Release pythonfmu's interpreter state in every loaded pythonfmu FMU binary; returns how many.
     Safe to call more than once (a released state is a null pointer)."""
     n = 0
-    for name in pythonfmu_binaries():
-        fn = getattr(ctypes.CDLL(name, mode=os.RTLD_NOLOAD | os.RTLD_LAZY), SYMBOL)
+    for _, lib in _pythonfmu_libs():
+        fn = getattr(lib, SYMBOL)
         fn.argtypes, fn.restype = [], None
         fn()
         n += 1

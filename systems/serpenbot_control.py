@@ -28,7 +28,7 @@ from cosim import simulate
 from .serpenbot import serpenbot_kinematic
 
 __all__ = ["training_data", "train_default", "serpenbot_goal", "run_goal", "goal_summary", "plot_goal",
-           "experiment_values", "EXPERIMENTS", "RECORD"]
+           "experiment_values", "batch_values", "EXPERIMENTS", "RECORD"]
 
 MM = 1e-3
 #: start and goal configurations of 6.5.3 (x [m], y [m], theta [rad]): Fig. 6-20a, 6-21a, 6-21b
@@ -85,6 +85,12 @@ def experiment_values(experiment: str = "fig_6_20a", tolerance: float = 0.0) -> 
     return {"drive.px": e["start"][0], "drive.py": e["start"][1], "drive.th": e["start"][2],
             "ctrl.goal": np.asarray(e["goal"][:2], float), "ctrl.goal_heading": e["goal"][2],
             "ctrl.tolerance": float(tolerance)}
+
+
+def batch_values(names=None, tolerance: float = 0.0) -> dict:
+    """Per-instance values running several :data:`EXPERIMENTS` (default all) in one batch."""
+    runs = [experiment_values(k, tolerance) for k in (list(EXPERIMENTS) if names is None else names)]
+    return {k: [r[k] for r in runs] for k in runs[0]}
 
 
 RECORD = ["ctrl.goal", "drive.x", "drive.y", "drive.theta", "drive.omega", "ctrl.action", "ctrl.gain",

@@ -5,7 +5,7 @@ import pytest
 from controllers import ACTIONS, InverseNet, PIDNRFL, train_inverse, wrap_angle
 from controllers.pid_rfl import MAX_OFFSET
 from systems.serpenbot import CALIBRATED, kinematic_rates, leg_powers
-from systems.serpenbot_control import EXPERIMENTS, run_goal, train_default, training_data
+from systems.serpenbot_control import EXPERIMENTS, batch_values, run_goal, train_default, training_data
 
 torch = pytest.importorskip("torch")        # the test extra installs it; training needs it
 
@@ -133,14 +133,7 @@ def test_closed_loop_reaches_the_goals(net):
     """All three start/goal configurations of 6.5.3 in one batched run: each comes within 0.5 mm
     of its goal, and the batched run equals the one-by-one runs."""
     names = list(EXPERIMENTS)
-    vals = {k: [] for k in ("drive.px", "drive.py", "drive.th", "ctrl.goal")}
-    for nm in names:
-        e = EXPERIMENTS[nm]
-        vals["drive.px"].append(e["start"][0])
-        vals["drive.py"].append(e["start"][1])
-        vals["drive.th"].append(e["start"][2])
-        vals["ctrl.goal"].append(np.asarray(e["goal"][:2]))
-    r = run_goal(net, duration=150.0, n=3, values=vals)
+    r = run_goal(net, duration=150.0, n=3, values=batch_values(names))
     d = r.batched("ctrl.distance").reshape(len(r.time), -1)
     assert np.all(d[0] > 7e-3) and np.all(d.min(axis=0) < 0.5e-3)
     one = run_goal(net, names[1], duration=150.0)
