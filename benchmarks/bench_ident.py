@@ -3,7 +3,7 @@
 Measured side by side in the same run, on the same data (K/(tau s + 1), tau = 7 ms, h = 0.1 ms,
 random binary input, 1 % output noise):
 
-* ``ident.tfest``             SRIVC start + Gauss-Newton on the exact-ZOH output error, analytic
+* ``cosim.ident.tfest``             SRIVC start + Gauss-Newton on the exact-ZOH output error, analytic
                               sensitivities, with covariance, residual tests and AIC/BIC;
 * baseline ``lsim + LM``      scipy ``least_squares`` whose model is ``scipy.signal.lsim`` per
                               call, finite-difference Jacobian (the naive way);
@@ -25,7 +25,7 @@ from scipy.optimize import least_squares
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from ident import tfest  # noqa: E402
+from cosim.ident import tfest  # noqa: E402
 
 TARGET_S = 10e-3
 
@@ -86,7 +86,7 @@ def main(argv=None):
     med_ca, p_ca = timed(lambda: fit_casadi(t, u, y, x0), args.baseline_repeats)
     print(f"first-order fit, N = {t.size} samples (median of {args.repeats}; baselines of "
           f"{args.baseline_repeats})")
-    print(f"  ident.tfest       {med * 1e3:9.2f} ms   K = {K:.6f}  tau = {tau * 1e3:.5f} ms   "
+    print(f"  cosim.ident.tfest       {med * 1e3:9.2f} ms   K = {K:.6f}  tau = {tau * 1e3:.5f} ms   "
           f"ratio to 10 ms target: {med / TARGET_S:.2f} ({'meets' if med <= TARGET_S else 'misses'})")
     print(f"  lsim + LM (FD)    {med_lsim * 1e3:9.2f} ms   K = {p_lsim[0]:.6f}  tau = {p_lsim[1] * 1e3:.5f} ms"
           f"   tfest speed-up x{med_lsim / med:.0f}")

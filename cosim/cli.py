@@ -174,13 +174,7 @@ def build_parser():
     p.add_argument("--no-plot", action="store_true", help="do not write PNG plots")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_run)
-    for modname in ("ident.cli", "plants.afam", "fmus.cli"):
-        try:
-            mod = importlib.import_module(modname)
-        except ImportError:
-            continue
-        if hasattr(mod, "add_parser"):
-            mod.add_parser(sub)
+    registry.add_commands(sub)
     return ap
 
 

@@ -6,7 +6,7 @@
 import argparse
 import time
 
-from systems.calibration import burst_velocities, calibrate
+from plants.systems.calibration import burst_velocities, calibrate
 
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])

@@ -7,7 +7,7 @@ import numpy as np
 from plants.eta import (PRESET_LEFT, PRESET_RIGHT, beam_inertia, eta_poles, resonance_frequency,
                         serpentine_kx, serpentine_ky)
 from plants.serpenbot import TABLE_VIII, equal_speed_frequency
-from systems.serpenbot import (DEG, DYNAMIC_CALIBRATED, LEFT_LEG, LEG_ADHESION, RIGHT_LEG,
+from plants.systems.serpenbot import (DEG, DYNAMIC_CALIBRATED, LEFT_LEG, LEG_ADHESION, RIGHT_LEG,
                                calibrate_dynamic, calibrate_kinematic, dynamic_rates, leg_powers,
                                run_kinematic)
 

@@ -6,7 +6,7 @@ docs/reproduction_serpenbot_solarpede.md."""
 import numpy as np
 
 from plants.solarpede import GAITS, chevron_stiffness, stroke_gain
-from systems.solarpede import travel_speed
+from plants.systems.solarpede import travel_speed
 
 T = 0.2
 

@@ -2,10 +2,10 @@
 import numpy as np
 import pytest
 
-from controllers import ACTIONS, InverseNet, PIDNRFL, train_inverse, wrap_angle
-from controllers.pid_rfl import MAX_OFFSET
-from systems.serpenbot import CALIBRATED, kinematic_rates, leg_powers
-from systems.serpenbot_control import EXPERIMENTS, batch_values, run_goal, train_default, training_data
+from plants.controllers import ACTIONS, InverseNet, PIDNRFL, train_inverse, wrap_angle
+from plants.controllers.pid_rfl import MAX_OFFSET
+from plants.systems.serpenbot import CALIBRATED, kinematic_rates, leg_powers
+from plants.systems.serpenbot_control import EXPERIMENTS, batch_values, run_goal, train_default, training_data
 
 torch = pytest.importorskip("torch")        # the test extra installs it; training needs it
 

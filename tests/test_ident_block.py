@@ -5,7 +5,7 @@ from scipy import signal
 
 from cosim import Diagram, DiagramBuilder, simulate
 from cosim.library import Gain
-from ident import Playback, tfest
+from cosim.ident import Playback, tfest
 
 
 def _data(delay_samples=0, seed=0):
@@ -71,7 +71,7 @@ def test_playback_is_a_held_signal_with_events():
 def test_fractional_delay_block_is_exact_for_any_step():
     """A delay of 2.4 samples, and one shorter than the communication step, stay exact."""
     import control
-    from ident import DelayedTransferFunction, simulate_tf
+    from cosim.ident import DelayedTransferFunction, simulate_tf
     rng = np.random.default_rng(3)
     h = 1e-4
     N = 400
@@ -87,10 +87,10 @@ def test_fractional_delay_block_is_exact_for_any_step():
 
 def test_identified_model_becomes_an_fmu_in_one_call(tmp_path):
     """tfest -> FMU (Python-backed FMI 2.0 co-simulation) -> loaded back as a block: same response."""
-    from fmus import FmuBlock
+    from fmus import FmuBlock, export_fmu
     t, u, y, h = _data()
     est = tfest((t, u, y), 2, 0)
-    path = est.to_fmu(tmp_path / "identified.fmu")
+    path = export_fmu(est.to_block(), tmp_path / "identified.fmu")
     from fmpy.validation import validate_fmu
     assert validate_fmu(str(path)) == []
     y_fmu = _run(FmuBlock(path, name="model"), t, u, h)

@@ -1,4 +1,4 @@
-"""`microcosim identify data.csv --poles N --zeros M [--delay]` (ident.cli)."""
+"""`microcosim identify data.csv --poles N --zeros M [--delay]` (cosim.ident.cli)."""
 
 import argparse
 import json
@@ -8,7 +8,7 @@ import pandas as pd
 import pytest
 from scipy import signal
 
-from ident import cli
+from cosim.ident import cli
 
 
 @pytest.fixture

@@ -1,4 +1,4 @@
-"""Gray-box estimation of block parameters (ident.greybox) against simulated noisy records."""
+"""Gray-box estimation of block parameters (cosim.ident.greybox) against simulated noisy records."""
 
 import numpy as np
 import pytest
@@ -6,8 +6,8 @@ from scipy import signal
 
 from cosim import Block, DiagramBuilder, Input, Output, Parameter, State, simulate
 from cosim.library import FirstOrder
-from ident import Playback, tfest
-from ident.greybox import SymbolicDynamics, estimate
+from cosim.ident import Playback, tfest
+from cosim.ident.greybox import SymbolicDynamics, estimate
 
 
 class SlidingBody(Block):

@@ -1,4 +1,4 @@
-"""Continuous-time transfer-function identification (ident.tfest) on simulated noisy data.
+"""Continuous-time transfer-function identification (cosim.ident.tfest) on simulated noisy data.
 
 Data are simulated independently of the estimator's discretization: scipy.signal.lsim (its own
 matrix exponential) for uniform data, closed-form per-interval mode recursions for irregular
@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from ident import Experiment, arx, select_order, simulate_tf, tfest
+from cosim.ident import Experiment, arx, select_order, simulate_tf, tfest
 
 
 def prbs(rng, N, hold):
@@ -348,7 +348,7 @@ def test_analytic_jacobian_matches_finite_differences(hold):
     """The sensitivity-system Jacobian (a, b and the delay) on irregular timestamps, for a
     biproper model (feed-through) with a fractional delay."""
     import sys
-    T = sys.modules["ident.tfest"]
+    T = sys.modules["cosim.ident.tfest"]
     rng = np.random.default_rng(16)
     N = 300
     t = np.cumsum(rng.uniform(0.5, 1.5, N))
@@ -425,7 +425,7 @@ def test_misalignment_test_size_and_power():
 def test_toeplitz_quadratic_form_matches_dense_solve():
     import sys
     from scipy.linalg import toeplitz
-    T = sys.modules["ident.tfest"]
+    T = sys.modules["cosim.ident.tfest"]
     rng = np.random.default_rng(5)
     u = np.repeat(rng.standard_normal(400), 6)
     u -= u.mean()

@@ -5,10 +5,10 @@ import pytest
 
 from cosim import DiagramBuilder, simulate
 from cosim.library import Constant
-from systems.calibration import CALIBRATED, TABLE_IV, burst_velocities
-from systems.chevbot import average_power, chevbot_1d, chevbot_2d, mean_velocity
-from systems.montecarlo import friction_samples
-from systems.tracking import add_tracking, tracking_error_px
+from plants.systems.calibration import CALIBRATED, TABLE_IV, burst_velocities
+from plants.systems.chevbot import average_power, chevbot_1d, chevbot_2d, mean_velocity
+from plants.systems.montecarlo import friction_samples
+from plants.systems.tracking import add_tracking, tracking_error_px
 
 
 def v_1d(E_peak=1.74e7, t_end=0.04, step=1e-5, **kw):

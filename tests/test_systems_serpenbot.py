@@ -10,7 +10,7 @@ import pytest
 
 from cosim import simulate
 from plants.serpenbot import TABLE_VIII, equal_speed_frequency
-from systems.serpenbot import (CALIBRATED, DEG, DYNAMIC_CALIBRATED, ETA_SIZE, FIT_TARGETS, HELD_OUT,
+from plants.systems.serpenbot import (CALIBRATED, DEG, DYNAMIC_CALIBRATED, ETA_SIZE, FIT_TARGETS, HELD_OUT,
                                LEFT_LEG, LEG_ADHESION, RIGHT_LEG, Schedule, calibrate_kinematic,
                                dynamic_rates, fig_5_9a_schedule, kinematic_rates, leg_powers,
                                run_kinematic, serpenbot, serpenbot_fig_5_9a, serpenbot_kinematic)

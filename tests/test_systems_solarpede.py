@@ -7,7 +7,7 @@ import pytest
 
 from cosim import simulate
 from plants.solarpede import GAITS, SolarPede, stroke_gain
-from systems.solarpede import solarpede, travel_speed
+from plants.systems.solarpede import solarpede, travel_speed
 
 T = 0.2          # s: whole gait cycles from 5 Hz up
 

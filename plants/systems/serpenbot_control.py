@@ -1,7 +1,7 @@
 """SerpenBot driven to goal positions by the PID-N-RFL controller (sections 6.3.3, 6.4.2, 6.5.3;
 Fig. 6-12 in simulation, Figs. 6-20 / 6-21 in experiment).
 
-Plant: the calibrated kinematic SerpenBot (:func:`systems.serpenbot.serpenbot_kinematic`, design 28
+Plant: the calibrated kinematic SerpenBot (:func:`plants.systems.serpenbot.serpenbot_kinematic`, design 28
 at 1000 Hz, 6-8 / 6-9 with the gains fitted to 68 um/s and 2.3 / 3.8 deg/s), steered by selective
 irradiation: the controller moves the laser spot sideways in the robot frame (at most 80 px =
 100 um) and closes the shutter on arrival when a tolerance is set.
@@ -9,7 +9,7 @@ irradiation: the controller moves the laser spot sideways in the robot frame (at
 Training (Fig. 6-10): :func:`training_data` applies random actions (right / forward / left, offset
 gain uniform in [0, 1]) to ``n`` instances of the same plant in **one batched run**, holds each
 for ``hold`` seconds and measures (v, omega) by backward differences of the poses (6-28);
-:func:`train_default` fits the 2 x 128 tanh network on them (:func:`controllers.train_inverse`).
+:func:`train_default` fits the 2 x 128 tanh network on them (:func:`plants.controllers.train_inverse`).
 
 ``serpenbot_goal(net, goal, start)`` is the closed loop. The seed's experiment runs:
 :data:`EXPERIMENTS` (start and goal configurations of 6.5.3, positions in mm in the arena frame).
@@ -21,8 +21,8 @@ import functools
 
 import numpy as np
 
-from controllers import ACTIONS, PIDNRFL, train_inverse
-from controllers.pid_rfl import MAX_OFFSET
+from plants.controllers import ACTIONS, PIDNRFL, train_inverse
+from plants.controllers.pid_rfl import MAX_OFFSET
 from cosim import simulate
 
 from .serpenbot import serpenbot_kinematic

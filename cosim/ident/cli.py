@@ -1,7 +1,7 @@
 """``microcosim identify data.csv --poles N --zeros M [--delay]``: fit, report, plot.
 
 Register in another argparse CLI with ``add_parser(subparsers)`` and dispatch with ``run(args)``;
-or call ``main(argv)`` directly (``python -m ident.cli ...``). Exit codes: 0 ok, 1 the fit failed,
+or call ``main(argv)`` directly (``python -m cosim.ident.cli ...``). Exit codes: 0 ok, 1 the fit failed,
 2 bad usage (argparse) or unreadable data.
 """
 

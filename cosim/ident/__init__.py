@@ -5,11 +5,11 @@ a diagram.
   zero/first-order hold, uniform or irregular timestamps, several experiments) with standard
   errors, confidence intervals, NRMSE fit %, residual analysis; :func:`select_order` by AIC/BIC;
   :func:`arx` the classic (biased) equation-error comparison.
-* :func:`ident.greybox.estimate` — gray-box estimation of a block's parameters (CasADi multiple
+* :func:`cosim.ident.greybox.estimate` — gray-box estimation of a block's parameters (CasADi multiple
   shooting with Gauss-Newton, or finite-difference Gauss-Newton through batched ``cosim.simulate``)
   with uncertainty.
 * ``TfEstimate.to_block()`` — the identified model as one cosim block (a diagram with ports u, y).
-* :mod:`ident.cli` — ``microcosim identify data.csv --poles N --zeros M [--delay]``.
+* :mod:`cosim.ident.cli` — ``microcosim identify data.csv --poles N --zeros M [--delay]``.
 """
 
 from .data import Experiment, as_experiments, read_csv

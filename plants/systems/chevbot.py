@@ -83,7 +83,7 @@ def chevbot_2d(rate: float = 5e3, duty: float = 0.5, width: float = 20e-9, E_pea
                P_avg=None, tracking: bool = False, offset_px=(0.0, 0.0)):
     """Laser → actuator → ChevBot 2D body (eqs. 4-11 … 4-16): trajectories of Fig. 4-6 / 4-9.
 
-    ``tracking=True`` closes the camera/stage loop (:mod:`systems.tracking`) and drives the
+    ``tracking=True`` closes the camera/stage loop (:mod:`plants.systems.tracking`) and drives the
     actuator with the mean irradiance on the robot's outline (``laser.E_regions[0]``), so that a
     robot drifting out of the spot loses power, as on the rig (4.4.3)."""
     b = DiagramBuilder("chevbot_2d" + ("_tracked" if tracking else ""))

@@ -15,7 +15,7 @@ Two routes:
 * **simulation** (``method="simulate"``): any block, no symbolic form needed: Levenberg-Marquardt
   with a finite-difference Jacobian where every Jacobian is **one batched** ``cosim.simulate`` run
   (instance 0 nominal, instance i with parameter i perturbed), the input played back exactly by
-  :class:`ident.blocks.Playback`.
+  :class:`cosim.ident.blocks.Playback`.
 
 Uncertainty: the Gauss-Newton covariance ``sigma^2 (J^T J)^-1``; with multiple shooting the
 constrained form (the parameter block of the inverse KKT matrix ``[[J^T J, C^T], [C, 0]]``), which

@@ -1,5 +1,5 @@
 """Controllers that are not plants: the SerpenBot's PID-N-RFL goal controller with its learned
-inverse kinematics (PID-Bayes, sections 6.2.4, 6.3.3; :mod:`controllers.pid_rfl`)."""
+inverse kinematics (PID-Bayes, sections 6.2.4, 6.3.3; :mod:`plants.controllers.pid_rfl`)."""
 
 from .pid_rfl import ACTIONS, InverseNet, PIDNRFL, train_inverse, wrap_angle
 

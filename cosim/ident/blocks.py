@@ -45,7 +45,7 @@ class DelayedTransferFunction(Block):
     The block keeps the input it was given over each step (held, or ramping with the slope the
     master provides) and carries its state through the *delayed* input segment by segment with
     the exact discretization of each sub-interval, so any delay (fractional, or shorter than the
-    communication step) is exact for held inputs — the same model :func:`ident.tfest` fits. The
+    communication step) is exact for held inputs — the same model :func:`cosim.ident.tfest` fits. The
     input is zero before the first step (the system starts at rest). ``delay`` is structural
     (shared by the batch). With a delay the output has no direct feed-through.
     """

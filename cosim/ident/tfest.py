@@ -6,7 +6,7 @@ Model (output error)::
                                                          B = b_0 s^m + ... + b_m   (m <= n)
 
 with the input's intersample behaviour (zero- or first-order hold) and the delay ``tau`` modelled
-exactly (:mod:`ident._lti`), on uniform or irregular timestamps, over one or several experiments
+exactly (:mod:`cosim.ident._lti`), on uniform or irregular timestamps, over one or several experiments
 (each starting at rest). Estimation:
 
 1. scale: time is normalized by a characteristic rate (from a discrete ARX pre-fit), input and
@@ -474,9 +474,9 @@ class TfEstimate:
     def to_block(self, unit_in: str = "1", unit_out: str = "1", name: str = "identified"):
         """The model as one cosim block: a :class:`~cosim.Diagram` with input ``u`` and output ``y``
         holding a :class:`cosim.library.TransferFunction` (exact propagation), or, with a delay, an
-        :class:`ident.blocks.DelayedTransferFunction` (exact for any delay, also fractional or
+        :class:`cosim.ident.blocks.DelayedTransferFunction` (exact for any delay, also fractional or
         shorter than the communication step). For held inputs fed at the sample times (e.g. by
-        :class:`ident.blocks.Playback`) it reproduces :meth:`predict` to rounding."""
+        :class:`cosim.ident.blocks.Playback`) it reproduces :meth:`predict` to rounding."""
         from cosim import DiagramBuilder
         from cosim.library import TransferFunction
         from .blocks import DelayedTransferFunction
@@ -488,12 +488,6 @@ class TfEstimate:
         b.export_input("u", "tf.u")
         b.export_output("y", "tf.y")
         return b.build()
-
-    def to_fmu(self, path, unit_in: str = "1", unit_out: str = "1", name: str = "identified", **options):
-        """The model as an FMI 2.0 co-simulation FMU at ``path`` (the block of :meth:`to_block`,
-        exported through :func:`fmus.export_fmu`); returns the path."""
-        from fmus import export_fmu
-        return export_fmu(self.to_block(unit_in, unit_out, name), path, **options)
 
 
 def _poly_str(c) -> str:
@@ -539,7 +533,7 @@ def tfest(data, poles: int, zeros: int = 0, *, delay=None, hold: str = "zoh", ma
           residual_lags: int = 25) -> TfEstimate:
     """Estimate a continuous-time transfer function with ``poles`` poles and ``zeros`` zeros.
 
-    ``data``: an :class:`~ident.data.Experiment`, ``(t, u, y)``, a DataFrame with ``t, u, y``, or
+    ``data``: an :class:`~cosim.ident.data.Experiment`, ``(t, u, y)``, a DataFrame with ``t, u, y``, or
     a list of these (several experiments, one model). ``delay``: ``None``/``0`` (none), a number
     of seconds (fixed) or ``"estimate"`` (searched on whole samples up to ``max_delay`` seconds,
     default 20 samples, then refined as a continuous parameter). ``hold``: ``"zoh"`` (input held
