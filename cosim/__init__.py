@@ -5,6 +5,7 @@ state (:class:`Context`, :class:`Engine`) and from the algorithms that advance i
 (:mod:`cosim.masters`). :func:`simulate` runs anything in one call.
 """
 
+from ._version import __version__
 from .block import Block, Context
 from .diagram import Connection, Diagram, DiagramBuilder, PortRef
 from .engine import Engine
@@ -18,6 +19,7 @@ from .timebase import TICK
 from .variables import Input, Local, Output, Parameter, State, Variable
 
 __all__ = [
+    "__version__",
     "Block", "Context", "Connection", "Diagram", "DiagramBuilder", "PortRef", "Engine",
     "AlgebraicLoopError", "DiagramError", "LoopConvergenceError", "MicrocosimError", "NonFiniteError",
     "ParameterError", "ShapeMismatchError", "SimulationError", "StepRejectedError",
