@@ -22,7 +22,10 @@ dict of arrays — and returns an array of ``n`` values (or ``(n, k)``: ``k`` co
 from __future__ import annotations
 
 import importlib
+import importlib.util
 import inspect
+import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -159,9 +162,6 @@ def resolve_callable(spec):
                              f"'file.py:function', got {spec!r}")
     path, _, attr = spec.rpartition(":")
     if path.endswith(".py"):
-        import importlib.util
-        import sys
-        from pathlib import Path
         p = Path(path)
         if not p.exists():
             raise FileNotFoundError(f"no such file: {path}")
