@@ -79,7 +79,6 @@ class Fragile(Block):
         if d > 0:
             time.sleep(d)
         s.x = s.x + h
-        return None
 
 
 class KillWorkerOnce:

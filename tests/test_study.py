@@ -17,20 +17,36 @@ import pytest
 
 pytest.importorskip("pyarrow")
 
-from cosim.study import (Delta, Design, Final, Function, Linspace, Logspace, LogUniform, Mean,  # noqa: E402
-                         Normal, Rate, Study, StudyError, Uniform, Values, load, variant_seeds)
+from cosim.study import (
+    Delta,
+    Design,
+    Final,
+    Function,
+    Linspace,
+    Logspace,
+    LogUniform,
+    Mean,
+    Normal,
+    Rate,
+    Study,
+    StudyError,
+    Uniform,
+    Values,
+    load,
+    variant_seeds,
+)
 
 HERE = Path(__file__).parent
 sys.path.insert(0, str(HERE))
-from study_models import Fragile, Ishigami, Linear, ishigami_indices, lag  # noqa: E402
+from study_models import Fragile, Ishigami, Linear, ishigami_indices, lag
 
 
 def lag_study(**kw):
-    d = dict(system=lag, parameters={"K": Uniform(0.5, 2.0, target="lag.K"),
+    d = {"system": lag, "parameters": {"K": Uniform(0.5, 2.0, target="lag.K"),
                                      "tau": LogUniform(0.1, 1.0, target="lag.tau")},
-             method="random", n=23, seed=5, duration=1.0, step=0.01,
-             metrics={"y_end": Final("lag.y"), "y_mean": Mean("lag.y", window=(0.5, None)),
-                      "dy": Delta("lag.y", window=(0.2, 0.6)), "v": Rate("lag.y", window=(0.2, 0.6))})
+             "method": "random", "n": 23, "seed": 5, "duration": 1.0, "step": 0.01,
+             "metrics": {"y_end": Final("lag.y"), "y_mean": Mean("lag.y", window=(0.5, None)),
+                      "dy": Delta("lag.y", window=(0.2, 0.6)), "v": Rate("lag.y", window=(0.2, 0.6))}}
     d.update(kw)
     return Study(**d)
 

@@ -15,6 +15,31 @@ from .params import Linspace, Logspace, LogUniform, Normal, Param, Uniform, Valu
 from .storage import load, read_table
 from .worker import run_chunk
 
-__all__ = ["Study", "StudyError", "Design", "variant_seeds", "StudyRun", "run_study", "Delta", "Final",
-           "Function", "Initial", "Max", "Mean", "Metric", "Min", "Rate", "Std", "Linspace", "Logspace",
-           "LogUniform", "Normal", "Param", "Uniform", "Values", "load", "read_table", "run_chunk"]
+__all__ = [
+           "Delta",
+           "Design",
+           "Final",
+           "Function",
+           "Initial",
+           "Linspace",
+           "LogUniform",
+           "Logspace",
+           "Max",
+           "Mean",
+           "Metric",
+           "Min",
+           "Normal",
+           "Param",
+           "Rate",
+           "Std",
+           "Study",
+           "StudyError",
+           "StudyRun",
+           "Uniform",
+           "Values",
+           "load",
+           "read_table",
+           "run_chunk",
+           "run_study",
+           "variant_seeds",
+]

@@ -48,8 +48,8 @@ import numpy as np
 from ..errors import ParameterError
 from . import expressions
 from .design import METHODS, Design, variant_seeds
-from .metrics import Function, Metric, callable_name, metric_from_dict, resolve_callable
-from .params import Param, param_from_dict
+from .metrics import Function, callable_name, metric_from_dict, resolve_callable
+from .params import param_from_dict
 
 DEFAULT_CHUNK = 256
 
@@ -230,7 +230,7 @@ class Study:
                 v = v.reshape((m,) + (1,) * len(shape))
             want = (m,) + shape
         try:
-            out = np.broadcast_to(v, want if single else want)
+            out = np.broadcast_to(v, want)
         except ValueError:
             raise StudyError(f"value for {target!r} has shape {np.shape(value)}; the variable has shape "
                              f"{shape} ({'one value' if single else f'{m} variants'})") from None
@@ -287,7 +287,7 @@ class Study:
             if self._var_shape(d, target) is None:
                 raise StudyError(f"study of {_system_name(self.system)}: no variable {target!r} "
                                  f"(blocks: {', '.join(sorted(d.blocks))})")
-        for name, m in self.metrics.items():
+        for m in self.metrics.values():
             if isinstance(m, Function):
                 resolve_callable(m.fn)
         sim = Simulator(d, master=self.run_master, step=self.run_step, n=1, values=vals,
@@ -340,13 +340,13 @@ class Study:
                 try:
                     import cloudpickle
                     d["metrics"][k]["code"] = hashlib.sha256(cloudpickle.dumps(m.fn)).hexdigest()
-                except Exception:  # noqa: BLE001
-                    pass
+                except Exception:  # noqa: BLE001 - not picklable by value: named by module:qualname only
+                    d["metrics"][k]["code"] = None
         text = json.dumps(d, sort_keys=True, default=str)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
     @classmethod
-    def from_dict(cls, d: dict, base: Path | None = None) -> "Study":
+    def from_dict(cls, d: dict, base: Path | None = None) -> Study:
         d = dict(d)
         known = {f for f in cls.__dataclass_fields__}
         unknown = set(d) - known
@@ -361,7 +361,7 @@ class Study:
         return cls(**d)
 
     @classmethod
-    def from_toml(cls, path) -> "Study":
+    def from_toml(cls, path) -> Study:
         """Read a study file (TOML; relative ``file.py`` references are relative to it)."""
         import tomllib
         p = Path(path)

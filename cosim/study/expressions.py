@@ -47,4 +47,4 @@ def check(expr: str, names) -> ast.Expression:
 
 def evaluate(expr: str, namespace: dict):
     tree = check(expr, namespace)
-    return eval(compile(tree, "<derived>", "eval"), {"__builtins__": {}}, {**FUNCTIONS, **namespace})  # noqa: S307
+    return eval(compile(tree, "<derived>", "eval"), {"__builtins__": {}}, {**FUNCTIONS, **namespace})

@@ -25,6 +25,7 @@ advance together, zipped, instead of spanning a product — e.g. the rows of a t
 from __future__ import annotations
 
 import math
+
 import numpy as np
 
 from ..errors import ParameterError
