@@ -262,7 +262,8 @@ class Study:
             vals[k] = self._per_instance(d, k, v, m, single=True)
         ns = self.namespace(rows, seeds, start)
         for name, p in self.parameters.items():
-            vals[p.target or name] = self._per_instance(d, p.target or name, ns[name], m)
+            if p.target != "":                  # target "": used only in derived expressions
+                vals[p.target or name] = self._per_instance(d, p.target or name, ns[name], m)
         for target, expr in self.derived.items():
             v = expressions.evaluate(expr, ns) if isinstance(expr, str) else resolve_callable(expr)(ns)
             vals[target] = self._per_instance(d, target, np.broadcast_to(np.asarray(v, float),
