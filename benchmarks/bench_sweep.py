@@ -14,7 +14,8 @@ summed per-chunk compute time (measured inside each chunk), the scheduling overh
 the wall time the workers were not computing chunks, per chunk and as a fraction
 (``1 - Σ chunk compute / (workers · wall)``: dispatch, transfer, writing the Parquet file, idle tail)
 — the scaling efficiency ``T_local / (2 · T_dask)``, whether both datasets are equal, and the
-machine load (``os.getloadavg``) before and after. Targets: overhead ≤ 5 % at chunks of ≥ 1 s of
+machine load (``os.getloadavg``) before and after, and the CPU share of each chunk's wall time
+(``time.process_time`` / wall inside the chunk: below 1 when other processes share the cores). Targets: overhead ≤ 5 % at chunks of ≥ 1 s of
 work; efficiency ≥ 0.8 when the cores are idle.
 
 Run: ``python benchmarks/bench_sweep.py [--n 10000] [--chunk-size 625] [--duration 1e-3] [--repeats 1]``
@@ -27,24 +28,25 @@ import os
 for _v in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMBA_NUM_THREADS"):
     os.environ.setdefault(_v, "1")
 
-import shutil  # noqa: E402
-import statistics  # noqa: E402
-import sys  # noqa: E402
-import tempfile  # noqa: E402
-import time  # noqa: E402
-from pathlib import Path  # noqa: E402
+import shutil
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
 
-import numpy as np  # noqa: E402
+import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from cosim.study import run_study  # noqa: E402
-from cosim.study.executor import local_cluster  # noqa: E402
-from plants.systems.studies import power_friction_study  # noqa: E402
+from cosim.study import run_study
+from cosim.study.executor import local_cluster
+from plants.systems.studies import power_friction_study
 
 
 def load():
-    return "load average %.2f %.2f %.2f (1/5/15 min) on %d cores" % (*os.getloadavg(), os.cpu_count())
+    a, b, c = os.getloadavg()
+    return f"load average {a:.2f} {b:.2f} {c:.2f} (1/5/15 min) on {os.cpu_count()} cores"
 
 
 def timed(study, out, repeats, **kw):
@@ -113,6 +115,11 @@ def main(argv=None):
         print(f"dask x{a.workers} wall {t_dask:8.2f} s  (runs: {', '.join(f'{w:.2f}' for w in w_dask)})  "
               f"chunk compute {c_dask:8.2f} s  median chunk {statistics.median(r_dask.chunk_seconds):.3f} s  "
               f"overhead {ov_dask * 100:5.2f} %  = {per_chunk_ms:.1f} ms per chunk")
+        cpu_l = sum(r_local.chunk_cpu_seconds) / c_local
+        cpu_d = sum(r_dask.chunk_cpu_seconds) / c_dask
+        print(f"CPU share of chunk wall time (1 = the chunk had a core to itself): local {cpu_l:.2f}, "
+              f"dask {cpu_d:.2f}; CPU-time efficiency (chunk CPU s, local / dask) "
+              f"{sum(r_local.chunk_cpu_seconds) / sum(r_dask.chunk_cpu_seconds):.2f}")
         print(f"cluster start-up {t_start:.2f} s, worker warm-up {t_warm:.2f} s (not in the dask wall time)")
         print(f"speed-up {t_local / t_dask:.2f}x, scaling efficiency T_local / ({a.workers} T_dask) = {eff:.2f}")
         print(f"datasets equal (local vs dask): {equal}; failed variants: {r_local.failed_variants} local, "

@@ -359,6 +359,15 @@ class Study:
             path, _, attr = d["system"].partition(":")
             if not Path(path).is_absolute():
                 d["system"] = f"{(base / path).as_posix()}:{attr}" if attr else (base / path).as_posix()
+        if base is not None:                 # file.py:function metrics, relative to the study file
+            metrics = {}
+            for k, m in dict(d.get("metrics", {})).items():
+                if isinstance(m, dict) and isinstance(m.get("function"), str) and ".py:" in m["function"]:
+                    path, _, attr = m["function"].rpartition(":")
+                    if not Path(path).is_absolute():
+                        m = {**m, "function": f"{(base / path).as_posix()}:{attr}"}
+                metrics[k] = m
+            d["metrics"] = metrics
         return cls(**d)
 
     @classmethod

@@ -74,6 +74,11 @@ class Design:
             else:
                 self.n_variants = self.n
 
+    def __getstate__(self):
+        st = dict(self.__dict__)
+        st["_unit"] = None              # workers get their rows with the task, not the whole design
+        return st
+
     # ---------------------------------------------------------------- grid
     def _grid_axes(self):
         """[(axis label, list of (column, level array))]: one axis per ungrouped column, one per group."""

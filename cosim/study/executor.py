@@ -48,6 +48,7 @@ class StudyRun:
     wall_s: float
     executor: str
     chunk_seconds: list = field(default_factory=list)   #: compute time of each chunk computed now
+    chunk_cpu_seconds: list = field(default_factory=list)   #: CPU time of each (< wall when cores are shared)
     chunk_ranges: list = field(default_factory=list)    #: (start, stop) of each chunk computed now
     lost_chunks: list = field(default_factory=list)     #: chunks whose task could not complete
 
@@ -125,6 +126,7 @@ def run_study(study, out, *, cluster: str | None = None, scheduler: str | None =
         run.computed += 1
         run.failed_variants += sum(s != OK for s in res["status"])
         run.chunk_seconds.append(res["compute_s"])
+        run.chunk_cpu_seconds.append(res.get("cpu_s", float("nan")))
         run.chunk_ranges.append((res["start"], res["stop"]))
         if bar is not None:
             bar.update(1)

@@ -122,7 +122,8 @@ def chunk_table(study, chunk: dict, fingerprint: str):
             "microcosim.parameters": json.dumps({k: p.to_dict() for k, p in study.parameters.items()}),
             "microcosim.seed": str(study.seed), "microcosim.fingerprint": fingerprint,
             "microcosim.version": version(), "microcosim.range": f"{chunk['start']},{chunk['stop']}",
-            "microcosim.compute_s": repr(float(chunk["compute_s"])), "microcosim.runs": str(chunk["runs"])}
+            "microcosim.compute_s": repr(float(chunk["compute_s"])), "microcosim.runs": str(chunk["runs"]),
+            "microcosim.cpu_s": repr(float(chunk.get("cpu_s", float("nan"))))}
     return pa.table(cols).replace_schema_metadata(meta)
 
 

@@ -45,9 +45,9 @@ def _error_text(e: BaseException) -> str:
 
 def run_chunk(study, start: int, stop: int, rows: dict | None = None, seeds=None) -> dict:
     """Compute variants ``start .. stop-1``. Returns a dict: ``variant``, ``seed``, the parameter
-    columns, the metric columns, ``status``, ``error`` (lists/arrays of length m), and ``compute_s``,
-    ``runs`` (number of simulate calls), ``start``, ``stop``."""
-    t0 = time.perf_counter()
+    columns, the metric columns, ``status``, ``error`` (lists/arrays of length m), and ``compute_s``
+    (wall), ``cpu_s`` (CPU time of this process), ``runs`` (number of simulate calls), ``start``, ``stop``."""
+    t0, c0 = time.perf_counter(), time.process_time()
     if rows is None or seeds is None:
         rows, seeds = study.rows(start, stop)
     seeds = np.asarray(seeds, np.int64)
@@ -83,4 +83,5 @@ def run_chunk(study, start: int, stop: int, rows: dict | None = None, seeds=None
                 status[j], error[j] = NAN, f"metric(s) not finite: {', '.join(bad)}"
     return {"start": start, "stop": stop, "variant": np.arange(start, stop, dtype=np.int64), "seed": seeds,
             "params": {k: np.asarray(v, float) for k, v in rows.items()}, "metrics": metrics,
-            "status": status, "error": error, "compute_s": time.perf_counter() - t0, "runs": runs}
+            "status": status, "error": error, "compute_s": time.perf_counter() - t0,
+            "cpu_s": time.process_time() - c0, "runs": runs}
