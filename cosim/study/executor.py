@@ -90,7 +90,7 @@ def local_cluster(n_workers: int):
     except ImportError as e:   # the `sweep` extra
         raise ImportError("a Dask cluster needs dask[distributed]: pip install 'microcosim[sweep]'") from e
     return LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                        dashboard_address=None)
+                        dashboard_address="127.0.0.1:0")   # HTTP routes on a free loopback port
 
 
 def run_study(study, out, *, cluster: str | None = None, scheduler: str | None = None, client=None,
