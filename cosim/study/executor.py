@@ -3,7 +3,7 @@
 * **local** (default): the chunks run one after the other in this process, one batched
   ``simulate`` each.
 * ``cluster="local:N"``: a ``dask.distributed.LocalCluster`` of N single-threaded worker
-  processes on 127.0.0.1 (no dashboard), started and stopped here.
+  processes, every socket on 127.0.0.1, started and stopped here.
 * ``scheduler="tcp://host:port"``: an existing Dask cluster (dask-jobqueue on SLURM/PBS,
   dask-kubernetes, ``dask scheduler`` + ``dask worker``; docs/studies.md). Workers need microcosim
   (and whatever package provides the system) installed; they need no shared file system — the
