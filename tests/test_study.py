@@ -365,3 +365,15 @@ def test_morris_on_a_linear_model(tmp_path):
     np.testing.assert_allclose(si["mu"], [2.0, -6.0], rtol=1e-10)
     np.testing.assert_allclose(si["mu_star"], [2.0, 6.0], rtol=1e-10)
     np.testing.assert_allclose(si["sigma"], [0.0, 0.0], atol=1e-9)
+
+
+def test_cli_n_override_and_progress_bar(tmp_path, cli, capsys):
+    f = tmp_path / "r.toml"
+    f.write_text(STUDY_TOML.replace('method = "grid"', 'method = "random"\nn = 3')
+                 .replace("linspace = [1.0, 2.0, 3]", "uniform = [1.0, 2.0]"))
+    assert cli(["sweep", str(f), "--out", str(tmp_path / "o"), "--quiet", "--n", "9"]) == 0
+    assert len(load(tmp_path / "o")) == 9
+    capsys.readouterr()
+    lag_study(n=4).run(tmp_path / "p", chunk_size=2, progress=True)     # forced on (not a TTY here)
+    err = capsys.readouterr().err
+    assert "2/2" in err and "chunk" in err
