@@ -123,7 +123,8 @@ def cmd_run(args):
     values.update(_parse_sets(args.set))
     t_wall = time.perf_counter()
     sim = Simulator(system, master=master, step=step, n=n, values=values, record=record,
-                    interval=interval, output_dir=out, progress=None if not args.quiet else False)
+                    interval=interval, output_dir=out, progress=None if not args.quiet else False,
+                    realtime=args.realtime)
     try:
         res = sim.run(duration)
     finally:
@@ -133,6 +134,7 @@ def cmd_run(args):
     summary = {"system": args.target, "duration_s": duration, "step_s": step, "master": master, "n": n,
                "samples": len(res), "wall_time_s": round(wall, 3),
                "block_steps": sim.engine.stats["block_steps"], "files": [str(out / "results.mcr")]}
+    summary.update({k: v for k, v in res.meta.items() if k.startswith("realtime")})
     if csv:
         summary["files"].append(str(csv))
     if spec and spec.postprocess:
@@ -173,6 +175,7 @@ def build_parser():
     p.add_argument("--csv", action="store_true", help="also write results.csv")
     p.add_argument("--no-plot", action="store_true", help="do not write PNG plots")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--realtime", type=float, metavar="RATE", help="pace to the wall clock (1.0 = real time)")
     p.set_defaults(func=cmd_run)
     registry.add_commands(sub)
     return ap

@@ -10,6 +10,8 @@ that of a hand-written loop.
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 
 from .block import Context
@@ -325,8 +327,25 @@ class Engine:
         self._exported_in.update(snap["in"])
 
     def terminate(self):
+        """Terminate every block, also when some raise (each device reaches its safe state). A run
+        that is already failing keeps its own error (these failures are added to it as notes);
+        otherwise the first failure is raised as a :class:`SimulationError` naming the block."""
+        failed = []
         for name, block in self._blocks.items():
-            block.terminate(self.contexts[name])
+            try:
+                block.terminate(self.contexts[name])
+            except Exception as exc:
+                failed.append((name, exc))
+        if failed:
+            running = sys.exc_info()[1]
+            notes = [f"terminate of block {n!r} failed: {type(e).__name__}: {e}" for n, e in failed]
+            if running is not None:
+                for note in notes:
+                    running.add_note(note)
+                return
+            name, exc = failed[0]
+            err = SimulationError("; ".join(notes), block=name)
+            raise err from exc
 
     # ------------------------------------------------------------------ algebraic loops
     def _solve_loop(self, blocks: list[str], tear: list[tuple[str, str]], t: float):

@@ -28,6 +28,7 @@ from .diagram import Diagram, DiagramBuilder
 from .engine import Engine
 from .errors import SimulationError
 from .masters import Master, VariableStep, make_master
+from .realtime import make_pacer
 from .recording import Recorder, Result, SignalSpec
 from .timebase import to_seconds, to_ticks
 
@@ -65,7 +66,7 @@ class Simulator:
                  n: int = 1, values: dict | None = None, record: list[str] | str | None = None,
                  interval: float | None = None, decimation: int = 1, output_dir=None,
                  stream_name: str = "results", check_finite: bool = True, progress: bool | None = None,
-                 **master_options):
+                 realtime=None, realtime_policy: str = "warn", **master_options):
         self.diagram = as_diagram(system, values)
         self.master = make_master(master, step, **master_options)
         self.n = int(n)
@@ -82,6 +83,7 @@ class Simulator:
         self.recorder: Recorder | None = None
         self.engine.enable_finite_check(check_finite)
         self._t0 = None
+        self.pacer = make_pacer(realtime, realtime_policy)   # cosim.realtime: paced at every record point
 
     # ------------------------------------------------------------------ set-up
     def _resolve_record(self, record):
@@ -159,6 +161,8 @@ class Simulator:
         last_bar = _time.monotonic()
         k_rec = to_ticks(interval)
         k0 = to_ticks(self._t0)
+        if self.pacer is not None and self.pacer.wall0 is None:
+            self.pacer.start(eng.t)
         try:
             with _fp_guard():
                 while eng.t < t_end and to_ticks(eng.t) < to_ticks(t_end):
@@ -167,6 +171,8 @@ class Simulator:
                     master.advance(eng, to_seconds(k_next))
                     self._check(eng.t)
                     self.recorder.record(eng.t)
+                    if self.pacer is not None:
+                        self.pacer.pace(eng.t)
                     if bar is not None and _time.monotonic() - last_bar > 0.2:
                         bar.n = min(span, eng.t - t0)
                         bar.refresh()
@@ -200,13 +206,19 @@ class Simulator:
         if self.recorder.writer and not self.recorder.writer.closed:
             self.recorder.writer.flush()
         res = self.recorder.result(meta={"diagram": self.diagram.name, "master": self.master.name,
-                                         "n": self.n, "block_steps": self.engine.stats["block_steps"]})
+                                         "n": self.n, "block_steps": self.engine.stats["block_steps"],
+                                         **(self.pacer.finish() if self.pacer is not None else {})})
         return res
 
     def close(self):
         if self.recorder:
             self.recorder.close()
-        self.engine.terminate()
+        try:
+            self.engine.terminate()
+        except SimulationError as exc:      # a terminate failure after a run that went well
+            if exc.result is None and self.recorder:
+                exc.result = self.recorder.result()
+            raise
 
     def __enter__(self):
         return self

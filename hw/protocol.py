@@ -1,81 +1,148 @@
-"""The rig's CAN protocol, as a DBC database (cantools), and helpers to encode/decode it.
+"""The rig's CAN protocol: a DBC database (``hw/data/rig.dbc``, shipped as package data), loading
+and frame validation.
 
 The bench has three devices behind a CAN bridge: the laser controller (diode power, repetition
-rate, shutter), the XY stage controller and the image tracker. Messages (11-bit ids, lower id =
-higher priority; the emergency stop has the highest):
+rate, shutter), the XY stage controller and the image tracker. All frames are 11-bit (standard) ids
+with DLC 8 (ESTOP: 1); a lower id has the higher priority and the emergency stop has the highest:
 
 | id    | message        | direction | signals |
 |-------|----------------|-----------|---------|
-| 0x001 | ESTOP          | host → all | `stop` |
-| 0x100 | LASER_CMD      | host → laser | `power_mW` (0–2000), `rate_Hz` (0–60000), `shutter`, `seq` |
-| 0x101 | LASER_STATUS   | laser → host | `power_mW`, `interlock` (1 = tripped), `fault`, `seq` |
-| 0x200 | STAGE_CMD      | host → stage | `vx_um_s`, `vy_um_s` (±3276.7, 0.1 µm/s), `period_us`, `seq` |
-| 0x201 | STAGE_STATUS   | stage → host | `x_um`, `y_um` (±83886 µm, 0.01 µm), `seq` |
-| 0x300 | TRACKER_POSE   | tracker → host | `x_px`, `y_px` (0.01 px), `heading_mrad`, `frame` |
+| 0x001 | ESTOP          | any → all | `stop` |
+| 0x100 | LASER_CMD      | host → laser | `power_mW` (0–2000, 0.1 mW), `rate_Hz`, `shutter`, `hold_ms`, `seq` |
+| 0x101 | LASER_STATUS   | laser → host | `power_mW`, `interlock`, `emitting`, `fault`, `seq` |
+| 0x200 | STAGE_CMD      | host → stage | `vx_um_s`, `vy_um_s` (±3276.7, 0.1 µm/s), `period_us`, `hold_ms`, `seq` |
+| 0x201 | STAGE_STATUS   | stage → host | `x_um`, `y_um` (±83886 µm, 0.01 µm), `fault`, `seq` |
+| 0x300 | TRACKER_POSE   | tracker → host | `x_px`, `y_px` (0.01 px), `heading_mrad` (0.5 mrad), `frame` |
+| 0x301 | TRACKER_LATCH  | tracker → host | `qx_um`, `qy_um` (stage at the frame), `seq`, `in_view`, `frame_lo` |
+| 0x3F0 | SIM_POSE       | host → simulated rig | robot pose on the arena (simulated plants only) |
+| 0x3F1 | SIM_TIME       | host → simulated rig | lock-step clock of the simulated tracker, `t_ns`, `seq` |
 
-Every command carries a sequence counter that its status reply echoes, so the host can run in
-lock-step with a device (hardware-in-the-loop at simulation speed: ``STAGE_CMD.period_us`` says how
-long the command holds) or against the wall clock (``realtime=True`` in the blocks).
-Use your own DBC with the same message and signal names to match other firmware.
+Every energising command carries a wall-clock hold (``hold_ms``): the device turns the laser off
+(and stops the stage) by itself when no valid command arrives within it, and latches fault 4.
+Every command carries a sequence number that its status echoes; the host accepts exactly the
+status with its last sequence number (a duplicated, late or reordered status is a protocol fault).
+``docs/hardware.md`` is the firmware author's description; the DBC opens in ``cantools`` and
+``python -m can.viewer``.
+
+``dbc=`` of the hardware blocks takes the rig's default, a path to a ``.dbc`` file, DBC text, or a
+``cantools`` database with the same message and signal names (other ids for other firmware).
 """
 
 from __future__ import annotations
 
+import os
 from functools import lru_cache
+from importlib import resources
 
-RIG_DBC = """VERSION ""
+#: path of the rig's DBC file (package data)
+DBC_PATH = str(resources.files("hw") / "data" / "rig.dbc")
+#: the rig's DBC text
+RIG_DBC = resources.files("hw").joinpath("data/rig.dbc").read_text()
 
-NS_ :
+#: fault codes of LASER_STATUS.fault / STAGE_STATUS.fault
+FAULTS = {0: "ok", 1: "power above limit", 2: "interlock open", 3: "emergency stop", 4: "hold expired",
+          5: "invalid command", 6: "travel limit"}
+OK, POWER_LIMIT, INTERLOCK_OPEN, ESTOP, HOLD_EXPIRED, INVALID, TRAVEL_LIMIT = range(7)
 
-BS_:
-
-BU_: HOST LASER STAGE TRACKER
-
-BO_ 1 ESTOP: 1 HOST
- SG_ stop : 0|1@1+ (1,0) [0|1] "" LASER,STAGE
-
-BO_ 256 LASER_CMD: 8 HOST
- SG_ power_mW : 0|16@1+ (0.1,0) [0|2000] "mW" LASER
- SG_ rate_Hz : 16|16@1+ (1,0) [0|60000] "Hz" LASER
- SG_ shutter : 32|1@1+ (1,0) [0|1] "" LASER
- SG_ seq : 40|16@1+ (1,0) [0|65535] "" LASER
-
-BO_ 257 LASER_STATUS: 8 LASER
- SG_ power_mW : 0|16@1+ (0.1,0) [0|2000] "mW" HOST
- SG_ interlock : 16|1@1+ (1,0) [0|1] "" HOST
- SG_ fault : 24|8@1+ (1,0) [0|255] "" HOST
- SG_ seq : 40|16@1+ (1,0) [0|65535] "" HOST
-
-BO_ 512 STAGE_CMD: 8 HOST
- SG_ vx_um_s : 0|16@1- (0.1,0) [-3276.8|3276.7] "um/s" STAGE
- SG_ vy_um_s : 16|16@1- (0.1,0) [-3276.8|3276.7] "um/s" STAGE
- SG_ period_us : 32|16@1+ (1,0) [0|65535] "us" STAGE
- SG_ seq : 48|16@1+ (1,0) [0|65535] "" STAGE
-
-BO_ 513 STAGE_STATUS: 8 STAGE
- SG_ x_um : 0|24@1- (0.01,0) [-83886.08|83886.07] "um" HOST
- SG_ y_um : 24|24@1- (0.01,0) [-83886.08|83886.07] "um" HOST
- SG_ seq : 48|16@1+ (1,0) [0|65535] "" HOST
-
-BO_ 768 TRACKER_POSE: 8 TRACKER
- SG_ x_px : 0|20@1- (0.01,0) [-5242.88|5242.87] "px" HOST
- SG_ y_px : 20|20@1- (0.01,0) [-5242.88|5242.87] "px" HOST
- SG_ heading_mrad : 40|14@1- (1,0) [-8192|8191] "mrad" HOST
- SG_ frame : 54|10@1+ (1,0) [0|1023] "" HOST
-"""
-
-#: fault codes in LASER_STATUS.fault
-FAULTS = {0: "ok", 1: "power above limit", 2: "interlock open", 3: "emergency stop", 4: "watchdog"}
+REQUIRED = {
+    "ESTOP": ("stop",),
+    "LASER_CMD": ("power_mW", "rate_Hz", "shutter", "hold_ms", "seq"),
+    "LASER_STATUS": ("power_mW", "interlock", "emitting", "fault", "seq"),
+    "STAGE_CMD": ("vx_um_s", "vy_um_s", "period_us", "hold_ms", "seq"),
+    "STAGE_STATUS": ("x_um", "y_um", "fault", "seq"),
+    "TRACKER_POSE": ("x_px", "y_px", "heading_mrad", "frame"),
+    "TRACKER_LATCH": ("qx_um", "qy_um", "seq", "in_view", "frame_lo"),
+    "SIM_POSE": ("x_um", "y_um", "heading_mrad"),
+    "SIM_TIME": ("t_ns", "seq"),
+}
 
 
-@lru_cache(maxsize=8)
-def load_database(dbc_text: str = RIG_DBC):
-    """The cantools database for a DBC text (default: the rig's)."""
+class FrameError(ValueError):
+    """A received frame that is not a valid frame of the protocol (the reason is the message)."""
+
+
+@lru_cache(maxsize=16)
+def _load_text(dbc_text: str):
     import cantools
     return cantools.database.load_string(dbc_text, database_format="dbc")
 
 
+def load_database(dbc=None):
+    """The cantools database for ``dbc``: None (the rig's), a cantools ``Database``, a path to a DBC
+    file, or DBC text. Raises ``ValueError`` naming the missing message or signal when the
+    database lacks one the blocks use."""
+    import cantools
+    if dbc is None:
+        db = _load_text(RIG_DBC)
+    elif isinstance(dbc, cantools.database.can.Database):
+        db = dbc
+    elif isinstance(dbc, os.PathLike) or (isinstance(dbc, str) and "\n" not in dbc and "BO_" not in dbc):
+        if not os.path.exists(dbc):
+            raise FileNotFoundError(f"DBC file {str(dbc)!r} does not exist (dbc= takes a path, DBC text "
+                                    f"or a cantools Database)")
+        db = _load_file(os.path.abspath(os.fspath(dbc)), os.path.getmtime(dbc))
+    elif isinstance(dbc, str):
+        db = _load_text(dbc)
+    else:
+        raise TypeError(f"dbc must be a path, DBC text or a cantools Database, got {type(dbc).__name__}")
+    check_database(db)
+    return db
+
+
+@lru_cache(maxsize=16)
+def _load_file(path: str, mtime: float):
+    import cantools
+    return cantools.database.load_file(path)
+
+
 def load_dbc_file(path):
     """A cantools database from a DBC file on disk (for firmware with its own ids)."""
-    import cantools
-    return cantools.database.load_file(str(path))
+    return load_database(os.fspath(path))
+
+
+def check_database(db) -> None:
+    names = {m.name: m for m in db.messages}
+    for msg, sigs in REQUIRED.items():
+        if msg not in names:
+            raise ValueError(f"DBC lacks message {msg!r} (the hardware blocks need {sorted(REQUIRED)})")
+        have = {s.name for s in names[msg].signals}
+        missing = [s for s in sigs if s not in have]
+        if missing:
+            raise ValueError(f"DBC message {msg!r} lacks signal(s) {missing}")
+
+
+def validate(db, msg) -> tuple[str, dict]:
+    """``(message name, decoded signals)`` of a received python-can message, or :class:`FrameError`
+    when it is an error frame, a remote frame, of the wrong id type (11 vs 29 bit), of the wrong
+    length, or has a signal outside its DBC range."""
+    if msg.is_error_frame:
+        raise FrameError(f"CAN error frame (id 0x{msg.arbitration_id:X}, data {bytes(msg.data).hex()})")
+    try:
+        m = db.get_message_by_frame_id(msg.arbitration_id)
+    except KeyError:
+        raise FrameError(f"unknown id 0x{msg.arbitration_id:X}") from None
+    if bool(msg.is_extended_id) != bool(m.is_extended_frame):
+        kind = "29-bit" if msg.is_extended_id else "11-bit"
+        raise FrameError(f"{kind} frame with id 0x{msg.arbitration_id:X}: {m.name} is "
+                         f"{'29' if m.is_extended_frame else '11'}-bit")
+    if msg.is_remote_frame:
+        raise FrameError(f"remote frame for {m.name}")
+    if msg.dlc != m.length or len(msg.data) != m.length:
+        raise FrameError(f"{m.name} with DLC {msg.dlc} (expected {m.length})")
+    sig = m.decode(bytes(msg.data), decode_choices=False, scaling=True)
+    for s in m.signals:
+        v = sig[s.name]
+        eps = 1e-9 * max(1.0, abs(s.scale))
+        if (s.minimum is not None and v < s.minimum - eps) or (s.maximum is not None and v > s.maximum + eps):
+            raise FrameError(f"{m.name}.{s.name} = {v:g} {s.unit or ''} outside its range "
+                             f"[{s.minimum:g}, {s.maximum:g}]".replace("  ", " "))
+    return m.name, sig
+
+
+def encode(db, name: str, **signals):
+    """A python-can message for ``name`` (strict: a value outside the DBC range raises
+    ``cantools`` ``EncodeError``)."""
+    import can
+    m = db.get_message_by_name(name)
+    return can.Message(arbitration_id=m.frame_id, data=m.encode(signals, strict=True),
+                       is_extended_id=m.is_extended_frame)
