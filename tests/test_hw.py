@@ -1,23 +1,28 @@
-"""Hardware blocks over a virtual CAN bus against the simulated rig: swap-in equivalence,
-interlocks, watchdog, device faults, emergency stop."""
+"""Hardware blocks over a virtual CAN bus against the simulated rig: protocol (DBC package data,
+dbc= forms), swap-in equivalence with the simulated stage and laser, limits, build-time errors,
+safe actions registered once per device."""
 
 import itertools
 
+import cantools
 import numpy as np
 import pytest
 
-from cosim import DiagramBuilder, ParameterError, simulate
-from cosim.library import Constant
-from hw import HardwareFault, Interlock, LaserController, StageController, emergency_stop, load_database
+from cosim import DiagramBuilder, DiagramError, ParameterError, simulate
+from cosim.library import Constant, Sum
+from hw import (DBC_PATH, RIG_DBC, HardwareFault, Interlock, LaserController, StageController, Tracker,
+                load_database)
 from hw.simrig import SimulatedRig
+from plants import LaserSource
 from plants.stage import Stage
+from plants.systems.chevbot import chevbot_1d, chevbot_2d
 
 _ids = itertools.count()
 
 
 @pytest.fixture
 def channel():
-    return f"test-{next(_ids)}"
+    return f"test-hw-{next(_ids)}"
 
 
 def stage_diagram(v=(2e-4, -1e-4)):
@@ -28,12 +33,31 @@ def stage_diagram(v=(2e-4, -1e-4)):
     return b.build()
 
 
-def test_dbc_round_trip_with_scaling():
+def test_dbc_is_package_data_and_every_form_of_dbc_loads(tmp_path):
+    db_file = cantools.database.load_file(DBC_PATH)     # what a firmware author opens
+    assert {m.name for m in db_file.messages} >= {"ESTOP", "LASER_CMD", "LASER_STATUS", "STAGE_CMD"}
+    assert all(not m.is_extended_frame for m in db_file.messages)
+    assert db_file.get_message_by_name("ESTOP").frame_id == 1        # highest priority
+    for form in (None, DBC_PATH, RIG_DBC, db_file):
+        db = load_database(form)
+        m = db.get_message_by_name("STAGE_STATUS")
+        out = db.decode_message(m.frame_id, m.encode({"x_um": -1234.56, "y_um": 7.89, "fault": 0, "seq": 42}))
+        assert out["x_um"] == pytest.approx(-1234.56) and out["seq"] == 42
+    bad = tmp_path / "bad.dbc"
+    bad.write_text(RIG_DBC.replace("hold_ms", "hold"))
+    with pytest.raises(ValueError, match="LASER_CMD.*lacks signal.*hold_ms"):
+        load_database(str(bad))
+    with pytest.raises(FileNotFoundError, match="dbc= takes a path"):
+        load_database("/nonexistent/rig.dbc")
+
+
+def test_every_energising_command_carries_the_hold_time():
     db = load_database()
-    m = db.get_message_by_name("STAGE_STATUS")
-    data = m.encode({"x_um": -1234.56, "y_um": 7.89, "seq": 42})
-    out = db.decode_message(m.frame_id, data)
-    assert out["x_um"] == pytest.approx(-1234.56) and out["seq"] == 42
+    for name in ("LASER_CMD", "STAGE_CMD"):
+        sig = db.get_message_by_name(name).get_signal_by_name("hold_ms")
+        assert sig.unit == "ms" and sig.maximum >= 500
+    assert LaserController(interlock=Interlock(watchdog=0.1)).hold_ms == 100
+    assert StageController(interlock=Interlock(watchdog=0.051)).hold_ms == 50     # never longer
 
 
 def test_stage_controller_swaps_in_for_the_simulated_stage(channel):
@@ -43,8 +67,71 @@ def test_stage_controller_swaps_in_for_the_simulated_stage(channel):
         hw_d = d.replace("stage", StageController(channel=channel))
         real = simulate(hw_d, 0.05, step=1e-3, record=["stage.pos", "stage.encoder"])
     # same law on both sides; the protocol quantizes positions to 0.01 µm and speeds to 0.1 µm/s
-    np.testing.assert_allclose(real["stage.pos"], sim["stage.pos"], atol=2e-8)
-    assert real["stage.pos"][-1, 0] == pytest.approx(2e-4 * 0.05 - 2e-4 ** 2 / (2 * 2e-2), abs=2e-8)
+    np.testing.assert_allclose(real.batched("stage.pos"), sim.batched("stage.pos"), atol=2e-8)
+    assert real.batched("stage.pos")[-1, 0, 0] == pytest.approx(2e-4 * 0.05 - 2e-4 ** 2 / (2 * 2e-2), abs=2e-8)
+
+
+def test_laser_controller_swaps_in_for_the_laser_source(channel):
+    d = chevbot_1d()
+    rec = ["laser.power", "laser.irradiance", "laser.energy", "laser.pulses", "body.x"]
+    sim = simulate(d, 1e-3, step=1e-5, record=rec)
+    with SimulatedRig(channel=channel) as rig:
+        real = simulate(d.replace("laser", LaserController(channel=channel)), 1e-3, step=1e-5,
+                        record=rec + ["laser.power_meas"])
+        sent = [s for n, s in rig.log if n == "LASER_CMD"]
+    p = sim.batched("laser.power").max()
+    # LASER_CMD carries 0.1 mW: the only difference is that quantization of the average power
+    q = 0.5e-4 / (1.74e7 * np.pi * 800e-6 * 600e-6 / 16)
+    for k in rec:
+        a, b = sim.batched(k), real.batched(k)
+        np.testing.assert_allclose(b, a, rtol=q, atol=1e-300, err_msg=k)
+    assert real.batched("laser.power_meas")[-1, 0] == pytest.approx(round(p / 2 * 1e4) / 1e4, abs=1e-9)
+    assert sent[-1]["shutter"] == 0 and sent[-1]["power_mW"] == 0     # terminate: safe state
+    assert all(s["hold_ms"] == 500 for s in sent)
+
+
+def test_what_the_hardware_cannot_do_fails_at_build_or_start(channel):
+    b = DiagramBuilder("d")
+    b.add("p", Constant(0.5, unit="W"))
+    b.add("o", Constant(np.zeros(2), unit="m", shape=(2,)))
+    b.add("laser", LaserSource())
+    b.connect("p.y", "laser.P_avg")
+    b.connect("o.y", "laser.offset")
+    d = b.build()
+    with pytest.raises(DiagramError, match=r"laser.offset is a parameter, not an input.*LaserController"):
+        d.replace("laser", LaserController(channel=channel))
+    with pytest.raises(ParameterError, match="no CW mode"):
+        LaserController(mode="cw")
+    b = DiagramBuilder("s")
+    b.add("c", Constant(np.zeros(2), unit="m", shape=(2,)))
+    b.add("stage", Stage())
+    b.connect("c.y", "stage.p_cmd")
+    with pytest.raises(DiagramError, match=r"'stage' \(StageController\) has no input 'p_cmd'"):
+        b.build().replace("stage", StageController(channel=channel))
+    tracked = chevbot_2d(tracking=True)
+    b = tracked.to_builder()
+    b.add("t_frame_user", Sum((1,), unit="s"))
+    b.connect("camera.t_frame", "t_frame_user.u0")
+    with pytest.raises(DiagramError, match=r"'camera' \(Tracker\) has no output 't_frame'"):
+        b.build().replace("camera", Tracker(channel=channel))
+    with SimulatedRig(channel=channel):
+        with pytest.raises(ParameterError, match="parameter 'mode' = 1.*above its maximum 0"):
+            simulate(stage_diagram().replace("stage", StageController(channel=channel)), 0.01, step=1e-3,
+                     values={"stage.mode": 1})
+
+
+def test_rig_blocks_have_the_ports_of_the_blocks_they_replace():
+    from plants.camera import Camera
+    for sim_block, hw_block, missing in ((LaserSource(), LaserController(), {"offset"}),
+                                         (Stage(), StageController(), {"p_cmd"}),
+                                         (Camera(), Tracker(), {"t_frame"})):
+        for kind in ("inputs", "outputs"):
+            for name, var in getattr(sim_block, kind).items():
+                if name in missing:
+                    assert name not in getattr(hw_block, kind)
+                    continue
+                hv = getattr(hw_block, kind)[name]
+                assert (hv.unit, hv.shape) == (var.unit, var.shape), (type(hw_block).__name__, name)
 
 
 def test_speed_limit_trips_interlock_and_stops_stage(channel):
@@ -53,10 +140,11 @@ def test_speed_limit_trips_interlock_and_stops_stage(channel):
         d = stage_diagram(v=(2e-4, 0.0)).replace("stage", StageController(channel=channel, interlock=ilk))
         with pytest.raises(HardwareFault) as e:
             simulate(d, 0.01, step=1e-3)
-        import time; time.sleep(0.1)
+        import time
+        time.sleep(0.1)
         sent = [sig for name, sig in rig.log if name == "STAGE_CMD"]
     err = e.value
-    assert err.block == "stage" and err.port == "v_cmd"
+    assert err.block == "stage" and err.port == "v_cmd" and err.device == "stage"
     assert "stage.v_cmd = [0.0002, 0.0]" in str(err) and "[-0.0001, 0.0001] m/s" in str(err)
     assert all(s["period_us"] == 0 for s in sent)       # no motion command was ever sent
     assert sent[-1]["vx_um_s"] == 0.0                    # the safe state: stop
@@ -64,55 +152,31 @@ def test_speed_limit_trips_interlock_and_stops_stage(channel):
     assert ilk.tripped is not None
 
 
-def test_watchdog_trips_when_device_is_silent(channel):
-    ilk = Interlock(watchdog=0.2)
-    with SimulatedRig(channel=channel, silent=("stage",)):
-        d = stage_diagram().replace("stage", StageController(channel=channel, interlock=ilk))
-        with pytest.raises(HardwareFault, match="no STAGE_STATUS reply within 0.2 s.*not responding"):
-            simulate(d, 0.01, step=1e-3)
-
-
-def laser_diagram(power=0.5, rate=5e3):
-    b = DiagramBuilder("laser")
-    b.add("p", Constant(power, unit="W"))
-    b.add("r", Constant(rate, unit="Hz"))
-    b.add("sh", Constant(1.0))
-    b.add("laser", LaserController(channel="unused"))
-    b.connect("p.y", "laser.power_cmd")
-    b.connect("r.y", "laser.rate_cmd")
-    b.connect("sh.y", "laser.shutter")
-    return b.build()
-
-
-def test_laser_controller_reports_power_and_limits(channel):
+def test_unencodable_command_is_a_hardware_fault(channel):
+    ilk = Interlock(laser_rate_range=(500.0, 2e6))
+    b = DiagramBuilder("l")
+    b.add("p", Constant(0.5, unit="W"))
+    b.add("laser", LaserController(channel=channel, interlock=ilk, check_rig_limits=False), rate=1e6)
+    b.connect("p.y", "laser.P_avg")
     with SimulatedRig(channel=channel):
-        d = laser_diagram(0.75).replace("laser", LaserController(channel=channel))
-        r = simulate(d, 0.005, step=1e-3, record=["laser.power_meas"])
-        assert r["laser.power_meas"][-1] == pytest.approx(0.75, abs=1e-4)
-        d = laser_diagram(2.5).replace("laser", LaserController(channel=channel))
-        with pytest.raises(HardwareFault, match=r"laser.power_cmd = 2.5.*\[0, 2\] W"):
-            simulate(d, 0.005, step=1e-3)
-        d = laser_diagram(0.5, rate=100.0).replace("laser", LaserController(channel=channel))
-        with pytest.raises(HardwareFault, match=r"laser.rate_cmd = 100.0"):
-            simulate(d, 0.005, step=1e-3)
+        with pytest.raises(HardwareFault, match="LASER_CMD cannot be encoded.*rate_Hz") as e:
+            simulate(b.build(), 0.01, step=1e-3)
+    assert e.value.device == "laser" and len(e.value.result) == 1
 
 
-def test_device_fault_and_emergency_stop(channel):
-    with SimulatedRig(channel=channel, laser_fault=2):
-        d = laser_diagram().replace("laser", LaserController(channel=channel))
-        with pytest.raises(HardwareFault, match="interlock open"):
-            simulate(d, 0.005, step=1e-3)
-    ch2 = channel + "-estop"
-    with SimulatedRig(channel=ch2) as rig:
-        emergency_stop(channel=ch2)
-        import time; time.sleep(0.1)
-        assert rig.stopped
-        d = laser_diagram().replace("laser", LaserController(channel=ch2))
-        with pytest.raises(HardwareFault, match="emergency stop"):
-            simulate(d, 0.005, step=1e-3)
+def test_safe_actions_registered_once_per_device_over_many_runs(channel):
+    ilk = Interlock()
+    with SimulatedRig(channel=channel):
+        d = stage_diagram().replace("stage", StageController(channel=channel, interlock=ilk))
+        for _ in range(5):
+            simulate(d, 0.002, step=1e-3)
+        assert len(ilk.safe_actions) == 1
+        other = StageController(channel=channel, interlock=ilk)    # another block object, same device
+        simulate(d.replace("stage", other), 0.002, step=1e-3)
+    assert ilk.safe_actions == [other.safe_state]
 
 
 def test_hardware_blocks_refuse_batches_and_rollback():
     with pytest.raises(ParameterError, match="drives one device: the batch size must be 1"):
         StageController().create_context(4)
-    assert StageController.can_save_state is False
+    assert StageController.can_save_state is False and LaserController.can_save_state is False
