@@ -143,6 +143,7 @@ class CanHub:
         self._srv.bind(self.path)
         self._srv.listen(16)
         self._clients: dict[socket.socket, bytes] = {}
+        self._deaf: set = set()
         self._run = True
         self._wake_r, self._wake_w = os.pipe()
         self._thread = threading.Thread(target=self._serve, name=f"can-hub {self.path}", daemon=True)
@@ -174,14 +175,15 @@ class CanHub:
                     self._clients[s] = buf[n:]
                     if n:
                         for other in list(self._clients):
-                            if other is not s:
+                            if other is not s and other not in self._deaf:
                                 try:
                                     other.sendall(buf[:n])
-                                except OSError:
-                                    self._drop(other)
+                                except OSError:      # gone: read what it sent until its EOF
+                                    self._deaf.add(other)
 
     def _drop(self, s):
         self._clients.pop(s, None)
+        self._deaf.discard(s)
         try:
             s.close()
         except OSError:
