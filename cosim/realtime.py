@@ -16,6 +16,7 @@ overruns say by how much it fell behind.
 from __future__ import annotations
 
 import logging
+import math
 import time as _time
 
 from .errors import SimulationError
@@ -33,7 +34,7 @@ class RealtimePacer:
     def __init__(self, rate: float = 1.0, *, policy: str = "warn", tolerance: float = 2e-3,
                  clock=_time.monotonic, sleep=_time.sleep):
         rate = float(rate)
-        if not rate > 0 or rate != rate or rate == float("inf"):
+        if not (rate > 0 and math.isfinite(rate)):
             raise ValueError(f"realtime rate must be a positive finite number, got {rate!r}")
         if policy not in POLICIES:
             raise ValueError(f"realtime policy must be one of {POLICIES}, got {policy!r}")
@@ -69,8 +70,7 @@ class RealtimePacer:
             return late
         if late > self.tolerance:
             self.overruns += 1
-            if late > self.max_lateness:
-                self.max_lateness = late
+            self.max_lateness = max(self.max_lateness, late)
             if self.overruns == 1:
                 log.warning("real time (rate %g): %.3g s behind the wall clock at t=%.9g s", self.rate, late, t)
             if self.policy == "stop":

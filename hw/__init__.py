@@ -4,5 +4,17 @@ from .blocks import CanBlock, LaserController, StageController, Tracker, emergen
 from .protocol import DBC_PATH, RIG_DBC, FrameError, load_database, load_dbc_file
 from .safety import HardwareFault, Interlock
 
-__all__ = ["CanBlock", "LaserController", "StageController", "Tracker", "emergency_stop", "RIG_DBC", "DBC_PATH",
-           "FrameError", "load_database", "load_dbc_file", "HardwareFault", "Interlock"]
+__all__ = [
+           "DBC_PATH",
+           "RIG_DBC",
+           "CanBlock",
+           "FrameError",
+           "HardwareFault",
+           "Interlock",
+           "LaserController",
+           "StageController",
+           "Tracker",
+           "emergency_stop",
+           "load_database",
+           "load_dbc_file",
+]

@@ -118,7 +118,7 @@ class CanBlock(Block):
             msg = self.db.get_message_by_name(m)
             ids[msg.frame_id] = (m, bool(msg.is_extended_frame))
         self._ids = ids
-        self.hold_ms = max(2, 2 * int(math.floor(self.interlock.watchdog * 1e3 / 2 + 1e-9)))
+        self.hold_ms = max(2, 2 * math.floor(self.interlock.watchdog * 1e3 / 2 + 1e-9))
 
     @property
     def device_key(self):
@@ -311,7 +311,7 @@ class StageController(CanBlock):
             chunk = min(remaining, 0.065)
             seq = self.next_seq("STAGE_CMD")
             self.send("STAGE_CMD", energised=moving, t=t_now, vx_um_s=v[0] * 1e6, vy_um_s=v[1] * 1e6,
-                      period_us=int(round(chunk * 1e6)), hold_ms=self.hold_ms, seq=seq)
+                      period_us=round(chunk * 1e6), hold_ms=self.hold_ms, seq=seq)
             st = self._status(self.await_reply("STAGE_STATUS", seq, t_now), t_now)
             self._last_pos = np.array([st["x_um"], st["y_um"]]) * 1e-6
             remaining -= chunk
@@ -386,7 +386,7 @@ class LaserController(CanBlock, LaserSource):
         LaserSource.step(self, s, t, h)
         seq = self.next_seq("LASER_CMD")
         on = shutter and p > 0
-        self.send("LASER_CMD", energised=on, t=t, power_mW=p * 1e3, rate_Hz=int(round(rate)), shutter=int(shutter),
+        self.send("LASER_CMD", energised=on, t=t, power_mW=p * 1e3, rate_Hz=round(rate), shutter=int(shutter),
                   hold_ms=self.hold_ms, seq=seq)
         st = self.await_reply("LASER_STATUS", seq, t)
         self._power = st["power_mW"] * 1e-3
@@ -462,7 +462,7 @@ class Tracker(CanBlock):
             hd = (hd + math.pi) % (2 * math.pi) - math.pi
             self.send("SIM_POSE", t=t, x_um=pos[0] * 1e6, y_um=pos[1] * 1e6, heading_mrad=hd * 1e3)
             seq = self.next_seq("SIM_TIME")
-            self.send("SIM_TIME", t=t, t_ns=int(round(t * 1e9)), seq=seq)
+            self.send("SIM_TIME", t=t, t_ns=round(t * 1e9), seq=seq)
             latch = self.await_reply("TRACKER_LATCH", seq, t)
             pose = self.latest.pop("TRACKER_POSE", None)
             if pose is None or int(pose["frame"]) % 128 != int(latch["frame_lo"]):
@@ -528,4 +528,4 @@ def emergency_stop(channel: str = "microcosim", interface: str = "virtual", dbc=
         bus.shutdown()
 
 
-__all__ = ["CanBlock", "StageController", "LaserController", "Tracker", "emergency_stop", "ESTOP"]
+__all__ = ["ESTOP", "CanBlock", "LaserController", "StageController", "Tracker", "emergency_stop"]

@@ -61,9 +61,9 @@ def send_signal(signum):
 
 
 # ---------------------------------------------------------------------------- the fault matrix
-from dataclasses import dataclass, field  # noqa: E402
+from dataclasses import dataclass, field
 
-import numpy as np  # noqa: E402
+import numpy as np
 
 
 @dataclass

@@ -10,8 +10,16 @@ import pytest
 
 from cosim import DiagramBuilder, DiagramError, ParameterError, simulate
 from cosim.library import Constant, Sum
-from hw import (DBC_PATH, RIG_DBC, HardwareFault, Interlock, LaserController, StageController, Tracker,
-                load_database)
+from hw import (
+    DBC_PATH,
+    RIG_DBC,
+    HardwareFault,
+    Interlock,
+    LaserController,
+    StageController,
+    Tracker,
+    load_database,
+)
 from hw.simrig import SimulatedRig
 from plants import LaserSource
 from plants.stage import Stage

@@ -6,7 +6,6 @@ import os
 import tempfile
 
 import numpy as np
-import pytest
 
 from cosim import simulate
 from hw import Interlock, LaserController, StageController, Tracker
@@ -29,7 +28,7 @@ def test_chevbot_2d_tracked_with_every_rig_block_against_a_rig_process():
     sock = os.path.join(tempfile.gettempdir(), f"mcsim-dropin-{os.getpid()}.sock")
     with RigProcess(sock, camera=CAM) as rig:
         ilk = Interlock(watchdog=0.5, reply_timeout=0.2)
-        kw = dict(channel=sock, interface="unix", interlock=ilk)
+        kw = {"channel": sock, "interface": "unix", "interlock": ilk}
         hw = d.replace("laser", LaserController(**kw)).replace("stage", StageController(**kw)) \
               .replace("camera", Tracker(**kw, **CAM))
         real = simulate(hw, T_END, step=STEP, record=REC, values=values)

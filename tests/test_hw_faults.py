@@ -20,8 +20,16 @@ import time
 import pytest
 
 from hw import HardwareFault, Interlock
-from hw.faults import (FaultInjector, bus_off, close_bus, estop, fault_diagram, run_fault, send_signal,
-                       stall)
+from hw.faults import (
+    FaultInjector,
+    bus_off,
+    close_bus,
+    estop,
+    fault_diagram,
+    run_fault,
+    send_signal,
+    stall,
+)
 from hw.simrig import RigProcess, SimulatedRig
 
 WD = 0.1            # watchdog = hold time in these tests
@@ -35,7 +43,7 @@ def _sock():
 
 def _setup(ch, laser=True, stage=True, action=None, at=5e-3):
     ilk = Interlock(watchdog=WD, reply_timeout=0.05)
-    kw = dict(channel=ch, interface="unix", interlock=ilk)
+    kw = {"channel": ch, "interface": "unix", "interlock": ilk}
     d = fault_diagram(laser=laser, stage=stage, laser_kw=kw, stage_kw=kw)
     inj = None
     if action is not None:
@@ -204,3 +212,57 @@ def test_host_process_killed_leaves_the_laser_off_within_one_hold_time(sig, tmp_
         rep = json.loads(out.strip().splitlines()[-1])
         assert rep["error"] == "HardwareFault" and rep["cause"] == "host received SIGTERM" and rep["rows"] > 0
         assert offs[0]["cause"] == "command"          # the host turned it off, before the hold ran out
+
+
+# ---------------------------------------------------------------- engine shutdown (every block safe)
+import numpy as np
+
+from cosim import Block, DiagramBuilder, Output, SimulationError, simulate
+
+
+class _Boom(Block):
+    y = Output(unit="1", depends_on=())
+
+    def output(self, s, t):
+        s.y = np.zeros(s.n)
+
+    def terminate(self, s):
+        raise RuntimeError("bus already closed")
+
+
+class _Flag(Block):
+    def __init__(self, fail_at=None):
+        self.fail_at, self.terminated = fail_at, 0
+
+    def step(self, s, t, h):
+        if self.fail_at is not None and t >= self.fail_at:
+            raise HardwareFault("laser: device fault", device="laser", cause="device fault", time=t)
+
+    def terminate(self, s):
+        self.terminated += 1
+
+
+def _shutdown_diagram(fail_at):
+    b = DiagramBuilder("shutdown")
+    b.add("stage", _Boom())             # ordered first, raises at terminate
+    flag = _Flag(fail_at)
+    b.add("laser", flag)
+    return b.build(), flag
+
+
+def test_shutdown_reaches_every_block_and_keeps_the_runs_error():
+    d, flag = _shutdown_diagram(fail_at=3e-3)
+    with pytest.raises(HardwareFault, match="device fault") as e:
+        simulate(d, 0.01, step=1e-3)
+    assert flag.terminated == 1                              # the block after the failing one was terminated
+    assert e.value.device == "laser" and len(e.value.result) == 4
+    assert any("terminate of block 'stage' failed: RuntimeError: bus already closed" in n
+               for n in getattr(e.value, "__notes__", []))
+
+
+def test_a_failing_terminate_after_a_good_run_names_the_block_and_keeps_the_result():
+    d, flag = _shutdown_diagram(fail_at=None)
+    with pytest.raises(SimulationError, match="terminate of block 'stage' failed") as e:
+        simulate(d, 0.005, step=1e-3)
+    assert flag.terminated == 1 and e.value.block == "stage" and len(e.value.result) == 6
+    assert isinstance(e.value.__cause__, RuntimeError)
