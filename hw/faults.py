@@ -144,6 +144,11 @@ def run_fault(name, diagram, *, watchdog, events, injector=None, t_end=0.5, step
     else:
         f = [e["t"] for e in ev if e["event"] == "fault"]
         out.fault = f[0] if f else None
+    if out.fault is not None:       # a device that ignores the host turns off when its hold runs out
+        while _time.monotonic() < out.fault + watchdog + 0.1 and not any(
+                e["event"] == "laser_off" and e["t"] >= out.fault - 1e-3 for e in ev):
+            _time.sleep(0.01)
+            ev = [e for e in events() if e["t"] >= t_start]
     if interlock is not None:
         out.host_off = interlock.safe_wall.get("laser")
         out.stage_stop = interlock.safe_wall.get("stage")
