@@ -188,3 +188,46 @@ def test_hardware_blocks_refuse_batches_and_rollback():
     with pytest.raises(ParameterError, match="drives one device: the batch size must be 1"):
         StageController().create_context(4)
     assert StageController.can_save_state is False and LaserController.can_save_state is False
+
+
+def test_free_running_tracker_follows_published_frames_and_trips_when_they_stop(channel):
+    import threading
+    import time
+
+    import can
+
+    from hw.protocol import encode
+    db = load_database()
+    stop = threading.Event()
+
+    def publish():               # a tracker publishing 200 frames/s on its own
+        bus = can.Bus(interface="virtual", channel=channel)
+        k = 0
+        while not stop.wait(0.005):
+            k += 1
+            bus.send(encode(db, "TRACKER_POSE", x_px=300.0 + 0.01 * k, y_px=200.0, heading_mrad=500.0, frame=k % 1024))
+            bus.send(encode(db, "TRACKER_LATCH", qx_um=1.5, qy_um=-2.0, seq=0, in_view=1, frame_lo=k % 128))
+        bus.shutdown()
+
+    b = DiagramBuilder("cam")
+    b.add("p", Constant(np.zeros(2), unit="m", shape=(2,)))
+    ilk = Interlock(watchdog=0.1)
+    b.add("camera", Tracker(channel=channel, sync=False, interlock=ilk))
+    b.connect("p.y", "camera.pos")
+    d = b.build()
+    th = threading.Thread(target=publish)
+    th.start()
+    try:
+        r = simulate(d, 0.1, step=1e-3, realtime=1.0, record=["camera.px", "camera.frame", "camera.q_frame",
+                                                               "camera.heading_meas"])
+    finally:
+        stop.set()
+        th.join()
+    frames = r.batched("camera.frame")[:, 0]
+    assert frames[-1] >= 10 and np.all(np.diff(frames) >= 0)
+    assert r.batched("camera.px")[-1, 0, 1] == pytest.approx(200.0)
+    assert r.batched("camera.q_frame")[-1, 0] == pytest.approx([1.5e-6, -2e-6])
+    assert r.batched("camera.heading_meas")[-1, 0] == pytest.approx(0.5)
+    with pytest.raises(HardwareFault, match="no TRACKER_POSE for 0.1 s") as e:
+        simulate(d, 1.0, step=1e-3, realtime=1.0)
+    assert e.value.device == "camera"
