@@ -54,6 +54,7 @@ def matrix(wd, stall_s):
         ("e-stop, stage-only diagram", {}, lambda d: estop(d.blocks["stage"].channel, "unix"), {"laser": False}),
         ("SIGTERM", {}, lambda d: send_signal(signal.SIGTERM), {}),
         ("SIGHUP", {}, lambda d: send_signal(signal.SIGHUP), {}),
+        ("unencodable command (rate_Hz = 1e6)", {}, None, {"rate": 1e6}),
     ]
     return cases
 
@@ -61,9 +62,13 @@ def matrix(wd, stall_s):
 def run_case(name, faults, action, opts, wd, tmp):
     sock = os.path.join(tmp, f"rig{abs(hash(name)) % 10**8}.sock")
     with RigProcess(sock, faults=faults) as rig:
-        ilk = Interlock(watchdog=wd)
+        ilk = Interlock(watchdog=wd, laser_rate_range=(500.0, 2e6) if "rate" in opts else (500.0, 60e3))
         kw = dict(channel=sock, interface="unix", interlock=ilk)
-        d = fault_diagram(laser=opts.get("laser", True), laser_kw=kw, stage_kw=kw)
+        d = fault_diagram(laser=opts.get("laser", True), laser_kw=dict(kw, check_rig_limits=False), stage_kw=kw)
+        if "rate" in opts:          # past the interlock's range check: only the encoder can refuse it
+            b = d.to_builder()
+            b.set("laser.rate", opts["rate"])
+            d = b.build()
         inj = None
         if action is not None:
             inj = FaultInjector(opts.get("at", 5e-3), action(d))
@@ -74,6 +79,9 @@ def run_case(name, faults, action, opts, wd, tmp):
         o = run_fault(name, d, watchdog=wd, events=rig.events, injector=inj, output_dir=out_dir, interlock=ilk,
                       t_end=opts.get("t_end", 2.0), step=opts.get("step", 1e-4), realtime=opts.get("realtime"),
                       settle=0.1)
+        if o.fault is None:         # detected by the host alone: the fault is the trip
+            o.fault = ilk.trip_wall
+            o.extra["laser_on_at_fault"] = False
         if not opts.get("laser", True):
             stops = [e["t"] for e in rig.events() if e["event"] == "stage_stop" and o.fault and e["t"] >= o.fault]
             o.extra["stage_stop"] = stops[0] if stops else None
@@ -138,8 +146,9 @@ def main(argv=None):
         for name, faults, action, opts in matrix(wd, args.stall):
             o = run_case(name, faults, action, opts, wd, tmp)
             dev_t = o.device_off if opts.get("laser", True) else o.extra.get("stage_stop")
-            ok = dev_t is not None and o.fault is not None and dev_t - o.fault <= wd + 0.02 and \
-                type(o.error).__name__ == "HardwareFault" and o.rows == o.rows_on_disk
+            laser_was_on = o.extra.get("laser_on_at_fault", True) or not opts.get("laser", True)
+            in_time = not laser_was_on or (dev_t is not None and o.fault is not None and dev_t - o.fault <= wd + 0.02)
+            ok = in_time and type(o.error).__name__ == "HardwareFault" and o.rows == o.rows_on_disk
             label = name + (" [stage stop]" if not opts.get("laser", True) else "")
             print(f"{label:44s} {fmt(o, o.host_off if opts.get('laser', True) else o.stage_stop)} {fmt(o, dev_t)} "
                   f"{'yes' if ok else 'NO':>3s} {o.rows:5d}/{o.rows_on_disk:<5d}  {o.ended[:90]}")
@@ -153,7 +162,8 @@ def main(argv=None):
         rows.append({"fault": "SIGKILL", "host_off_wd": None, "device_off_wd": p, "rows": None, "rows_on_disk": kept,
                      "ended": "killed", "ok": ok})
     print("host off: the host's laser-off command (stage stop for the stage-only row); dev off: the device turned "
-          "the laser off; ok: device off within one period + 20 ms, HardwareFault, rows on disk == rows in the error")
+          "the laser off; ok: device off within one period + 20 ms (where it was on), HardwareFault, rows on disk == "
+          "rows in the error")
     if args.json:
         with open(args.json, "w") as f:
             json.dump(rows, f, indent=1)
