@@ -24,10 +24,18 @@ import time
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from hw import Interlock  # noqa: E402
-from hw.faults import (FaultInjector, bus_off, close_bus, estop, fault_diagram, run_fault, send_signal,  # noqa: E402
-                       stall)
-from hw.simrig import RigProcess  # noqa: E402
+from hw import Interlock
+from hw.faults import (
+    FaultInjector,
+    bus_off,
+    close_bus,
+    estop,
+    fault_diagram,
+    run_fault,
+    send_signal,
+    stall,
+)
+from hw.simrig import RigProcess
 
 
 def matrix(wd, stall_s):
