@@ -1,0 +1,179 @@
+"""Regenerate the generated tables of ``docs/reproduction.md`` from the models.
+
+    python docs/reproduce.py            # recompute every table and rewrite the page
+    python docs/reproduce.py --check    # recompute, exit 1 if the page is stale (CI runs this)
+    python docs/reproduce.py --only table_vi serpenbot_kinematic_fit --check
+
+Each table sits in the page between ``<!-- generated: NAME -->`` and ``<!-- end: NAME -->``; the
+text around it is written by hand and quotes no number that a table here does not also give.
+Numbers are rounded as printed, so a check fails only when a printed digit changes. ``fast``
+tables take seconds and are checked by ``tests/test_docs_reproduction.py``; the others are
+checked by the CI step ``python docs/reproduce.py --check``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import re
+import sys
+from pathlib import Path
+from typing import Callable
+
+PAGE = Path(__file__).with_name("reproduction.md")
+log = logging.getLogger("microcosim.docs")
+
+
+class Table:
+    def __init__(self, name: str, fn: Callable[[], str], fast: bool):
+        self.name, self.fn, self.fast = name, fn, fast
+
+
+TABLES: dict[str, Table] = {}
+
+
+def table(name: str, fast: bool = True):
+    def deco(fn):
+        TABLES[name] = Table(name, fn, fast)
+        return fn
+    return deco
+
+
+def md_table(header: list[str], rows: list[list[str]]) -> str:
+    out = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    out += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+    return "\n".join(out)
+
+
+# ----------------------------------------------------------------------------------- tables
+@table("table_vi")
+def _table_vi() -> str:
+    """ETA resonances from eqs. 5-4, 5-5, 5-7 with Table V as printed (decision D7)."""
+    from plants.eta import PRESET_LEFT, PRESET_RIGHT, beam_inertia, resonance_frequency, serpentine_ky
+    rows = []
+    for side, P, pub in (("left", PRESET_LEFT, 86.5), ("right", PRESET_RIGHT, 87.7)):
+        inertia = beam_inertia(P["t_b"], P["h"])
+        ky = float(serpentine_ky(P["E"], inertia, inertia, P["l_o"], P["l_p"], P["N"]))
+        f = float(resonance_frequency(ky, P["m"], P["N_s"]))
+        rows.append([side, f"{pub} kHz", f"{f / 1e3:.2f} kHz", f"{ky:.4f} N/m", f"{f / 1e3 / pub:.2f}"])
+    return md_table(["leg", "Table VI (paper)", "eqs. 5-5, 5-7 with Table V", "k_y", "ratio"], rows)
+
+
+@table("serpenbot_kinematic_fit")
+def _serpenbot_fit() -> str:
+    """The kinematic SerpenBot fit (6-8, 6-9) to the three published design-28 numbers."""
+    from plants.systems.serpenbot import DEG, calibrate_kinematic
+    c = calibrate_kinematic()
+    m, h, d29 = c["model"], c["held_out"], c["design29"]
+    rows = [
+        ["K_l (left, right)", "—", f"{c['K_l'][0]:.3e}, {c['K_l'][1]:.3e} m/(s·W)", "—"],
+        ["ζ", "—", f"{c['zeta']:.3f}", "—"],
+        ["v, 1000 Hz (fitted)", "68 µm/s", f"{m['v_forward'] * 1e6:.3f} µm/s",
+         f"{(m['v_forward'] - 68e-6) * 1e6:+.3f} µm/s"],
+        ["ω, 600 Hz (fitted)", "+3.8 °/s", f"{m['omega_left'] / DEG:+.3f} °/s",
+         f"{m['omega_left'] / DEG - 3.8:+.3f} °/s"],
+        ["ω, 1700 Hz (fitted)", "−2.3 °/s", f"{m['omega_right'] / DEG:+.3f} °/s",
+         f"{m['omega_right'] / DEG + 2.3:+.3f} °/s"],
+        ["**held out** ω, 1000 Hz", "0 (straight)", f"{h['omega_forward'] / DEG:+.3f} °/s",
+         f"turn radius {abs(m['v_forward'] / h['omega_forward']) * 1e3:.1f} mm"],
+        ["**held out** v, design 29, 1100 Hz", "−57 µm/s", f"{h['v_backward'] * 1e6:.1f} µm/s",
+         f"{h['error'] * 1e6:+.1f} µm/s ({h['rel_error'] * 100:+.0f} %)"],
+        ["not fitted: ω design 29, 2000 / 700 Hz", "2.3–3.8 °/s",
+         f"{d29['omega_left'] / DEG:+.2f} / {d29['omega_right'] / DEG:+.2f} °/s", "—"],
+    ]
+    return md_table(["quantity", "measured", "model", "residual"], rows)
+
+
+@table("solarpede_fig_3_10")
+def _solarpede() -> str:
+    """Fig. 3-10 trends of the SolarPede crawler (trot, 0.2 s runs)."""
+    import numpy as np
+    from plants.systems.solarpede import travel_speed
+    T = 0.2
+
+    def fmt(xs, v, unit):
+        return ", ".join(f"{x:g}{unit}: {s * 1e6:.1f}" for x, s in zip(xs, v))
+
+    V = [0.5, 1.0, 2.0, 3.0, 5.0, 8.0]
+    _, vv = travel_speed(T, n=len(V), values={"volts.value": V})
+    f = [5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 400.0]
+    _, vf = travel_speed(T, n=len(f), values={"freq.value": f})
+    mu = np.array([0.1, 0.2, 0.4, 0.8, 1.6])
+    _, vm = travel_speed(T, n=len(mu), values={"robot.mu_s": mu, "robot.mu_d": 0.825 * mu})
+    _, vp = travel_speed(T, n=3, mode="conveyor", signal="robot.p", values={"robot.M_p": [1e-9, 1e-8, 1e-7]})
+    def trend(v):
+        d = np.diff(v)
+        return "increasing" if (d > 0).all() else ("decreasing" if (d < 0).all() else "not monotonic")
+
+    rows = [["a) voltage (50 Hz)", fmt(V, vv, " V"),
+             f"{trend(vv)}; v(8 V)/v(5 V) = {vv[-1] / vv[-2]:.2f} (V² gives 2.56)"],
+            ["b) frequency (5 V)", fmt(f, vf, " Hz"),
+             f"{trend(vf)}; step per cycle {vf[3] / f[3] * 1e6:.2f} µm at 50 Hz, {vf[-1] / f[-1] * 1e6:.2f} µm at 400 Hz"],
+            ["c) friction μ_s (μ_d = 0.825 μ_s)", fmt(mu, vm, ""), trend(vm)],
+            ["conveyor payload (1, 10, 100 µg)", fmt([1, 10, 100], vp, " µg"),
+             "moves against the crawler's direction" if (np.sign(vp) == -np.sign(vv[4])).all()
+             else "same direction as the crawler"]]
+    return md_table(["Fig. 3-10 panel", "speed [µm/s]", "trend"], rows)
+
+
+# ----------------------------------------------------------------------------------- page
+def _pattern(name: str) -> re.Pattern:
+    return re.compile(rf"(<!-- generated: {re.escape(name)} -->\n)(.*?)(<!-- end: {re.escape(name)} -->)", re.S)
+
+
+def render(names=None) -> dict[str, str]:
+    """Compute the tables ``names`` (default all); returns name -> markdown."""
+    out = {}
+    for name in names or TABLES:
+        if name not in TABLES:
+            raise KeyError(f"no generated table {name!r}; known: {', '.join(TABLES)}")
+        log.info("computing %s", name)
+        out[name] = TABLES[name].fn().strip()
+    return out
+
+
+def apply(page: str, tables: dict[str, str]) -> str:
+    """The page with each generated region replaced; a region missing from the page is an error."""
+    for name, md in tables.items():
+        pat = _pattern(name)
+        if not pat.search(page):
+            raise KeyError(f"{PAGE.name} has no region <!-- generated: {name} --> ... <!-- end: {name} -->")
+        page = pat.sub(lambda m: m.group(1) + md + "\n" + m.group(3), page)
+    return page
+
+
+def stale(page: str, tables: dict[str, str]) -> list[str]:
+    """Names of the tables whose region in ``page`` differs from the computed markdown."""
+    return [name for name, md in tables.items() if _pattern(name).search(page).group(2).strip() != md]
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--check", action="store_true", help="exit 1 if the page is stale; write nothing")
+    ap.add_argument("--only", nargs="+", metavar="NAME", help=f"tables to compute ({', '.join(TABLES)})")
+    ap.add_argument("--fast", action="store_true", help="only the fast tables")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    names = args.only or [n for n, t in TABLES.items() if t.fast or not args.fast]
+    try:
+        tables = render(names)
+        page = PAGE.read_text(encoding="utf-8")
+        new = apply(page, tables)
+    except KeyError as e:
+        print(f"reproduce: {e.args[0]}", file=sys.stderr)
+        return 2
+    if args.check:
+        bad = stale(page, tables)
+        if bad:
+            print(f"reproduce: stale tables in {PAGE.name}: {', '.join(bad)} (run python docs/reproduce.py)",
+                  file=sys.stderr)
+            return 1
+        print(f"{len(tables)} tables up to date")
+        return 0
+    PAGE.write_text(new, encoding="utf-8")
+    print(f"wrote {len(tables)} tables to {PAGE}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
