@@ -356,6 +356,7 @@ class TfEstimate:
     residual_test: dict
     experiments: list = field(repr=False, default_factory=list)
     info: dict = field(default_factory=dict)
+    domain: str = "time"          # "time" (tfest) or "frequency" (tffreq)
 
     @property
     def params(self) -> dict:
@@ -403,7 +404,77 @@ class TfEstimate:
             return self.sys
         return self.sys * control.tf(*control.pade(self.delay, order))
 
+    @property
+    def warnings(self) -> list:
+        """What the intervals do not describe: an estimated delay on a bound of its search range."""
+        out = []
+        if self.delay_estimated:
+            hi = self.info.get("max_delay")
+            tol = 1e-6 * max(self.info.get("sample_time", 0.0), hi or 0.0, 1e-300)
+            if self.delay <= tol:
+                out.append("the delay is at its lower bound 0 (no delay found; its interval is one-sided)")
+            elif hi is not None and self.delay >= hi - tol:
+                out.append(f"the delay {self.delay:.6g} s is at the upper bound of the search "
+                           f"(max_delay = {hi:.6g} s): widen --max-delay")
+        return out
+
+    def modes(self) -> list:
+        """The poles as modes, with delta-method standard errors and intervals: for each complex
+        pair (upper half plane) ``f_n = |p| / 2 pi`` (Hz) and ``zeta = -Re p / |p|``; for a real
+        pole ``f_n = |p| / 2 pi`` and ``zeta = 1`` (no uncertainty on zeta). Uses
+        ``dp/da_i = -p^(n-i) / A'(p)`` and the covariance of ``a1..an``."""
+        n = self.n_poles
+        a_cov = self.cov[:n, :n]
+        dA = np.polyder(self.den)
+        tq = _t_quantile(self)
+        out = []
+        for p in sorted(self.poles, key=lambda z: abs(z)):
+            if p.imag < -1e-12 * abs(p):
+                continue
+            g = -(p ** np.arange(n - 1, -1, -1)) / np.polyval(dA, p)        # dp/da_i
+            r = abs(p)
+            dwn = np.real(np.conj(p) * g) / r
+            wn = r
+            row = {"pole": complex(p), "f_n": wn / (2 * np.pi)}
+            sf = math.sqrt(max(float(dwn @ a_cov @ dwn), 0.0)) / (2 * np.pi)
+            row["f_n_stderr"] = sf
+            row["f_n_ci"] = (row["f_n"] - tq * sf, row["f_n"] + tq * sf)
+            if abs(p.imag) > 1e-12 * r:
+                zeta = -p.real / r
+                dz = -(np.real(g) * r - p.real * dwn) / r ** 2
+                sz = math.sqrt(max(float(dz @ a_cov @ dz), 0.0))
+                row.update(zeta=zeta, zeta_stderr=sz, zeta_ci=(zeta - tq * sz, zeta + tq * sz))
+            else:
+                row.update(zeta=1.0 if p.real < 0 else -1.0, zeta_stderr=0.0, zeta_ci=(1.0, 1.0))
+            out.append(row)
+        return out
+
+    def frequency_response(self, f) -> tuple:
+        """``(H, sd_abs, sd_phase)`` at frequencies ``f`` (Hz): the model's complex response (with
+        the delay), the standard deviation of ``|H|`` and of the phase (rad), by the delta method
+        on the parameter covariance."""
+        f = np.asarray(f, float).ravel()
+        s = 1j * 2 * np.pi * f
+        n, m = self.n_poles, self.n_zeros
+        A = np.polyval(self.den, s)
+        e = np.exp(-s * self.delay)
+        H = np.polyval(self.num, s) / A * e
+        cols = [-H[:, None] * s[:, None] ** np.arange(n - 1, -1, -1)[None, :] / A[:, None],
+                s[:, None] ** np.arange(m, -1, -1)[None, :] * (e / A)[:, None]]
+        if self.delay_estimated:
+            cols.append((-s * H)[:, None])
+        dH = np.hstack(cols)
+        aH = np.maximum(np.abs(H), 1e-300)
+        gm = np.real(np.conj(H)[:, None] * dH) / aH[:, None]
+        gp = np.imag(dH / np.where(H == 0, 1e-300, H)[:, None])
+        C = np.nan_to_num(self.cov)
+        sd_abs = np.sqrt(np.maximum(np.einsum("ki,ij,kj->k", gm, C, gm), 0.0))
+        sd_ph = np.sqrt(np.maximum(np.einsum("ki,ij,kj->k", gp, C, gp), 0.0))
+        return H, sd_abs, sd_ph
+
     def report(self) -> str:
+        if self.domain == "frequency":
+            return self._report_frequency()
         rt = self.residual_test
         lines = [f"Continuous-time transfer function estimate ({self.n_poles} poles, {self.n_zeros} zeros,"
                  f" {self.hold.upper()} input, output-error fit)",
@@ -434,42 +505,70 @@ class TfEstimate:
         elif rt["whiteness_p"] < rt["alpha"]:
             lines.append("  note: residuals are not white (coloured noise or unmodelled dynamics); "
                          "standard errors assume white output noise.")
+        for w in self.warnings:
+            lines.append(f"  WARNING: {w}")
+        return "\n".join(lines)
+
+    def _report_frequency(self) -> str:
+        fr = self.info.get("frf")
+        lines = [f"Transfer function estimate from frequency-response data ({self.n_poles} poles, "
+                 f"{self.n_zeros} zeros, {self.info.get('weight', '')} weighting)",
+                 f"  G(s) = ({_poly_str(self.num)}) / ({_poly_str(self.den)})"]
+        if fr is not None:
+            lines.append(f"  {fr.n} frequencies, {fr.f[0]:.6g} .. {fr.f[-1]:.6g} Hz")
+        if self.delay or self.delay_estimated:
+            lines.append(f"  delay = {self.delay:.6g} s"
+                         + (f" +- {self.delay_stderr:.2g}" if self.delay_estimated else " (fixed)"))
+        lines.append(f"  {'parameter':>10s} {'value':>14s} {'std err':>12s} "
+                     f"{'%.0f%% CI' % (100 * self.confidence):>30s}")
+        for nm, v, s_, (lo, hi) in zip(self.names, self.theta, self.stderr, self.ci):
+            lines.append(f"  {nm:>10s} {v:14.6g} {s_:12.4g}   [{lo:13.6g}, {hi:13.6g}]")
+        for md in self.modes():
+            lines.append(f"  mode: f_n = {md['f_n']:.6g} Hz +- {md['f_n_stderr']:.3g}, zeta = {md['zeta']:.5g}"
+                         + (f" +- {md['zeta_stderr']:.3g}" if md["zeta_stderr"] else " (real pole)"))
+        lines.append(f"  fit (complex NRMSE) = {self.fit_percent:.2f} %, weighted residual std = {self.sigma:.4g}, "
+                     f"AIC = {self.aic:.2f}, BIC = {self.bic:.2f}")
+        for w in self.warnings:
+            lines.append(f"  WARNING: {w}")
         return "\n".join(lines)
 
     def plot(self, path=None, max_experiments: int = 4):
-        """Data vs model, residuals, residual autocorrelation and input-residual cross-correlation.
-        Saved as PNG when ``path`` is given; returns the matplotlib figure."""
-        import matplotlib
-        if path is not None:
-            matplotlib.use("Agg", force=False)
-        import matplotlib.pyplot as plt
-        exps = self.experiments[:max_experiments]
-        fig, axes = plt.subplots(3, 1, figsize=(9, 9), constrained_layout=True)
-        for i, e in enumerate(exps):
-            axes[0].plot(e.t, e.y, ".", ms=2, alpha=0.5, label=f"data {e.name}".strip())
-            axes[0].plot(e.t, self.yhat[i], "-", lw=1.2, label=f"model ({self.fits[i]:.1f} %)")
-            axes[1].plot(e.t, self.residuals[i], lw=0.6)
-        axes[0].set_ylabel("output")
-        axes[0].legend(fontsize=8)
-        axes[0].set_title(f"{self.n_poles} poles, {self.n_zeros} zeros, delay {self.delay:.3g} s: "
-                          f"fit {self.fit_percent:.2f} %")
-        axes[1].set_ylabel("residual")
-        axes[1].set_xlabel("time [s]")
-        rt = self.residual_test
-        axes[2].stem(rt["lags_acf"], rt["acf"], linefmt="C0-", markerfmt="C0.", basefmt=" ",
-                     label="residual autocorrelation")
-        axes[2].stem(rt["lags_ccf"] + 0.25, rt["ccf"], linefmt="C3-", markerfmt="C3.", basefmt=" ",
-                     label="input-residual cross-correlation")
-        for bnd, col in ((rt["acf_bound"], "C0"), (rt["ccf_bound"], "C3")):
-            axes[2].axhline(bnd, color=col, ls="--", lw=0.8)
-            axes[2].axhline(-bnd, color=col, ls="--", lw=0.8)
-        axes[2].set_ylim(-0.5, 1.05)
-        axes[2].set_xlabel("lag [samples]")
-        axes[2].legend(fontsize=8)
+        """Time domain: data vs model, residuals, and the residual tests with their confidence
+        bands (MATLAB's ``compare`` + ``resid``); frequency domain: the Bode plot with the data and
+        uncertainty bands. Saved as PNG when ``path`` is given; returns the matplotlib Figure."""
+        from .plots import bode_figure, fit_figure
+        fig = bode_figure(self) if self.domain == "frequency" else fit_figure(self, max_experiments)
         if path is not None:
             fig.savefig(path, dpi=110)
-            plt.close(fig)
         return fig
+
+    def bode_plot(self, path=None, f=None, data=None, bands: float | None = None):
+        """Bode plot (magnitude dB, phase deg) with the ``confidence`` uncertainty bands (delta
+        method); ``data``: frequency-response data to overlay. PNG at ``path``; returns the Figure."""
+        from .plots import bode_figure
+        fig = bode_figure(self, f=f, data=data, confidence=bands)
+        if path is not None:
+            fig.savefig(path, dpi=110)
+        return fig
+
+    def compare_plot(self, data, path=None):
+        """Validation as MATLAB's ``compare``: this model's simulated output against other data,
+        with the fit % per experiment, and the residual tests on that data. Returns the Figure."""
+        from .plots import compare_figure
+        fig = compare_figure(self, data)
+        if path is not None:
+            fig.savefig(path, dpi=110)
+        return fig
+
+    def validate(self, data, max_lag: int = 25) -> dict:
+        """Fit % per experiment and the residual tests (whiteness, input cross-correlation, with
+        bounds) of this model on validation ``data``."""
+        exps = as_experiments(data)
+        fits, outs = self.compare(exps)
+        res = [e.y - yh for e, yh in zip(exps, outs)]
+        N = sum(e.n for e in exps)
+        return {"fits": fits, "yhat": outs, "residuals": res,
+                "residual_test": residual_analysis(exps, res, max_lag=min(max_lag, max(2, N // 20)))}
 
     def to_block(self, unit_in: str = "1", unit_out: str = "1", name: str = "identified"):
         """The model as one cosim block: a :class:`~cosim.Diagram` with input ``u`` and output ``y``
@@ -488,6 +587,14 @@ class TfEstimate:
         b.export_input("u", "tf.u")
         b.export_output("y", "tf.y")
         return b.build()
+
+
+def _t_quantile(est) -> float:
+    """The Student-t quantile the estimate's intervals use (from its first interval)."""
+    for v, sd, (lo, hi) in zip(est.theta, est.stderr, est.ci):
+        if sd > 0 and np.isfinite(sd) and np.isfinite(hi):
+            return float((hi - v) / sd)
+    return float(stats.norm.ppf(0.5 + est.confidence / 2))
 
 
 def _poly_str(c) -> str:
@@ -598,7 +705,8 @@ def tfest(data, poles: int, zeros: int = 0, *, delay=None, hold: str = "zoh", ma
         tau_n = float(theta_n[-1])
         tau_free = True
 
-    return _finish(pr, theta_n, tau_n, tau_free, confidence, residual_lags, tau_fixed)
+    return _finish(pr, theta_n, tau_n, tau_free, confidence, residual_lags, tau_fixed,
+                   tau_max=tau_max if estimate_delay else None)
 
 
 def _fit_from_cost(pr, cost):
@@ -640,7 +748,8 @@ def _refine(pr: _Problem, th0, tau_n, tau_free, max_nfev, tau_max=None):
     return res
 
 
-def _finish(pr: _Problem, theta_n, tau_n, tau_free, confidence, residual_lags, tau_fixed):
+def _finish(pr: _Problem, theta_n, tau_n, tau_free, confidence, residual_lags, tau_fixed,
+            tau_max=None):
     n, m, c = pr.n, pr.m, pr.c
     a_n, b_n = theta_n[:n], theta_n[n:n + m + 1]
     yh_n, J, _ = pr.simulate(a_n, b_n, tau_n, jac=True, tau_free=tau_free)
@@ -695,7 +804,8 @@ def _finish(pr: _Problem, theta_n, tau_n, tau_free, confidence, residual_lags, t
                       delay_estimated=tau_free, hold=pr.hold, n_poles=n, n_zeros=m,
                       fit_percent=fit_all, fits=fits, residuals=residuals, yhat=yhat, aic=aic,
                       bic=bic, cost=0.5 * ssr, n_samples=N, residual_test=rt, experiments=pr.exps,
-                      info={"time_scale": c, "u_scale": pr.su, "y_scale": pr.sy})
+                      info={"time_scale": c, "u_scale": pr.su, "y_scale": pr.sy, "dof": dof,
+                            "sample_time": pr.h_med, "max_delay": tau_max / c if tau_max else None})
 
 
 def arx(data, poles: int, zeros: int = 0, delay_samples: int = 1):

@@ -1,0 +1,323 @@
+"""Frequency-domain transfer-function identification from frequency-response data.
+
+Data: complex frequency-response values ``G_k`` at frequencies ``f_k`` (Hz), measured (a network
+analyser, a stepped-sine test, the ratio of output and input spectra of a periodic excitation) or
+computed from a model. :func:`read_frf_csv` reads them from a CSV with either real/imaginary or
+magnitude/phase columns (magnitude linear or in dB, phase in degrees or radians).
+
+Model: ``G(s) = B(s) / A(s) e^{-s tau}`` with ``A`` monic of degree ``poles`` and ``B`` of degree
+``zeros`` -- the same parametrization (``a1..an``, ``b0..bm``, ``delay``) as :func:`cosim.ident.tfest`,
+and the same :class:`cosim.ident.TfEstimate` comes back (``domain == "frequency"``), so
+``est.modes()``, ``est.bode_plot()`` and ``est.to_block()`` work alike.
+
+Estimation:
+
+1. normalize the frequency by the geometric mean of the data's (``s' = s / c``) and the response
+   by its RMS magnitude, so the coefficients are O(1);
+2. Sanathanan-Koerner iterations: the linear least-squares problem ``B(jw) - G A(jw) = 0``
+   weighted by ``1 / |A_prev(jw)|``, which converges to the output-error fit's neighbourhood
+   (Levy's first step, then the bias removed);
+3. Gauss-Newton / Levenberg-Marquardt on the weighted complex residual
+   ``w_k (G(jw_k; theta) - G_k)`` (real and imaginary parts stacked), exact Jacobian
+   (``dG/db_j = (jw)^(m-j) / A``, ``dG/da_i = -G (jw)^(n-i) / A``, ``dG/dtau = -jw G``);
+4. covariance ``sigma^2 (J^T J)^-1`` (``2N`` real observations), Student-t intervals.
+
+Weights: ``"relative"`` (default, ``w_k = 1 / |G_k|``: the noise is a fraction of the response, as
+for a measured FRF over decades) or ``"absolute"`` (``w_k = 1``), or an array.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from ._stats import intervals
+
+
+@dataclass
+class FrequencyResponse:
+    """Frequency-response data: ``f`` (Hz, positive, strictly increasing after sorting) and the
+    complex response ``G`` (output units per input unit)."""
+
+    f: np.ndarray
+    G: np.ndarray
+    name: str = ""
+    meta: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        f = np.asarray(self.f, float).ravel()
+        G = np.asarray(self.G, complex).ravel()
+        if f.size != G.size:
+            raise ValueError(f"frequency response {self.name!r}: f has {f.size} values, G has {G.size}")
+        if f.size < 2:
+            raise ValueError(f"frequency response {self.name!r}: needs at least 2 frequencies")
+        if not (np.all(np.isfinite(f)) and np.all(np.isfinite(G))):
+            raise ValueError(f"frequency response {self.name!r}: f and G must be finite")
+        if np.any(f <= 0):
+            raise ValueError(f"frequency response {self.name!r}: frequencies must be > 0 Hz "
+                             f"(got {f[f <= 0][:3].tolist()})")
+        o = np.argsort(f)
+        f, G = f[o], G[o]
+        if np.any(np.diff(f) <= 0):
+            raise ValueError(f"frequency response {self.name!r}: repeated frequency")
+        self.f, self.G = f, G
+
+    @classmethod
+    def from_mag_phase(cls, f, mag, phase, *, db: bool = False, degrees: bool = True, name=""):
+        mag = np.asarray(mag, float)
+        ph = np.asarray(phase, float)
+        mag = 10 ** (mag / 20) if db else mag
+        ph = np.deg2rad(ph) if degrees else ph
+        return cls(f, mag * np.exp(1j * ph), name)
+
+    @property
+    def n(self) -> int:
+        return self.f.size
+
+    @property
+    def magnitude(self) -> np.ndarray:
+        return np.abs(self.G)
+
+    @property
+    def phase_deg(self) -> np.ndarray:
+        return np.rad2deg(np.unwrap(np.angle(self.G)))
+
+
+def read_frf_csv(path, *, freq_col=None, re_col=None, im_col=None, mag_col=None, phase_col=None,
+                 db: bool | None = None, degrees: bool | None = None) -> FrequencyResponse:
+    """Frequency response from a CSV with a header row: a frequency column (``f``, ``freq``,
+    ``frequency``, ``f_hz``: Hz) and either ``re``/``im`` (``real``/``imag``) or ``mag`` and
+    ``phase`` columns. ``mag_db`` / ``phase_rad`` names (or ``db`` / ``degrees``) select dB
+    and radians; default linear magnitude and degrees."""
+    import pandas as pd
+    df = pd.read_csv(Path(path))
+    cols = [str(c).strip() for c in df.columns]
+    df.columns = cols
+    low = {c.lower(): c for c in cols}
+
+    def pick(given, names, what, required=True):
+        if given is not None:
+            if given not in df.columns:
+                raise ValueError(f"{path}: no column {given!r} (columns: {cols})")
+            return given
+        for nm in names:
+            if nm in low:
+                return low[nm]
+        if required:
+            raise ValueError(f"{path}: no {what} column (looked for {', '.join(names)}; columns: {cols})")
+        return None
+
+    fc = pick(freq_col, ("f", "freq", "frequency", "f_hz", "freq_hz", "hz"), "frequency")
+    rc = pick(re_col, ("re", "real", "g_re"), "real part", required=False)
+    ic = pick(im_col, ("im", "imag", "g_im"), "imaginary part", required=False)
+    f = df[fc].to_numpy(float)
+    if rc is not None and ic is not None and mag_col is None:
+        return FrequencyResponse(f, df[rc].to_numpy(float) + 1j * df[ic].to_numpy(float), Path(path).stem,
+                                 {"columns": (fc, rc, ic)})
+    mc = pick(mag_col, ("mag", "magnitude", "abs", "mag_db", "magnitude_db", "db"), "magnitude")
+    pc = pick(phase_col, ("phase", "phase_deg", "phase_rad", "angle", "arg"), "phase")
+    is_db = ("db" in mc.lower()) if db is None else bool(db)
+    is_deg = (not pc.lower().endswith("rad")) if degrees is None else bool(degrees)
+    fr = FrequencyResponse.from_mag_phase(f, df[mc].to_numpy(float), df[pc].to_numpy(float),
+                                          db=is_db, degrees=is_deg, name=Path(path).stem)
+    fr.meta["columns"] = (fc, mc, pc)
+    return fr
+
+
+def as_frequency_response(data) -> FrequencyResponse:
+    if isinstance(data, FrequencyResponse):
+        return data
+    if isinstance(data, (tuple, list)) and len(data) == 2:
+        return FrequencyResponse(data[0], data[1])
+    if isinstance(data, (tuple, list)) and len(data) == 3:
+        return FrequencyResponse.from_mag_phase(*data)
+    if isinstance(data, dict) or hasattr(data, "columns"):
+        return FrequencyResponse(data["f"], data["G"])
+    raise TypeError(f"cannot read frequency-response data from {type(data).__name__}: pass a "
+                    f"FrequencyResponse, (f, G complex), (f, magnitude, phase_deg) or a dict with f, G")
+
+
+def _powers(s, k):
+    """Columns s^(k-1), ..., s, 1 -> (N, k)."""
+    return s[:, None] ** np.arange(k - 1, -1, -1)[None, :]
+
+
+def _model(s, a, b, tau):
+    A = np.polyval(np.concatenate(([1.0], a)), s)
+    B = np.polyval(b, s)
+    e = np.exp(-s * tau)
+    return B / A * e, A, e
+
+
+def _sk(s, G, w, n, m, tau, iters=30):
+    """Sanathanan-Koerner: repeatedly solve min || w/|A_prev| (B - G A e^{s tau}) || linearly."""
+    Gd = G * np.exp(s * tau) if tau else G
+    Aprev = np.ones_like(s)
+    a = b = None
+    for _ in range(iters):
+        W = w / np.abs(Aprev)
+        # unknowns [a1..an, b0..bm]: -Gd * s^(n-i) a_i + s^(m-j) b_j = Gd s^n
+        M = np.hstack((-Gd[:, None] * _powers(s, n + 1)[:, 1:], _powers(s, m + 1)))
+        rhs = Gd * s ** n
+        Mw, rw = M * W[:, None], rhs * W
+        R = np.vstack((Mw.real, Mw.imag))
+        r = np.concatenate((rw.real, rw.imag))
+        x, *_ = np.linalg.lstsq(R, r, rcond=None)
+        an, bn = x[:n], x[n:]
+        Anew = np.polyval(np.concatenate(([1.0], an)), s)
+        if a is not None and np.max(np.abs(an - a)) < 1e-12 * (1 + np.max(np.abs(an))):
+            a, b = an, bn
+            break
+        a, b, Aprev = an, bn, Anew
+    return a, b
+
+
+def _stable(a):
+    """Reflect right-half-plane roots of the monic polynomial 1, a (keeps the magnitude)."""
+    r = np.roots(np.concatenate(([1.0], a)))
+    if np.all(r.real < 0):
+        return a
+    r = np.where(r.real > 0, -r.real + 1j * r.imag, r)
+    return np.real(np.poly(r))[1:]
+
+
+def tffreq(data, poles: int, zeros: int = 0, *, delay=None, max_delay: float | None = None,
+           weight="relative", confidence: float = 0.95, max_nfev: int = 500):
+    """Fit ``B(s)/A(s) e^{-s tau}`` to frequency-response data; returns a
+    :class:`cosim.ident.TfEstimate` with ``domain == "frequency"`` (parameters ``a1..an``,
+    ``b0..bm`` and ``delay`` when estimated, covariance, intervals, fit %, AIC/BIC).
+
+    ``data``: a :class:`FrequencyResponse`, ``(f, G)`` or ``(f, magnitude, phase_deg)``.
+    ``delay``: ``None`` (none), seconds (fixed) or ``"estimate"`` (initialized from the phase
+    slope left after a delay-free fit, bounded by ``max_delay``).
+    """
+    from .tfest import TfEstimate
+    import control
+    fr = as_frequency_response(data)
+    n, m = int(poles), int(zeros)
+    if n < 1 or m < 0 or m > n:
+        raise ValueError(f"need poles >= 1 and 0 <= zeros <= poles, got poles={poles}, zeros={zeros}")
+    N = fr.n
+    est_delay = isinstance(delay, str)
+    if est_delay and delay != "estimate":
+        raise ValueError(f"delay must be None, a number of seconds or 'estimate', got {delay!r}")
+    tau_fixed = 0.0 if (delay is None or est_delay) else float(delay)
+    if tau_fixed < 0:
+        raise ValueError(f"delay must be >= 0, got {tau_fixed!r}")
+    p = n + m + 1 + int(est_delay)
+    if 2 * N <= p:
+        raise ValueError(f"{N} frequencies (2N = {2 * N} real values) are too few for {p} parameters")
+    c = float(np.exp(np.mean(np.log(2 * np.pi * fr.f))))           # rad/s
+    gs = float(np.sqrt(np.mean(np.abs(fr.G) ** 2))) or 1.0
+    s = 1j * 2 * np.pi * fr.f / c
+    G = fr.G / gs
+    if isinstance(weight, str):
+        if weight == "relative":
+            w = 1.0 / np.maximum(np.abs(G), 1e-12 * np.max(np.abs(G)))
+        elif weight == "absolute":
+            w = np.ones(N)
+        else:
+            raise ValueError(f"weight must be 'relative', 'absolute' or an array, got {weight!r}")
+    else:
+        w = np.asarray(weight, float).ravel()
+        if w.size != N or np.any(w < 0):
+            raise ValueError(f"weight array must have {N} non-negative values")
+    tau_n = tau_fixed * c
+    a0, b0 = _sk(s, G, w, n, m, tau_n)
+    a0 = _stable(a0)
+    # re-solve the numerator for the stabilized denominator (linear)
+    A0 = np.polyval(np.concatenate(([1.0], a0)), s)
+    Mb = _powers(s, m + 1) / A0[:, None] * (np.exp(-s * tau_n))[:, None] * w[:, None]
+    b0 = np.linalg.lstsq(np.vstack((Mb.real, Mb.imag)),
+                         np.concatenate(((G * w).real, (G * w).imag)), rcond=None)[0]
+
+    def resid_jac(th, tau_free):
+        a, b = th[:n], th[n:n + m + 1]
+        tau = th[-1] if tau_free else tau_n
+        H, A, e = _model(s, a, b, tau)
+        r = w * (H - G)
+        Jb = _powers(s, m + 1) * (e / A)[:, None]
+        Ja = -H[:, None] * _powers(s, n + 1)[:, 1:] / A[:, None]
+        cols = [Ja, Jb] + ([(-s * H)[:, None]] if tau_free else [])
+        J = np.hstack(cols) * w[:, None]
+        return np.concatenate((r.real, r.imag)), np.vstack((J.real, J.imag))
+
+    def solve(th0, tau_free, bounds):
+        cache = {}
+
+        def ev(th):
+            k = th.tobytes()
+            if k not in cache:
+                cache.clear()
+                cache[k] = resid_jac(th, tau_free)
+            return cache[k]
+        with np.errstate(all="ignore"):
+            if bounds is None:
+                return least_squares(lambda t: ev(t)[0], th0, jac=lambda t: ev(t)[1], method="lm",
+                                     x_scale="jac", ftol=1e-14, xtol=1e-14, gtol=1e-14, max_nfev=max_nfev)
+            return least_squares(lambda t: ev(t)[0], th0, jac=lambda t: ev(t)[1], method="trf",
+                                 bounds=bounds, x_scale="jac", ftol=1e-14, xtol=1e-14, gtol=1e-14,
+                                 max_nfev=max_nfev)
+
+    res = solve(np.concatenate((a0, b0)), False, None)
+    tau_max_n = None
+    if est_delay:
+        th = res.x
+        H, _, _ = _model(s, th[:n], th[n:], 0.0)
+        dph = np.unwrap(np.angle(G / H))
+        slope = -np.polyfit(np.abs(s), dph, 1)[0]          # phase lag per normalized rad/s
+        tau_max_n = (max_delay * c) if max_delay is not None else 10.0 / np.min(np.abs(s))
+        tau0 = float(np.clip(slope, 0.0, tau_max_n))
+        a1, b1 = _sk(s, G, w, n, m, tau0)
+        cands = []
+        for start in (np.concatenate((_stable(a1), b1, [tau0])), np.concatenate((th, [tau0]))):
+            lb = np.full(start.size, -np.inf)
+            ub = np.full(start.size, np.inf)
+            lb[-1], ub[-1] = 0.0, tau_max_n
+            start[-1] = np.clip(start[-1], 0.0, tau_max_n)
+            cands.append(solve(start, True, (lb, ub)))
+        res = min(cands, key=lambda r: r.cost)
+    th_n = res.x
+    r, J = resid_jac(th_n, est_delay)
+    dof = max(2 * N - p, 1)
+    s2 = float(r @ r) / dof
+    try:
+        cov_n = s2 * np.linalg.inv(J.T @ J)
+    except np.linalg.LinAlgError:
+        cov_n = s2 * np.linalg.pinv(J.T @ J)
+    scale = np.concatenate((c ** np.arange(1, n + 1), c ** (n - m + np.arange(m + 1)) * gs,
+                            [1.0 / c] if est_delay else []))
+    theta = th_n * scale
+    cov = cov_n * np.outer(scale, scale)
+    stderr, ci = intervals(theta, cov, dof, confidence)
+    if est_delay:
+        ci[-1, 0] = max(ci[-1, 0], 0.0)
+    a, b = theta[:n], theta[n:n + m + 1]
+    num, den = b.copy(), np.concatenate(([1.0], a))
+    tau = float(theta[-1]) if est_delay else tau_fixed
+    Ghat = _model(1j * 2 * np.pi * fr.f, a, b, tau)[0]
+    resid = fr.G - Ghat
+    dev = fr.G - fr.G.mean()
+    fit = float(100 * (1 - np.linalg.norm(resid) / np.linalg.norm(dev))) if np.any(dev) else float("nan")
+    ssr_w = float(r @ r)
+    V = max(ssr_w / (2 * N), 1e-300)
+    ll = 2 * N * (math.log(2 * math.pi) + 1.0)
+    aic = 2 * N * math.log(V) + 2 * p + ll
+    bic = 2 * N * math.log(V) + p * math.log(2 * N) + ll
+    names = [f"a{i}" for i in range(1, n + 1)] + [f"b{j}" for j in range(m + 1)] + \
+        (["delay"] if est_delay else [])
+    est = TfEstimate(sys=control.tf(num, den), num=num, den=den, names=names, theta=theta, cov=cov,
+                     stderr=stderr, ci=ci, confidence=confidence, sigma=math.sqrt(s2) * gs,
+                     delay=tau, delay_estimated=est_delay, hold="zoh", n_poles=n, n_zeros=m,
+                     fit_percent=fit, fits=[fit], residuals=[resid], yhat=[Ghat], aic=aic, bic=bic,
+                     cost=0.5 * ssr_w, n_samples=N, residual_test={}, experiments=[],
+                     info={"frequency_scale": c, "G_scale": gs, "weight": weight if isinstance(weight, str)
+                           else "array", "frf": fr, "nfev": int(res.nfev)},
+                     domain="frequency")
+    if est_delay and tau_max_n is not None:
+        est.info["max_delay"] = tau_max_n / c
+    return est
