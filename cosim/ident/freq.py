@@ -185,19 +185,33 @@ def _stable(a):
     return np.real(np.poly(r))[1:]
 
 
-def tffreq(data, poles: int, zeros: int = 0, *, delay=None, max_delay: float | None = None,
-           weight="relative", confidence: float = 0.95, max_nfev: int = 500):
+def tffreq(data, poles: int | None = None, zeros: int = 0, *, modes: int | None = None, delay=None,
+           max_delay: float | None = None, weight="relative", confidence: float = 0.95,
+           max_nfev: int = 500, positive_gains: bool = True):
     """Fit ``B(s)/A(s) e^{-s tau}`` to frequency-response data; returns a
     :class:`cosim.ident.TfEstimate` with ``domain == "frequency"`` (parameters ``a1..an``,
     ``b0..bm`` and ``delay`` when estimated, covariance, intervals, fit %, AIC/BIC).
 
     ``data``: a :class:`FrequencyResponse`, ``(f, G)`` or ``(f, magnitude, phase_deg)``.
+    ``modes=k`` fits the modal (structured) model instead,
+    ``G(s) = sum_i g_i w_i^2 / (s^2 + 2 zeta_i w_i s + w_i^2)``, parameters ``f_i`` (Hz),
+    ``zeta_i`` and ``g_i`` (static gain of mode i): 3k parameters instead of the 4k of the rational
+    model with the same poles, which is what keeps close, overlapping modes (e.g. two legs
+    1.4 % apart in frequency with 5 % damping) apart; started from the rational fit's poles and
+    from peak picking (half-power bandwidth) with the modes spread over the peak, best of all.
+    ``positive_gains`` (default): the modal gains are estimated as log(g_i), i.e. kept > 0 -- a
+    collocated displacement response (both legs of an ETA expand with temperature). Without this
+    constraint two overlapping modes can trade huge opposite gains for a marginally lower cost.
     ``delay``: ``None`` (none), seconds (fixed) or ``"estimate"`` (initialized from the phase
     slope left after a delay-free fit, bounded by ``max_delay``).
     """
     from .tfest import TfEstimate
     import control
     fr = as_frequency_response(data)
+    if modes is not None:
+        return _tffreq_modal(fr, int(modes), weight, confidence, max_nfev, delay, positive_gains)
+    if poles is None:
+        raise ValueError("tffreq: give poles (and zeros) for a rational model, or modes=k for a modal one")
     n, m = int(poles), int(zeros)
     if n < 1 or m < 0 or m > n:
         raise ValueError(f"need poles >= 1 and 0 <= zeros <= poles, got poles={poles}, zeros={zeros}")
@@ -311,7 +325,7 @@ def tffreq(data, poles: int, zeros: int = 0, *, delay=None, max_delay: float | N
     names = [f"a{i}" for i in range(1, n + 1)] + [f"b{j}" for j in range(m + 1)] + \
         (["delay"] if est_delay else [])
     est = TfEstimate(sys=control.tf(num, den), num=num, den=den, names=names, theta=theta, cov=cov,
-                     stderr=stderr, ci=ci, confidence=confidence, sigma=math.sqrt(s2) * gs,
+                     stderr=stderr, ci=ci, confidence=confidence, sigma=math.sqrt(s2) * (gs if isinstance(weight, str) and weight == "absolute" else 1.0),
                      delay=tau, delay_estimated=est_delay, hold="zoh", n_poles=n, n_zeros=m,
                      fit_percent=fit, fits=[fit], residuals=[resid], yhat=[Ghat], aic=aic, bic=bic,
                      cost=0.5 * ssr_w, n_samples=N, residual_test={}, experiments=[],
@@ -320,4 +334,157 @@ def tffreq(data, poles: int, zeros: int = 0, *, delay=None, max_delay: float | N
                      domain="frequency")
     if est_delay and tau_max_n is not None:
         est.info["max_delay"] = tau_max_n / c
+    return est
+
+
+def _weights(fr, weight, gs):
+    G = fr.G / gs
+    if isinstance(weight, str):
+        if weight == "relative":
+            return 1.0 / np.maximum(np.abs(G), 1e-12 * np.max(np.abs(G)))
+        if weight == "absolute":
+            return np.ones(fr.n)
+        raise ValueError(f"weight must be 'relative', 'absolute' or an array, got {weight!r}")
+    w = np.asarray(weight, float).ravel()
+    if w.size != fr.n or np.any(w < 0):
+        raise ValueError(f"weight array must have {fr.n} non-negative values")
+    return w
+
+
+def _modal_starts(fr, k, gs):
+    """Start vectors (x_i = log(w_i/c), log(zeta_i), g_i / gs per mode) from peak picking."""
+    mag = np.abs(fr.G)
+    i = int(np.argmax(mag))
+    fp = fr.f[i]
+    half = mag[i] / math.sqrt(2)
+    lo = np.where(mag[:i] < half)[0]
+    hi = np.where(mag[i:] < half)[0]
+    f_lo = fr.f[lo[-1]] if lo.size else fr.f[0]
+    f_hi = fr.f[i + hi[0]] if hi.size else fr.f[-1]
+    zeta = max((f_hi - f_lo) / (2 * fp), 1e-4)
+    g_dc = abs(fr.G[0]) if fr.f[0] < 0.3 * fp else mag[i] * 2 * zeta
+    starts = []
+    for spread in (0.5, 1.0, 2.0):
+        off = np.linspace(-1, 1, k) * spread * zeta / max(k - 1, 1) if k > 1 else np.zeros(1)
+        for zf in (1.0, 0.5):
+            starts.append([(fp * (1 + o), zeta * zf, g_dc / k) for o in off])
+    return starts
+
+
+def _tffreq_modal(fr, k, weight, confidence, max_nfev, delay, positive_gains=True):
+    from .tfest import TfEstimate
+    import control
+    if k < 1:
+        raise ValueError(f"tffreq: modes must be >= 1, got {k}")
+    if delay is not None:
+        raise ValueError("tffreq: the modal model has no delay; fit it with the rational model")
+    N = fr.n
+    p = 3 * k
+    if 2 * N <= p:
+        raise ValueError(f"{N} frequencies are too few for {p} modal parameters")
+    c = float(np.exp(np.mean(np.log(2 * np.pi * fr.f))))
+    gs = float(np.sqrt(np.mean(np.abs(fr.G) ** 2))) or 1.0
+    s = 1j * 2 * np.pi * fr.f / c
+    G = fr.G / gs
+    w = _weights(fr, weight, gs)
+
+    def unpack(x):
+        x = x.reshape(k, 3)
+        g = np.exp(x[:, 2]) if positive_gains else x[:, 2]
+        return np.exp(x[:, 0]), np.exp(x[:, 1]), g              # wn/c, zeta, g/gs
+
+    def resid_jac(x):
+        W, Z, Gm = unpack(x)
+        H = np.zeros(N, complex)
+        J = np.zeros((N, p), complex)
+        for i in range(k):
+            D = s * s + 2 * Z[i] * W[i] * s + W[i] ** 2
+            Hi = Gm[i] * W[i] ** 2 / D
+            H += Hi
+            dD_dW = 2 * Z[i] * s + 2 * W[i]
+            J[:, 3 * i] = (2 * Hi / W[i] - Hi / D * dD_dW) * W[i]       # d/d log W
+            J[:, 3 * i + 1] = -Hi / D * 2 * W[i] * s * Z[i]             # d/d log zeta
+            J[:, 3 * i + 2] = W[i] ** 2 / D * (Gm[i] if positive_gains else 1.0)
+        r = w * (H - G)
+        J = J * w[:, None]
+        return np.concatenate((r.real, r.imag)), np.vstack((J.real, J.imag))
+
+    def solve(x0):
+        cache = {}
+
+        def ev(x):
+            key = x.tobytes()
+            if key not in cache:
+                cache.clear()
+                cache[key] = resid_jac(x)
+            return cache[key]
+        with np.errstate(all="ignore"):
+            return least_squares(lambda x: ev(x)[0], x0, jac=lambda x: ev(x)[1], method="lm",
+                                 x_scale="jac", ftol=1e-15, xtol=1e-15, gtol=1e-15, max_nfev=max_nfev)
+
+    def gx(g):
+        return math.log(max(abs(g), 1e-12)) if positive_gains else g
+
+    starts = []
+    for st in _modal_starts(fr, k, gs):
+        starts.append(np.array([[math.log(2 * np.pi * f / c), math.log(z), gx(g / gs)] for f, z, g in st]).ravel())
+    try:                                    # the rational fit's resonant poles as one more start
+        rat = tffreq(fr, 2 * k, max(2 * k - 2, 0), weight=weight)
+        pp = [q for q in rat.poles if q.imag > 0]
+        if len(pp) == k:
+            Hr = rat.frequency_response(fr.f)[0]
+            starts.append(np.array([[math.log(abs(q) / c), math.log(max(-q.real / abs(q), 1e-4)),
+                                     gx(float(np.abs(Hr).max()) * 2 * (-q.real / abs(q)) / gs / k)] for q in pp]).ravel())
+    except (ValueError, np.linalg.LinAlgError):
+        pass
+    sols = [solve(x0) for x0 in starts]
+    sols = [r for r in sols if np.isfinite(r.cost)]
+    res = min(sols, key=lambda r: r.cost)
+    x = res.x
+    r, J = resid_jac(x)
+    dof = max(2 * N - p, 1)
+    s2 = float(r @ r) / dof
+    try:
+        cov_x = s2 * np.linalg.inv(J.T @ J)
+    except np.linalg.LinAlgError:
+        cov_x = s2 * np.linalg.pinv(J.T @ J)
+    W, Z, Gm = unpack(x)
+    order = np.argsort(W)
+    # physical parameters (f_i Hz, zeta_i, g_i) and their Jacobian wrt x (log W, log zeta, g/gs)
+    theta, T = [], np.zeros((p, p))
+    names = []
+    for j, i in enumerate(order):
+        f_i = W[i] * c / (2 * np.pi)
+        theta += [f_i, Z[i], Gm[i] * gs]
+        names += [f"f{j + 1}", f"zeta{j + 1}", f"g{j + 1}"]
+        T[3 * j, 3 * i], T[3 * j + 1, 3 * i + 1] = f_i, Z[i]
+        T[3 * j + 2, 3 * i + 2] = gs * (Gm[i] if positive_gains else 1.0)
+    theta = np.array(theta)
+    cov = T @ cov_x @ T.T
+    stderr, ci = intervals(theta, cov, dof, confidence)
+    # the same model as a rational function, with the covariance of (a, b) by the delta method
+    s_ = control.tf([1, 0], [1])
+    sys = sum((theta[3 * j + 2] * (2 * np.pi * theta[3 * j]) ** 2
+               / (s_ * s_ + 2 * theta[3 * j + 1] * 2 * np.pi * theta[3 * j] * s_ + (2 * np.pi * theta[3 * j]) ** 2)
+               for j in range(k)), control.tf([0], [1]))
+    num = np.atleast_1d(np.squeeze(sys.num[0][0])).astype(float)
+    den = np.atleast_1d(np.squeeze(sys.den[0][0])).astype(float)
+    num, den = num / den[0], den / den[0]
+    num = np.trim_zeros(num, "f") if np.any(num) else np.array([0.0])
+    Ghat = np.polyval(num, 1j * 2 * np.pi * fr.f) / np.polyval(den, 1j * 2 * np.pi * fr.f)
+    resid = fr.G - Ghat
+    dev = fr.G - fr.G.mean()
+    fit = float(100 * (1 - np.linalg.norm(resid) / np.linalg.norm(dev)))
+    V = max(float(r @ r) / (2 * N), 1e-300)
+    ll = 2 * N * (math.log(2 * math.pi) + 1.0)
+    est = TfEstimate(sys=control.tf(num, den), num=num, den=den, names=names, theta=theta, cov=cov,
+                     stderr=stderr, ci=ci, confidence=confidence, sigma=math.sqrt(s2) * (gs if isinstance(weight, str) and weight == "absolute" else 1.0), delay=0.0,
+                     delay_estimated=False, hold="zoh", n_poles=den.size - 1, n_zeros=num.size - 1,
+                     fit_percent=fit, fits=[fit], residuals=[resid], yhat=[Ghat],
+                     aic=2 * N * math.log(V) + 2 * p + ll, bic=2 * N * math.log(V) + p * math.log(2 * N) + ll,
+                     cost=float(res.cost), n_samples=N, residual_test={}, experiments=[],
+                     info={"frequency_scale": c, "G_scale": gs, "frf": fr, "structure": "modal",
+                           "n_modes": k, "starts": len(sols),
+                           "weight": weight if isinstance(weight, str) else "array"},
+                     domain="frequency")
     return est

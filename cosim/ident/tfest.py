@@ -423,6 +423,17 @@ class TfEstimate:
         pair (upper half plane) ``f_n = |p| / 2 pi`` (Hz) and ``zeta = -Re p / |p|``; for a real
         pole ``f_n = |p| / 2 pi`` and ``zeta = 1`` (no uncertainty on zeta). Uses
         ``dp/da_i = -p^(n-i) / A'(p)`` and the covariance of ``a1..an``."""
+        if self.info.get("structure") == "modal":
+            out = []
+            for j in range(self.info["n_modes"]):
+                f, z = self.theta[3 * j], self.theta[3 * j + 1]
+                w = 2 * np.pi * f
+                out.append({"pole": complex(-z * w, w * math.sqrt(max(1 - z * z, 0.0))), "f_n": f,
+                            "f_n_stderr": float(self.stderr[3 * j]), "f_n_ci": tuple(self.ci[3 * j]),
+                            "zeta": z, "zeta_stderr": float(self.stderr[3 * j + 1]),
+                            "zeta_ci": tuple(self.ci[3 * j + 1]), "gain": float(self.theta[3 * j + 2]),
+                            "gain_stderr": float(self.stderr[3 * j + 2])})
+            return out
         n = self.n_poles
         a_cov = self.cov[:n, :n]
         dA = np.polyder(self.den)
@@ -456,14 +467,27 @@ class TfEstimate:
         f = np.asarray(f, float).ravel()
         s = 1j * 2 * np.pi * f
         n, m = self.n_poles, self.n_zeros
-        A = np.polyval(self.den, s)
-        e = np.exp(-s * self.delay)
-        H = np.polyval(self.num, s) / A * e
-        cols = [-H[:, None] * s[:, None] ** np.arange(n - 1, -1, -1)[None, :] / A[:, None],
-                s[:, None] ** np.arange(m, -1, -1)[None, :] * (e / A)[:, None]]
-        if self.delay_estimated:
-            cols.append((-s * H)[:, None])
-        dH = np.hstack(cols)
+        if self.info.get("structure") == "modal":
+            H = np.zeros(f.size, complex)
+            cols = []
+            for j in range(self.info["n_modes"]):
+                fn, z, g = self.theta[3 * j:3 * j + 3]
+                w = 2 * np.pi * fn
+                D = s * s + 2 * z * w * s + w * w
+                Hj = g * w * w / D
+                H += Hj
+                cols += [(2 * Hj / w - Hj / D * (2 * z * s + 2 * w)) * 2 * np.pi, -Hj / D * 2 * w * s,
+                         w * w / D]
+            dH = np.column_stack(cols)
+        else:
+            A = np.polyval(self.den, s)
+            e = np.exp(-s * self.delay)
+            H = np.polyval(self.num, s) / A * e
+            cols = [-H[:, None] * s[:, None] ** np.arange(n - 1, -1, -1)[None, :] / A[:, None],
+                    s[:, None] ** np.arange(m, -1, -1)[None, :] * (e / A)[:, None]]
+            if self.delay_estimated:
+                cols.append((-s * H)[:, None])
+            dH = np.hstack(cols)
         aH = np.maximum(np.abs(H), 1e-300)
         gm = np.real(np.conj(H)[:, None] * dH) / aH[:, None]
         gp = np.imag(dH / np.where(H == 0, 1e-300, H)[:, None])
@@ -637,7 +661,7 @@ def simulate_tf(num, den, t, u, hold: str = "zoh", delay: float = 0.0) -> np.nda
 
 def tfest(data, poles: int, zeros: int = 0, *, delay=None, hold: str = "zoh", max_delay=None,
           confidence: float = 0.95, init: str = "srivc", max_nfev: int = 200, srivc_iters: int = 10,
-          residual_lags: int = 25) -> TfEstimate:
+          residual_lags: int = 25, delay_hint: int | None = None) -> TfEstimate:
     """Estimate a continuous-time transfer function with ``poles`` poles and ``zeros`` zeros.
 
     ``data``: an :class:`~cosim.ident.data.Experiment`, ``(t, u, y)``, a DataFrame with ``t, u, y``, or
@@ -645,7 +669,11 @@ def tfest(data, poles: int, zeros: int = 0, *, delay=None, hold: str = "zoh", ma
     of seconds (fixed) or ``"estimate"`` (searched on whole samples up to ``max_delay`` seconds,
     default 20 samples, then refined as a continuous parameter). ``hold``: ``"zoh"`` (input held
     between samples) or ``"foh"`` (linear between samples). ``init``: ``"srivc"`` or ``"svf"``
-    (state-variable-filter least squares only, for comparison).
+    (state-variable-filter least squares only, for comparison). Delay search: every whole-sample
+    delay ``0 .. max_delay / h`` is ranked by the output error of its SRIVC estimate (or, with
+    ``delay_hint`` = a whole number of samples, only ``hint - 1 .. hint + 1``, extended one sample
+    at a time while the best lies on the edge), the best two are refined, then the delay is
+    refined continuously within the neighbouring sample interval.
     """
     exps = as_experiments(data)
     pr = _Problem(exps, int(poles), int(zeros), hold)
@@ -686,21 +714,46 @@ def tfest(data, poles: int, zeros: int = 0, *, delay=None, hold: str = "zoh", ma
         tau_free = False
     else:
         D = int(round((max_delay if max_delay is not None else 20 * pr.h_med) / pr.h_med))
+        iters = srivc_iters if init == "srivc" else 0
+        if delay_hint is None:
+            grid = list(range(0, max(D, 0) + 1))
+        else:
+            h0 = int(min(max(int(delay_hint), 0), max(D, 0)))
+            grid = [d for d in (h0 - 1, h0, h0 + 1) if 0 <= d <= max(D, 0)]
+        ranked, rcost = _rank_delays(pr, grid, a0, iters)
+        cost_of = dict(zip(grid, rcost))
+        if delay_hint is not None:
+            while True:                      # climb while the best delay is on the edge
+                b0 = min(cost_of, key=cost_of.get)
+                lo_g, hi_g = min(cost_of), max(cost_of)
+                new = b0 + 1 if (b0 == hi_g and b0 < D) else (b0 - 1 if (b0 == lo_g and b0 > 0) else None)
+                if new is None or new in cost_of:
+                    break
+                cost_of[new] = _rank_delays(pr, [new], a0, iters)[1][0]
+            grid = sorted(cost_of)
+            rcost = [cost_of[g] for g in grid]
+            ranked = [grid[i] for i in np.argsort(rcost, kind="stable")]
         best = None
-        a_start = a0
-        for d in range(0, max(D, 0) + 1):
-            r = fit_at(d * pr.h_ref, a_start, 50)
+        for d in ranked[:2]:
+            r = fit_at(d * pr.h_ref, a0, 50)
             if best is None or r.cost < best[1].cost:
                 best = (d, r)
         d, r = best
         tau_max = max(D, 1) * pr.h_ref
-        cands = [r]
-        for start in (d * pr.h_ref + 0.3 * pr.h_ref, max(d - 0.3, 0.0) * pr.h_ref):
-            th0 = np.concatenate((r.x, [min(start, tau_max)]))
-            cands.append(_refine(pr, th0, None, True, max_nfev, tau_max=tau_max))
-        th0 = np.concatenate((r.x, [d * pr.h_ref]))
-        cands.append(_refine(pr, th0, None, True, max_nfev, tau_max=tau_max))
-        rbest = min(cands[1:], key=lambda q: q.cost)
+        cands = []
+        # the cost has kinks at whole samples (held input): refine within each neighbouring
+        # sample interval, from its middle
+        sides = [(d, min(d + 1, max(D, 1))), (max(d - 1, 0), d)]
+        up, down = cost_of.get(d + 1, np.inf), cost_of.get(d - 1, np.inf)
+        if np.isfinite(up) and np.isfinite(down) and abs(up - down) > 0.05 * abs(cost_of[d]):
+            sides = sides[:1] if up < down else sides[1:]   # the optimum lies towards the better one
+        for lo, hi in sides:
+            if hi <= lo:
+                continue
+            th0 = np.concatenate((r.x, [0.5 * (lo + hi) * pr.h_ref]))
+            cands.append(_refine(pr, th0, None, True, max_nfev, tau_max=hi * pr.h_ref,
+                                 tau_min=lo * pr.h_ref))
+        rbest = min(cands, key=lambda q: q.cost)
         theta_n = rbest.x
         tau_n = float(theta_n[-1])
         tau_free = True
@@ -709,12 +762,28 @@ def tfest(data, poles: int, zeros: int = 0, *, delay=None, hold: str = "zoh", ma
                    tau_max=tau_max if estimate_delay else None)
 
 
+def _rank_delays(pr: _Problem, grid, a0, iters):
+    """Whole-sample delays ordered by the output-error cost of their SRIVC estimate (no
+    Gauss-Newton: SRIVC is consistent, so its cost ranks the delays nearly as the optimum would)."""
+    costs = []
+    for d in grid:
+        with np.errstate(all="ignore"):
+            try:
+                a, b = pr.srivc(a0, d * pr.h_ref, iters=iters)
+                yh, _, _ = pr.simulate(a, b, d * pr.h_ref, jac=False)
+                c = float(np.sum((yh - pr.yn_all) ** 2))
+            except (np.linalg.LinAlgError, ValueError):
+                c = np.inf
+        costs.append(c if np.isfinite(c) else np.inf)
+    return [grid[i] for i in np.argsort(costs, kind="stable")], costs
+
+
 def _fit_from_cost(pr, cost):
     den = np.linalg.norm(pr.yn_all - np.mean(pr.yn_all))
     return 100.0 * (1.0 - math.sqrt(2 * cost) / den) if den > 0 else float("nan")
 
 
-def _refine(pr: _Problem, th0, tau_n, tau_free, max_nfev, tau_max=None):
+def _refine(pr: _Problem, th0, tau_n, tau_free, max_nfev, tau_max=None, tau_min=0.0):
     n, m = pr.n, pr.m
     y = pr.yn_all
     cache = {}
@@ -735,11 +804,11 @@ def _refine(pr: _Problem, th0, tau_n, tau_free, max_nfev, tau_max=None):
         if tau_free:
             lb = np.full(th0.size, -np.inf)
             ub = np.full(th0.size, np.inf)
-            lb[-1], ub[-1] = 0.0, tau_max
+            lb[-1], ub[-1] = tau_min, tau_max
             th0 = th0.copy()
-            th0[-1] = np.clip(th0[-1], 0.0, tau_max)
+            th0[-1] = np.clip(th0[-1], tau_min, tau_max)
             res = least_squares(fun, th0, jac=jac, method="trf", bounds=(lb, ub), x_scale="jac",
-                                ftol=1e-12, xtol=1e-12, gtol=1e-12, max_nfev=max_nfev)
+                                ftol=1e-10, xtol=1e-10, gtol=1e-10, max_nfev=max_nfev)
         else:
             res = least_squares(fun, th0, jac=jac, method="lm", x_scale="jac", ftol=1e-12,
                                 xtol=1e-10, gtol=1e-12, max_nfev=max_nfev)
@@ -860,11 +929,27 @@ def select_order(data, poles=(1, 2, 3), zeros=None, criterion: str = "bic", **kw
     Returns ``(best_estimate, table)`` with one row per candidate (poles, zeros, aic, bic, fit)."""
     if criterion not in ("aic", "bic"):
         raise ValueError(f"criterion must be 'aic' or 'bic', got {criterion!r}")
+    cands = [(n, m) for n in poles for m in (range(n) if zeros is None else zeros) if m <= n]
+    if not cands:
+        raise ValueError(f"select_order: no candidate (poles {list(poles)}, zeros {zeros})")
+    if kw.get("delay") == "estimate" and kw.get("delay_hint") is None:
+        # the delay is a property of the data: rank the whole-sample delays once, with the
+        # richest candidate, and let every candidate search only around the best one
+        exps = as_experiments(data)
+        n_max, m_max = max(cands, key=lambda c: (c[0], c[1]))
+        pr = _Problem(exps, n_max, m_max, kw.get("hold", "zoh"))
+        cs, a0 = pr.arx_scale(0)
+        pr.set_scale(cs)
+        if a0 is None:
+            a0 = np.real(np.poly(-np.ones(n_max)))[1:]
+        md = kw.get("max_delay")
+        D = int(round((md if md is not None else 20 * pr.h_med) / pr.h_med))
+        d_best = _rank_delays(pr, list(range(0, max(D, 0) + 1)), a0, 3)[0][0]
+        kw = dict(kw, delay_hint=d_best)
+        data = exps
     rows, best = [], None
-    for n in poles:
-        for m in (range(n) if zeros is None else zeros):
-            if m > n:
-                continue
+    for n, m in cands:
+        if True:
             try:
                 est = tfest(data, n, m, **kw)
             except (ValueError, np.linalg.LinAlgError) as exc:

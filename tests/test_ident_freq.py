@@ -1,0 +1,93 @@
+"""Frequency-domain identification (cosim.ident.freq) on responses with known poles."""
+
+import numpy as np
+import pytest
+
+from cosim.ident import tfest
+from cosim.ident.freq import FrequencyResponse, read_frf_csv, tffreq
+from plants.eta import PRESET_LEFT, PRESET_RIGHT, leg_displacement
+
+F_TABLE_VI = (86.5e3, 87.7e3)        # Table VI, left / right leg resonance [Hz]
+ZETA = 0.05                          # ETA default damping ratio
+
+
+def _eta_two_legs(f):
+    """Sum of both legs' displacement per kelvin of the ETA temperature rise: each leg the
+    mechanics of eq. 5-6 (static gain beta alpha L0 of 5-1, 5-3) at its Table VI resonance."""
+    s = 2j * np.pi * np.asarray(f)
+    G = 0
+    for P, fn in zip((PRESET_LEFT, PRESET_RIGHT), F_TABLE_VI):
+        g = float(leg_displacement(P["beta"], P["alpha"], P["L0"], 1.0))
+        w = 2 * np.pi * fn
+        G = G + g * w * w / (s * s + 2 * ZETA * w * s + w * w)
+    return G
+
+
+def _noisy(G, rel, seed):
+    rng = np.random.default_rng(seed)
+    return G * (1 + rel * (rng.standard_normal(G.size) + 1j * rng.standard_normal(G.size)) / np.sqrt(2))
+
+
+@pytest.mark.parametrize("seed", range(10))
+def test_two_mode_eta_resonances_at_one_percent_noise(seed):
+    """Acceptance: 1 % complex noise on a 2-mode ETA response (86.5 / 87.7 kHz, 5 % damping,
+    half-power bandwidth 8.7 kHz >> the 1.2 kHz separation): both resonances within 1 %, both
+    damping ratios within 5 %."""
+    f = np.geomspace(60e3, 120e3, 400)
+    est = tffreq((f, _noisy(_eta_two_legs(f), 0.01, seed)), modes=2)
+    m1, m2 = est.modes()
+    assert abs(m1["f_n"] / F_TABLE_VI[0] - 1) < 0.01 and abs(m2["f_n"] / F_TABLE_VI[1] - 1) < 0.01
+    assert abs(m1["zeta"] / ZETA - 1) < 0.05 and abs(m2["zeta"] / ZETA - 1) < 0.05
+    assert est.domain == "frequency" and est.fit_percent > 95
+    assert est.sigma == pytest.approx(0.01 / np.sqrt(2), rel=0.15)   # per real component
+
+
+def test_rational_fit_exact_data_and_intervals():
+    """Noise-free data of a 3-pole, 1-zero system with delay: exact recovery; with noise the true
+    coefficients lie inside the intervals."""
+    num, den, tau = [2e3, 4e6], [1.0, 300.0, 2.5e5, 2e7], 1e-4
+    f = np.geomspace(1.0, 5e3, 300)
+    s = 2j * np.pi * f
+    G = np.polyval(num, s) / np.polyval(den, s) * np.exp(-s * tau)
+    est = tffreq((f, G), 3, 1, delay="estimate")
+    assert np.allclose(est.den, den, rtol=1e-6) and np.allclose(est.num, num, rtol=1e-6)
+    assert est.delay == pytest.approx(tau, rel=1e-6)
+    noisy = tffreq((f, _noisy(G, 0.02, 1)), 3, 1, delay=tau)
+    truth = np.concatenate((den[1:], num))
+    inside = [(lo <= v <= hi) for v, (lo, hi) in zip(truth, noisy.ci)]
+    assert sum(inside) >= 4
+    H, sd, sdp = noisy.frequency_response(f)
+    assert np.all(sd > 0) and np.median(np.abs(np.abs(H) - np.abs(G)) / sd) < 3
+
+
+def test_frequency_fit_agrees_with_time_domain():
+    """A first-order lag identified from its exact FRF and from sampled step data: same model."""
+    f = np.geomspace(1, 1e4, 100)
+    s = 2j * np.pi * f
+    est_f = tffreq((f, 0.28 / (7e-3 * s + 1)), 1, 0)
+    t = np.arange(2000) * 1e-4
+    u = (np.arange(2000) // 300) % 2 * 1.0
+    from scipy import signal
+    y = signal.lsim(([0.28], [7e-3, 1.0]), u, t, interp=False)[1]
+    est_t = tfest((t, u, y), 1, 0)
+    assert np.allclose(est_f.den, est_t.den, rtol=1e-6) and est_f.dcgain == pytest.approx(est_t.dcgain, rel=1e-6)
+    (mode,) = est_f.modes()
+    assert mode["f_n"] == pytest.approx(1 / (2 * np.pi * 7e-3), rel=1e-8) and mode["zeta"] == 1.0
+
+
+def test_csv_formats(tmp_path):
+    f = np.geomspace(10, 1e4, 50)
+    G = 1 / (1e-3 * 2j * np.pi * f + 1)
+    p1 = tmp_path / "c.csv"
+    p1.write_text("freq,re,im\n" + "".join(f"{a},{g.real},{g.imag}\n" for a, g in zip(f, G)))
+    p2 = tmp_path / "m.csv"
+    p2.write_text("f_hz,mag_db,phase_deg\n" + "".join(
+        f"{a},{20 * np.log10(abs(g))},{np.rad2deg(np.angle(g))}\n" for a, g in zip(f, G)))
+    for p in (p1, p2):
+        fr = read_frf_csv(p)
+        assert np.allclose(fr.G, G, rtol=1e-9)
+    with pytest.raises(ValueError, match="> 0 Hz"):
+        FrequencyResponse([0.0, 1.0], [1, 1])
+    with pytest.raises(ValueError, match="frequency"):
+        (tmp_path / "bad.csv").write_text("a,b\n1,2\n")
+        read_frf_csv(tmp_path / "bad.csv")
