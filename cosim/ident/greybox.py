@@ -518,17 +518,24 @@ def _shooting(sym, exps, params, init, vals, output, method, x0, estimate_x0, se
     w0 = [th_start]
     resid, cons = [], []
     layout = []
+    xscales = []
     for (t, U, y) in exps:
         N = t.size
         h = np.diff(t)
         starts = list(range(0, N - 1, segment))
         S = len(starts)
-        Xn = ca.MX.sym("X", nx, S)
-        W.append(ca.vec(Xn))
-        # initial node guess: simulate with the initial parameters
+        # initial node guess: simulate with the initial parameters; the nodes are scaled by each
+        # state's magnitude along it (a displacement of 1e-7 m next to a speed of 1 m/s)
         Xsim = np.array(F.mapaccum(N - 1)(x0v, np.vstack([U[:-1].T, h[None]]), th_start))
         Xsim = np.column_stack((x0v, Xsim))
-        w0.append(Xsim[:, starts].T.ravel())
+        xsc = np.max(np.abs(Xsim), axis=1)
+        xsc = np.where(np.isfinite(xsc) & (xsc > 0), xsc, 1.0)
+        xscales.append(xsc)
+        XS = ca.DM(xsc)
+        Xz = ca.MX.sym("X", nx, S)
+        W.append(ca.vec(Xz))
+        Xn = ca.repmat(XS, 1, S) * Xz
+        w0.append((Xsim[:, starts] / xsc[:, None]).T.ravel())
         preds = []
         for j, k0 in enumerate(starts):
             k1 = min(k0 + segment, N - 1)
@@ -539,9 +546,9 @@ def _shooting(sym, exps, params, init, vals, output, method, x0, estimate_x0, se
             Y, xend = seg(L, int(last))(Xn[:, j], UH, Uo, thm)
             preds.append(Y)
             if j + 1 < S:
-                cons.append(xend - Xn[:, j + 1])
+                cons.append((xend - Xn[:, j + 1]) / XS)
         if not estimate_x0:
-            cons.append(Xn[:, 0] - x0v)
+            cons.append((Xn[:, 0] - x0v) / XS)
         pred = ca.vertcat(*preds)
         resid.append((pred - ca.DM(y)) / ysc)
         layout.append(N)
@@ -649,9 +656,9 @@ def _shooting(sym, exps, params, init, vals, output, method, x0, estimate_x0, se
     thj = ca.MX.sym("thj", npar)
     Jblocks = []
     off = npar
-    for (t, U, y) in exps:
+    for (t, U, y), xsc in zip(exps, xscales):
         N = t.size
-        xs0 = wk[off:off + nx] if estimate_x0 else x0v
+        xs0 = wk[off:off + nx] * xsc if estimate_x0 else x0v
         off += nx * len(range(0, N - 1, segment))
         UH = ca.DM(np.vstack([U[:-1].T, np.diff(t)[None]]))
         X = ca.horzcat(ca.DM(xs0), F.mapaccum(N - 1)(ca.DM(xs0), UH, thj))
@@ -667,7 +674,7 @@ def _shooting(sym, exps, params, init, vals, output, method, x0, estimate_x0, se
         # the first shooting node of each experiment is its start state
         firsts, off = [], npar
         for (t, U, y) in exps:
-            firsts.append(wk[off:off + nx].copy())
+            firsts.append(wk[off:off + nx] * xscales[len(firsts)])
             off += nx * len(range(0, t.size - 1, segment))
         est.x0 = firsts[0]
         est.info["x0_per_experiment"] = firsts
