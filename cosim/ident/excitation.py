@@ -75,7 +75,7 @@ def schroeder_phases(K: int) -> np.ndarray:
     return -np.pi * k * (k - 1) / K
 
 
-class Excitation(Block):
+class _ExcitationBase(Block):
     """Base of the excitation sources: ``y(t) = offset`` before ``start``, ``signal(t)`` after,
     held over sample intervals with ``sample``. Subclasses define ``_shape(tau)`` (``tau = t -
     start`` >= 0, vectorized) and optionally ``_switches()`` (the period and the switching offsets
@@ -129,7 +129,12 @@ class Excitation(Block):
         return min(cands) if cands else None
 
 
-class PRBS(Excitation):
+#: base class of the excitation sources (subclass it for another signal); its class name starts
+#: with "_" so that block listings show only the concrete sources
+Excitation = _ExcitationBase
+
+
+class PRBS(_ExcitationBase):
     """Maximum-length PRBS between ``low`` and ``high`` (each bit held ``clock`` seconds, period
     ``(2^order - 1) clock``, repeated). ``seed`` selects a cyclic shift."""
 
@@ -164,7 +169,7 @@ class PRBS(Excitation):
         return self.period, np.arange(self.bits.size) * self.clock
 
 
-class Multisine(Excitation):
+class Multisine(_ExcitationBase):
     """Sum of K sines on the grid ``k / period`` in ``[f_min, f_max]`` with Schroeder phases,
     ``y = offset + amplitude * s(t) / max|s|`` (peak ``amplitude``); periodic with ``period``."""
 
@@ -200,7 +205,7 @@ class Multisine(Excitation):
         return self._peak / math.sqrt(self.freqs.size / 2.0)
 
 
-class Chirp(Excitation):
+class Chirp(_ExcitationBase):
     """``y = offset + amplitude sin(phi(tau))`` sweeping ``f0 -> f1`` over ``period`` (``sweep``
     ``"linear"`` or ``"log"``), repeated every period."""
 
@@ -232,7 +237,7 @@ class Chirp(Excitation):
         return self.offset + self.amplitude * np.sin(ph)
 
 
-class StepTrain(Excitation):
+class StepTrain(_ExcitationBase):
     """Levels ``levels[k]`` held for ``dwell[k]`` seconds (``dwell`` a number: every level the same
     time), repeated. :meth:`random` draws the levels uniformly in ``[low, high]``."""
 
