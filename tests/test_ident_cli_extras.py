@@ -71,3 +71,33 @@ def test_usage_errors(tmp_path, capsys):
     assert cli.main([str(p)]) == 2
     err = capsys.readouterr().err
     assert "--confidence" in err and "record" in err and "same column" in err
+
+
+def test_greybox_cli_reports_flags(tmp_path, capsys):
+    """`--greybox`: the block's parameters with intervals; a bound and a non-identifiable pair are
+    flagged in the printed report and in model.json."""
+    rng = np.random.default_rng(4)
+    N, h = 300, 1e-4
+    t = np.arange(N) * h
+    u = 2e7 * np.repeat(rng.choice([0.0, 1.0], N // 20 + 1), 20)[:N]
+    y = signal.lsim(([4.7e-15], [1 / 556.8, 1.0]), u, t, interp=False)[1]
+    y = y + 0.01 * np.std(y) * rng.standard_normal(N)
+    p = tmp_path / "g.csv"
+    pd.DataFrame({"t": t, "E": u, "d": y}).to_csv(p, index=False)
+    out = tmp_path / "g"
+    rc = cli.main([str(p), "--greybox", "OptoThermalFirstOrder", "--params", "K,tau", "--block-output", "d",
+                   "--initial", "K=1e-14,tau=1e-2", "--out", str(out)])
+    assert rc == 0
+    m = json.loads((out / "model.json").read_text())
+    assert m["ci"]["tau"][0] <= 1 / 556.8 <= m["ci"]["tau"][1] and not m["flagged"]
+    assert (out / "fit.png").stat().st_size > 5_000
+    out2 = tmp_path / "g2"
+    rc = cli.main([str(p), "--greybox", "plants.thermal.OptoThermalLumped", "--params", "rho,c",
+                   "--block-output", "dT", "--out", str(out2), "--no-plot", "--starts", "1"])
+    assert rc == 0
+    m2 = json.loads((out2 / "model.json").read_text())
+    assert m2["flagged"] and m2["rank"] == 1
+    assert "not identifiable" in capsys.readouterr().out
+    assert cli.main([str(p), "--greybox", "NoSuchBlock", "--params", "a"]) == 2
+    assert cli.main([str(p), "--greybox", "OptoThermalFirstOrder"]) == 2              # no --params
+    assert cli.main([str(p), "--greybox", "OptoThermalFirstOrder", "--params", "K", "--poles", "1"]) == 2

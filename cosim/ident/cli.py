@@ -6,7 +6,8 @@ and keeps the best by BIC (``--criterion aic``); ``--freq`` reads frequency-resp
 (``--modes K``: a sum of K second-order modes); ``--validate other.csv`` compares the model with
 validation data (fit %, residual tests: ``compare.png``). Plots: ``fit.png`` (data vs model,
 residuals, residual autocorrelation and input cross-correlation with confidence bands) and
-``bode.png`` (Bode with uncertainty bands).
+``bode.png`` (Bode with uncertainty bands). ``--greybox CLASS --params p1,p2`` fits parameters of
+a block instead, reporting parameters at or near a bound and non-identifiable directions.
 
 Register in another argparse CLI with ``add_parser(subparsers)`` and dispatch with ``run(args)``;
 or call ``main(argv)`` directly (``python -m cosim.ident.cli ...``). Exit codes: 0 ok, 1 the fit failed,
@@ -37,6 +38,16 @@ def _configure(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
                    help="the data are a frequency response (f and re/im or mag/phase columns)")
     p.add_argument("--modes", type=int, default=None,
                    help="with --freq: fit a sum of MODES second-order modes instead of --poles/--zeros")
+    g = p.add_argument_group("gray-box (parameters of a block instead of a transfer function)")
+    g.add_argument("--greybox", default=None, metavar="CLASS",
+                   help="block class (e.g. OptoThermalFirstOrder or plants.thermal.OptoThermalLumped)")
+    g.add_argument("--params", default=None, help="parameters to estimate, comma-separated")
+    g.add_argument("--initial", default=None, metavar="P=V,...", help="start values")
+    g.add_argument("--block-input", default=None, help="block input the data's input drives")
+    g.add_argument("--block-output", default=None, help="block output the data's output measures")
+    g.add_argument("--method", choices=("gauss-newton", "ipopt", "simulate"), default=None,
+                   help="default: gauss-newton when the block has a symbolic form, else simulate")
+    g.add_argument("--starts", type=int, default=4, help="most starts of the multi-start")
     p.add_argument("--validate", default=None, metavar="CSV",
                    help="validation data (same columns): fit %% and residual tests, compare.png")
     p.add_argument("--delay", nargs="?", const="estimate", default=None, metavar="SECONDS",
@@ -101,7 +112,9 @@ def run(args) -> int:
             return _usage(f"--orders takes pole counts >= 1 like '1-3' or '1,2,4', got {args.orders!r}")
     if args.modes is not None and (not args.freq or args.modes < 1):
         return _usage("--modes K (K >= 1) needs --freq")
-    if args.poles is None and orders is None and args.modes is None:
+    if args.greybox is not None and (args.freq or orders is not None or args.poles is not None):
+        return _usage("--greybox fits a block's parameters: it takes no --poles/--orders/--freq")
+    if args.greybox is None and args.poles is None and orders is None and args.modes is None:
         return _usage("give --poles N (or --orders, or --freq --modes K)")
     zeros = 0 if args.zeros is None else args.zeros
     if args.poles is not None and (args.poles < 1 or not (0 <= zeros <= args.poles)):
@@ -141,6 +154,13 @@ def run(args) -> int:
         span = max(e.t[-1] - e.t[0] for e in data)
         if args.max_delay >= span:
             return _usage(f"--max-delay {args.max_delay:g} s is not shorter than the record ({span:g} s)")
+    if args.greybox is not None:
+        from .greybox_cli import run_greybox
+        if args.starts < 1:
+            return _usage(f"--starts must be >= 1, got {args.starts}")
+        out = Path(args.out) if args.out else path.with_name(path.stem + "_ident")
+        out.mkdir(parents=True, exist_ok=True)
+        return run_greybox(args, data, out)
     table = None
     try:
         if args.freq:

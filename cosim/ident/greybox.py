@@ -31,6 +31,8 @@ from typing import Callable
 
 import numpy as np
 
+from cosim.errors import MicrocosimError
+
 from ._stats import intervals
 
 log = logging.getLogger("microcosim.ident")
@@ -223,7 +225,13 @@ def _finish(names, theta, J, r, nparam_total, confidence, yhat, ys, method, iter
     if cov_override is not None:
         cov = s2 * cov_override
     else:
-        cov = s2 * np.linalg.pinv(J.T @ J)
+        # column-scaled (relative parameters): parameters of very different magnitude (K ~ 1e-15,
+        # tau ~ 1e-3) would otherwise lose the small direction in the pseudo-inverse's cut-off
+        th = np.asarray(theta, float)
+        col = np.where(np.abs(th) > 0, np.abs(th), 1.0)
+        Js = J * col[None, :]
+        with np.errstate(over="ignore", invalid="ignore"):
+            cov = s2 * np.linalg.pinv(Js.T @ Js) * np.outer(col, col)
     stderr, ci = intervals(theta, cov, dof, confidence)
     yall = np.concatenate(ys)
     yb = np.concatenate([y - y.mean() for y in ys])
@@ -759,8 +767,17 @@ def _by_simulation(run, exps, params, th0, B, logp, confidence, max_iter, tol, r
     def resid(z):
         key = z.tobytes()
         if key not in cache:
+            th = theta_of(z)
+            r = None
+            if np.all(np.isfinite(th)):
+                try:
+                    r = (run(th[None])[:, 0] - y) / ysc
+                except MicrocosimError as exc:      # e.g. a parameter out of the block's range
+                    log.debug("greybox: trial parameters %s rejected: %s", th, exc)
+            if r is None or not np.all(np.isfinite(r)):
+                r = np.full(y.size, np.inf)         # the trust region shrinks and retries
             cache.clear()
-            cache[key] = ((run(theta_of(z)[None])[:, 0] - y) / ysc, None)
+            cache[key] = (r, None)
         return cache[key][0]
 
     def jac(z):
