@@ -26,8 +26,9 @@ def main():
     ap.add_argument("--max-delay", type=float, default=None)
     ap.add_argument("--repeat", type=int, default=3)
     a = ap.parse_args()
-    from cosim.ident import select_order
     import control  # noqa: F401  (import cost outside the timing)
+
+    from cosim.ident import select_order
     d = data()
     walls, cpus = [], []
     for _ in range(a.repeat):

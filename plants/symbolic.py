@@ -38,8 +38,15 @@ from .eta import ETA
 from .serpenbot import DifferentialDrive
 from .thermal import OptoThermalFirstOrder, OptoThermalLumped
 
-__all__ = ["opto_thermal_lumped", "opto_thermal_first_order", "eta_mechanics", "differential_drive",
-           "cta_displacement", "fill_symbolic_block", "FORMS"]
+__all__ = [
+    "FORMS",
+    "cta_displacement",
+    "differential_drive",
+    "eta_mechanics",
+    "fill_symbolic_block",
+    "opto_thermal_first_order",
+    "opto_thermal_lumped",
+]
 
 
 def _x0(block, names):

@@ -4,8 +4,15 @@ import numpy as np
 import pytest
 
 from cosim import DiagramBuilder, simulate
-from cosim.ident.excitation import (Chirp, ExcitationError, Multisine, PRBS, StepTrain, mls,
-                                    schroeder_phases)
+from cosim.ident.excitation import (
+    PRBS,
+    Chirp,
+    ExcitationError,
+    Multisine,
+    StepTrain,
+    mls,
+    schroeder_phases,
+)
 
 
 def _run(blk, t_end, step, interval=None):

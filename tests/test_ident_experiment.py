@@ -8,11 +8,10 @@ import pytest
 
 from cosim import DiagramBuilder
 from cosim.errors import DiagramError
-from cosim.library import Constant, FirstOrder
-from cosim.ident import tfest
+from cosim.ident import experiment_cli, tfest
 from cosim.ident.excitation import PRBS, StepTrain
 from cosim.ident.experiment import run_experiment, upstream_diagram
-from cosim.ident import experiment_cli
+from cosim.library import Constant, FirstOrder
 
 TAU_4_19 = 1 / 556.8          # eq. 4-19 read as K/(tau s + 1) (OptoThermalFirstOrder "untethered")
 

@@ -56,7 +56,7 @@ def test_rational_fit_exact_data_and_intervals():
     truth = np.concatenate((den[1:], num))
     inside = [(lo <= v <= hi) for v, (lo, hi) in zip(truth, noisy.ci)]
     assert sum(inside) >= 4
-    H, sd, sdp = noisy.frequency_response(f)
+    H, sd, _sdp = noisy.frequency_response(f)
     assert np.all(sd > 0) and np.median(np.abs(np.abs(H) - np.abs(G)) / sd) < 3
 
 

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from cosim import DiagramBuilder, simulate
-from cosim.library import FirstOrder
 from cosim.ident import Playback
 from cosim.ident.greybox import estimate
+from cosim.library import FirstOrder
 from plants import OptoThermalLumped
 
 
@@ -62,7 +62,7 @@ def test_twenty_random_starts_first_order(first_order_data, method):
         r = np.random.default_rng(100 + k)
         ini = {"K": 2.5 * 10 ** r.uniform(-1, 1), "tau": 10 ** r.uniform(-4.5, -1)}
         est = estimate(FirstOrder(), (t, u, y), ["K", "tau"], initial=ini, method=method, seed=k)
-        ok, inside = _accept(est, (2.5, 3e-3))
+        ok, _inside = _accept(est, (2.5, 3e-3))
         assert ok, (k, ini, est.report())
         assert not est.at_bound or est.flagged
         if not est.flagged:      # an unflagged answer is the optimum, not a local artefact
@@ -85,7 +85,7 @@ def test_twenty_random_starts_lumped_opto_thermal():
         ini = {"h": truth[0] * 10 ** r.uniform(-1, 1), "c": truth[1] * 10 ** r.uniform(-1, 1)}
         est = estimate(OptoThermalLumped("E"), (t, E, d), ["h", "c"], initial=ini, method="simulate",
                        output="dT", seed=k)
-        ok, inside = _accept(est, truth)
+        ok, _inside = _accept(est, truth)
         assert ok, (k, ini, est.report())
         if not est.flagged:
             thetas.append(est.theta)

@@ -41,7 +41,7 @@ def _integrate_form(block, t, U, values=None):
     x = np.array(form.x0, float)
     Y = [np.array(g(x, U[0])).ravel()]
     for k in range(t.size - 1):
-        sol = solve_ivp(lambda _t, z: np.array(f(z, U[k])).ravel(), (t[k], t[k + 1]), x, method="DOP853",
+        sol = solve_ivp(lambda _t, z, uk=U[k]: np.array(f(z, uk)).ravel(), (t[k], t[k + 1]), x, method="DOP853",
                         rtol=1e-11, atol=1e-30)
         x = sol.y[:, -1]
         Y.append(np.array(g(x, U[k + 1])).ravel())
@@ -107,7 +107,7 @@ def test_greybox_eta_mass_and_damping():
 
 
 def test_native_fmu_of_the_lumped_thermal_form(tmp_path):
-    fmus = pytest.importorskip("fmus")
+    pytest.importorskip("fmus")
     from fmus import FmuBlock, SymbolicBlock, export_native
     sb = psym.fill_symbolic_block(SymbolicBlock("opto_thermal_lumped", substeps=4), OptoThermalLumped("E"))
     path = export_native(sb, tmp_path / "otl.fmu")

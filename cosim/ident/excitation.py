@@ -32,8 +32,16 @@ from cosim import Block, Output
 from cosim.errors import MicrocosimError
 from cosim.timebase import HALF_TICK
 
-__all__ = ["Excitation", "PRBS", "Multisine", "Chirp", "StepTrain", "ExcitationError",
-           "mls", "schroeder_phases"]
+__all__ = [
+    "PRBS",
+    "Chirp",
+    "Excitation",
+    "ExcitationError",
+    "Multisine",
+    "StepTrain",
+    "mls",
+    "schroeder_phases",
+]
 
 
 class ExcitationError(MicrocosimError, ValueError):
@@ -96,7 +104,7 @@ class _ExcitationBase(Block):
 
     def _switches(self):
         """(period, offsets within the period) of a piecewise-constant signal, or None."""
-        return None
+        return
 
     # ---- evaluation
     def signal(self, t) -> np.ndarray:
@@ -151,7 +159,7 @@ class PRBS(_ExcitationBase):
         self.period = self.bits.size * self.clock
 
     @classmethod
-    def for_band(cls, f_max: float, f_min: float | None = None, **kw) -> "PRBS":
+    def for_band(cls, f_max: float, f_min: float | None = None, **kw) -> PRBS:
         """A PRBS whose spectrum is flat within 3 dB up to ``f_max`` (clock = 0.44 / f_max) and
         whose period is at least ``1 / f_min`` (the lowest frequency resolved)."""
         clock = 0.44 / f_max
@@ -256,7 +264,7 @@ class StepTrain(_ExcitationBase):
         self.period = float(self.edges[-1])
 
     @classmethod
-    def random(cls, low: float, high: float, dwell: float, n: int, seed: int = 0, **kw) -> "StepTrain":
+    def random(cls, low: float, high: float, dwell: float, n: int, seed: int = 0, **kw) -> StepTrain:
         rng = np.random.default_rng(seed)
         return cls(rng.uniform(low, high, int(n)), dwell, **kw)
 

@@ -31,7 +31,7 @@ from .data import Experiment
 
 log = logging.getLogger("microcosim.ident")
 
-__all__ = ["run_experiment", "write_csv", "upstream_diagram"]
+__all__ = ["run_experiment", "upstream_diagram", "write_csv"]
 
 
 def upstream_diagram(diagram, keep_blocks):

@@ -86,7 +86,7 @@ def make_excitation(args, unit: str):
     if args.signal == "steps":
         if args.dwell is None:
             raise ExcitationError("step train: give --dwell [s]")
-        n = max(1, int(round(args.duration / args.dwell)))
+        n = max(1, round(args.duration / args.dwell))
         return StepTrain.random(args.low, args.high, args.dwell, n, seed=args.seed, unit=unit)
     if args.f_min is None or args.f_max is None:
         raise ExcitationError(f"{args.signal}: give --f-min and --f-max [Hz]")
@@ -101,6 +101,7 @@ def make_excitation(args, unit: str):
 def run(args) -> int:
     from cosim.errors import MicrocosimError
     from cosim.registry import get_system
+
     from .experiment import run_experiment, write_csv
     if not (args.sample > 0 and args.duration > args.sample):
         return _usage(f"need 0 < --sample < --duration, got {args.sample!r}, {args.duration!r}")
@@ -112,7 +113,7 @@ def run(args) -> int:
         return _usage(str(exc).strip("'\""))
     try:
         diagram = spec.factory()
-    except Exception as exc:
+    except Exception as exc:  # noqa: BLE001 - any factory failure is reported as exit 1
         print(f"experiment: building {args.system} failed: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 1
     unit = args.unit

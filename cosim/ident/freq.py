@@ -205,8 +205,9 @@ def tffreq(data, poles: int | None = None, zeros: int = 0, *, modes: int | None 
     ``delay``: ``None`` (none), seconds (fixed) or ``"estimate"`` (initialized from the phase
     slope left after a delay-free fit, bounded by ``max_delay``).
     """
-    from .tfest import TfEstimate
     import control
+
+    from .tfest import TfEstimate
     fr = as_frequency_response(data)
     if modes is not None:
         return _tffreq_modal(fr, int(modes), weight, confidence, max_nfev, delay, positive_gains)
@@ -372,8 +373,9 @@ def _modal_starts(fr, k, gs):
 
 
 def _tffreq_modal(fr, k, weight, confidence, max_nfev, delay, positive_gains=True):
-    from .tfest import TfEstimate
     import control
+
+    from .tfest import TfEstimate
     if k < 1:
         raise ValueError(f"tffreq: modes must be >= 1, got {k}")
     if delay is not None:

@@ -9,8 +9,6 @@ import json
 import sys
 from pathlib import Path
 
-import numpy as np
-
 
 def resolve_block_class(name: str):
     """A block class by qualified name (``plants.thermal.OptoThermalFirstOrder``) or bare class
@@ -70,7 +68,7 @@ def run_greybox(args, exps, out: Path) -> int:
     except ValueError as exc:
         print(f"identify: {exc}", file=sys.stderr)
         return 2
-    except Exception as exc:
+    except Exception as exc:  # noqa: BLE001 - any fit failure is reported as exit 1
         print(f"identify: gray-box fit failed: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 1
     report = est.report()
