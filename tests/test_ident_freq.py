@@ -91,3 +91,32 @@ def test_csv_formats(tmp_path):
     with pytest.raises(ValueError, match="frequency"):
         (tmp_path / "bad.csv").write_text("a,b\n1,2\n")
         read_frf_csv(tmp_path / "bad.csv")
+
+
+def test_multisine_experiment_on_the_eta_block_gives_its_resonance():
+    """Schroeder multisine on the ETA's temperature rise (held per sample), averaged FRF of the
+    leg displacement (ZOH removed), modal fit: eq. 5-7's f_n, the damping ratio and the static
+    gain beta alpha L0 (eqs. 5-1, 5-3) inside their intervals."""
+    from cosim import DiagramBuilder
+    from cosim.ident import Multisine, frf_from_periodic, run_experiment
+    from cosim.library import Constant
+    from plants.eta import ETA, beam_inertia, resonance_frequency, serpentine_ky
+
+    b = DiagramBuilder("eta")
+    b.add("dT", Constant(0.0, unit="K"))
+    b.add("eta", ETA())
+    b.connect("dT.y", "eta.dT")
+    h, T = 2e-7, 4e-4
+    ms = Multisine(f_min=150e3, f_max=450e3, period=T, amplitude=50.0, offset=50.0, unit="K", sample=h)
+    exp = run_experiment(b.build(), ms, drive="dT", measure="eta.d", duration=4 * T, sample=h, noise=0.01)
+    fr = frf_from_periodic(exp, T, ms.freqs, skip=1, hold="zoh")
+    est = tffreq(fr, modes=1)
+    P = PRESET_LEFT
+    I = beam_inertia(P["t_b"], P["h"])
+    f_n = float(resonance_frequency(serpentine_ky(P["E"], I, I, P["l_o"], P["l_p"], P["N"]), P["m"], P["N_s"]))
+    g = float(leg_displacement(P["beta"], P["alpha"], P["L0"], 1.0))
+    for v, (lo, hi) in zip((f_n, 0.05, g), est.ci):
+        assert lo <= v <= hi
+    assert est.modes()[0]["f_n"] == pytest.approx(f_n, rel=1e-3)
+    with pytest.raises(ValueError, match="whole number"):
+        frf_from_periodic(exp, T * 1.00001 + h / 3, ms.freqs)

@@ -22,9 +22,9 @@ from .tfest import TfEstimate, arx, residual_analysis, select_order, simulate_tf
 from .blocks import DelayedTransferFunction, Playback
 from .excitation import PRBS, Chirp, Multisine, StepTrain
 from .experiment import run_experiment, write_csv
-from .freq import FrequencyResponse, read_frf_csv, tffreq
+from .freq import FrequencyResponse, frf_from_periodic, read_frf_csv, tffreq
 
 __all__ = ["Experiment", "as_experiments", "read_csv", "TfEstimate", "arx", "residual_analysis",
            "select_order", "simulate_tf", "tfest", "Playback", "DelayedTransferFunction",
            "PRBS", "Multisine", "Chirp", "StepTrain", "run_experiment", "write_csv",
-           "FrequencyResponse", "read_frf_csv", "tffreq"]
+           "FrequencyResponse", "frf_from_periodic", "read_frf_csv", "tffreq"]

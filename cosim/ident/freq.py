@@ -141,6 +141,46 @@ def as_frequency_response(data) -> FrequencyResponse:
                     f"FrequencyResponse, (f, G complex), (f, magnitude, phase_deg) or a dict with f, G")
 
 
+def frf_from_periodic(exp, period: float, freqs, *, skip: int = 1, hold: str | None = None,
+                      name: str = "") -> FrequencyResponse:
+    """Frequency response from a record with a periodic excitation (e.g. a
+    :class:`cosim.ident.excitation.Multisine`): the first ``skip`` periods are dropped (transient),
+    the remaining whole periods are averaged, and ``G(f) = Y(f) / U(f)`` is read at the excited
+    lines ``freqs`` (Hz, multiples of ``1/period``) of the DFT. ``hold="zoh"``: the input was held
+    between samples (an excitation with ``sample=h``), so the ratio is divided by the hold's
+    response ``(1 - e^{-j w h}) / (j w h)`` (half a sample of delay and a sinc droop) to give the
+    continuous system's response. Needs uniform sampling with a
+    whole number of samples per period. ``meta["G_stderr"]``: the standard error of each value
+    from the period-to-period scatter (nan with one period)."""
+    t, u, y = np.asarray(exp.t, float), np.asarray(exp.u, float), np.asarray(exp.y, float)
+    h = float(np.median(np.diff(t)))
+    M = int(round(period / h))
+    if M < 4 or abs(M * h - period) > 1e-6 * period or np.ptp(np.diff(t)) > 1e-9 * h:
+        raise ValueError(f"frf_from_periodic: needs uniform samples and a whole number of them per period "
+                         f"(period {period:g} s, sample {h:g} s)")
+    P = t.size // M - int(skip)
+    if P < 1:
+        raise ValueError(f"frf_from_periodic: the record holds {t.size // M} periods; skip={skip} leaves none")
+    k = np.rint(np.asarray(freqs, float) * period).astype(int)
+    if np.any(k < 1) or np.any(k >= M // 2):
+        raise ValueError("frf_from_periodic: the frequencies must lie strictly between 0 and Nyquist")
+    seg = slice(int(skip) * M, (int(skip) + P) * M)
+    U = np.fft.fft(u[seg].reshape(P, M), axis=1)[:, k]
+    Y = np.fft.fft(y[seg].reshape(P, M), axis=1)[:, k]
+    Gp = Y / U
+    G = Y.mean(axis=0) / U.mean(axis=0)
+    se = np.std(Gp, axis=0, ddof=1) / np.sqrt(P) if P > 1 else np.full(k.size, np.nan)
+    if hold is not None:
+        if hold != "zoh":
+            raise ValueError(f"frf_from_periodic: hold must be None or 'zoh', got {hold!r}")
+        jwh = 1j * 2 * np.pi * (k / period) * h
+        Z = (1 - np.exp(-jwh)) / jwh
+        G, se = G / Z, se / np.abs(Z)
+    fr = FrequencyResponse(k / period, G, name or getattr(exp, "name", ""))
+    fr.meta.update(periods=P, G_stderr=se)
+    return fr
+
+
 def _powers(s, k):
     """Columns s^(k-1), ..., s, 1 -> (N, k)."""
     return s[:, None] ** np.arange(k - 1, -1, -1)[None, :]
