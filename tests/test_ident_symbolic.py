@@ -106,17 +106,25 @@ def test_greybox_eta_mass_and_damping():
         assert lo <= v <= hi and (hi - lo) / v < rel
 
 
-def test_native_fmu_of_the_lumped_thermal_form(tmp_path):
+@pytest.mark.parametrize("make,inp,amp,h,tol", [
+    (lambda: OptoThermalLumped("E"), "E", 2e7, 1e-4, 1e-6),
+    (ETA, "dT", 100.0, 2e-7, 1e-4),
+], ids=["OptoThermalLumped", "ETA"])
+def test_native_fmu_of_the_form(tmp_path, make, inp, amp, h, tol):
+    """The same symbolic form as a native (C) FMU: equals the in-process symbolic block to rounding
+    and the plants block (exact propagation) to the RK4 error."""
     pytest.importorskip("fmus")
     from fmus import FmuBlock, SymbolicBlock, export_native
-    sb = psym.fill_symbolic_block(SymbolicBlock("opto_thermal_lumped", substeps=4), OptoThermalLumped("E"))
-    path = export_native(sb, tmp_path / "otl.fmu")
-    N, h = 200, 1e-4
+    blk = make()
+    out = next(iter(psym.FORMS[type(blk)](blk).outputs))
+    sb = psym.fill_symbolic_block(SymbolicBlock(f"sym_{type(blk).__name__}", substeps=4), blk)
+    path = export_native(sb, tmp_path / "m.fmu")
+    N = 200
     t = np.arange(N) * h
-    E = 2e7 * np.repeat(np.random.default_rng(3).choice([0.0, 1.0], N // 20 + 1), 20)[:N]
-    ref = _record(OptoThermalLumped("E"), t, {"E": E}, ["dT", "T"])
-    fmu = _record(FmuBlock(path, name="otl"), t, {"E": E}, ["dT", "T"])
-    inproc = _record(sb, t, {"E": E}, ["dT"])
-    assert np.max(np.abs(fmu["dT"] - ref["dT"])) < 1e-6 * np.max(ref["dT"])      # RK4 x4 vs exact
-    assert np.max(np.abs(fmu["T"] - ref["T"])) < 1e-6 * np.max(ref["dT"])
-    assert np.allclose(fmu["dT"], inproc["dT"], rtol=1e-12, atol=1e-12 * np.max(ref["dT"]))
+    u = amp * np.repeat(np.random.default_rng(3).choice([0.0, 1.0], N // 20 + 1), 20)[:N]
+    ref = _record(make(), t, {inp: u}, [out])[out]
+    fmu = _record(FmuBlock(path, name="m"), t, {inp: u}, [out])[out]
+    inproc = _record(sb, t, {inp: u}, [out])[out]
+    scale = np.max(np.abs(ref))
+    assert np.max(np.abs(fmu - ref)) < tol * scale
+    assert np.allclose(fmu, inproc, rtol=1e-12, atol=1e-12 * scale)

@@ -154,7 +154,7 @@ def frf_from_periodic(exp, period: float, freqs, *, skip: int = 1, hold: str | N
     from the period-to-period scatter (nan with one period)."""
     t, u, y = np.asarray(exp.t, float), np.asarray(exp.u, float), np.asarray(exp.y, float)
     h = float(np.median(np.diff(t)))
-    M = int(round(period / h))
+    M = round(period / h)
     if M < 4 or abs(M * h - period) > 1e-6 * period or np.ptp(np.diff(t)) > 1e-9 * h:
         raise ValueError(f"frf_from_periodic: needs uniform samples and a whole number of them per period "
                          f"(period {period:g} s, sample {h:g} s)")
