@@ -121,3 +121,16 @@ def test_non_identifiable_direction_reported():
     assert np.isinf(est.stderr[i_rho]) and np.isinf(est.stderr[i_c])
     assert np.isfinite(est.stderr[est.names.index("h")])
     assert "not identifiable" in est.report()
+
+
+def test_unconstrained_gauss_newton_outside_a_bound_is_flagged(first_order_data):
+    """Gauss-Newton keeps linear (not log) parameters unconstrained: ending above the given upper
+    bound is reported as such, IPOPT stops on it and reports the bound."""
+    t, u, y = first_order_data
+    gn = estimate(FirstOrder(), (t, u, y), ["K", "tau"], initial={"K": 0.5, "tau": 2e-3},
+                  bounds={"K": (-1.0, 1.0)}, starts=1)
+    assert gn.at_bound == {"K": "upper"} and "above its upper bound" in gn.report()
+    ip = estimate(FirstOrder(), (t, u, y), ["K", "tau"], initial={"K": 0.5, "tau": 2e-3},
+                  bounds={"K": (-1.0, 1.0)}, method="ipopt", starts=1)
+    assert ip.at_bound == {"K": "upper"} and ip.params["K"] == pytest.approx(1.0, abs=1e-6)
+    assert "at its upper bound" in ip.report()

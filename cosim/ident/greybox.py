@@ -320,9 +320,11 @@ def diagnose(est: GreyboxEstimate, J_theta: np.ndarray | None, B: np.ndarray, ty
             est.near_bound.append(nm)
     for nm, side in est.at_bound.items():
         i = est.names.index(nm)
-        est.warnings.append(f"{nm} = {th[i]:.6g} is at its {side} bound {B[i, 0 if side == 'lower' else 1]:.6g}:"
-                            f" the data do not determine it there (interval not valid; try other "
-                            f"starts, a wider bound, or fix it)")
+        b = B[i, 0 if side == "lower" else 1]
+        outside = th[i] < b - tol[i] if side == "lower" else th[i] > b + tol[i]
+        where = f"{'below' if side == 'lower' else 'above'} its {side} bound" if outside else f"at its {side} bound"
+        est.warnings.append(f"{nm} = {th[i]:.6g} is {where} {b:.6g}: the data do not determine it "
+                            f"there (interval not valid; try other starts, a wider bound, or fix it)")
     for nm in est.near_bound:
         i = est.names.index(nm)
         est.warnings.append(f"the {100 * est.confidence:.0f}% interval of {nm} [{est.ci[i, 0]:.6g}, "
