@@ -10,7 +10,7 @@ from scipy import signal
 from cosim.ident import cli
 
 
-def _record(tmp_path, name, seed, N=1500):
+def _record(tmp_path, name, seed, N=1000):
     rng = np.random.default_rng(seed)
     h = 1e-4
     t = np.arange(N) * h

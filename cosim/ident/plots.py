@@ -93,22 +93,24 @@ def bode_figure(est, f=None, data=None, confidence: float | None = None):
     ph = np.unwrap(np.angle(H))
     fig, ax = _figure(2, height=3.2)
     lo = np.maximum(mag - z * sd_abs, mag * 1e-6)
-    ax[0].semilogx(f, 20 * np.log10(mag), "C1", lw=1.3, label="model")
+    ax[0].semilogx(f, 20 * np.log10(mag), "C1", lw=1.3, label="model", zorder=3)
     ax[0].fill_between(f, 20 * np.log10(lo), 20 * np.log10(mag + z * sd_abs), color="C1", alpha=0.3,
                        label=f"{100 * conf:.0f} % band")
-    ax[1].semilogx(f, np.rad2deg(ph), "C1", lw=1.3)
+    ax[1].semilogx(f, np.rad2deg(ph), "C1", lw=1.3, zorder=3)
     ax[1].fill_between(f, np.rad2deg(ph - z * sd_ph), np.rad2deg(ph + z * sd_ph), color="C1", alpha=0.3)
     if fr is not None:
-        ax[0].semilogx(fr.f, 20 * np.log10(np.maximum(fr.magnitude, 1e-300)), ".", ms=3, color="C0",
-                       label="data")
+        ax[0].semilogx(fr.f, 20 * np.log10(np.maximum(fr.magnitude, 1e-300)), ".", ms=2, color="C0",
+                       alpha=0.5, label="data", zorder=2)
         pd = np.unwrap(np.angle(fr.G))
         # align the data's phase branch with the model's at the first frequency
         Hm0 = est.frequency_response(fr.f[:1])[0][0]
         pd += 2 * np.pi * np.round((np.angle(Hm0) + (ph[0] - np.angle(H[0])) - pd[0]) / (2 * np.pi))
-        ax[1].semilogx(fr.f, np.rad2deg(pd), ".", ms=3, color="C0")
+        ax[1].semilogx(fr.f, np.rad2deg(pd), ".", ms=2, color="C0", alpha=0.5, zorder=2)
     ax[0].set_ylabel("magnitude [dB]")
     ax[0].legend(fontsize=8)
-    ax[0].set_title(f"Bode: {est.n_poles} poles, {est.n_zeros} zeros"
+    kind = (f"{est.info['n_modes']} modes" if est.info.get("structure") == "modal"
+            else f"{est.n_poles} poles, {est.n_zeros} zeros")
+    ax[0].set_title(f"Bode: {kind}"
                     + (f", delay {est.delay:.3g} s" if est.delay else ""))
     ax[1].set_ylabel("phase [deg]")
     ax[1].set_xlabel("frequency [Hz]")
