@@ -128,3 +128,18 @@ def test_native_fmu_of_the_form(tmp_path, make, inp, amp, h, tol):
     scale = np.max(np.abs(ref))
     assert np.max(np.abs(fmu - ref)) < tol * scale
     assert np.allclose(fmu, inproc, rtol=1e-12, atol=1e-12 * scale)
+
+
+def test_greybox_serpenbot_leg_distance_from_heading():
+    """l of eq. 6-8 from a noisy heading record under two leg-speed inputs (exact derivatives)."""
+    rng = np.random.default_rng(5)
+    N, h = 200, 1e-2
+    t = np.arange(N) * h
+    vL = 1e-4 * np.repeat(rng.uniform(0.2, 1.0, N // 10 + 1), 10)[:N]
+    vR = 1e-4 * np.repeat(rng.uniform(0.2, 1.0, N // 10 + 1), 10)[:N]
+    th = _record(DifferentialDrive(), t, {"v_L": vL, "v_R": vR}, ["theta"])["theta"]
+    th = th + 0.01 * np.std(th) * rng.standard_normal(N)
+    est = estimate(DifferentialDrive(), (t, np.column_stack((vL, vR)), th), ["l"], initial={"l": 1e-3},
+                   output="theta")
+    lo, hi = est.ci[0]
+    assert lo <= 445e-6 <= hi and not est.flagged
