@@ -120,3 +120,38 @@ def test_multisine_experiment_on_the_eta_block_gives_its_resonance():
     assert est.modes()[0]["f_n"] == pytest.approx(f_n, rel=1e-3)
     with pytest.raises(ValueError, match="whole number"):
         frf_from_periodic(exp, T * 1.00001 + h / 3, ms.freqs)
+
+
+@pytest.mark.parametrize("modal", [False, True])
+def test_bode_band_is_the_delta_method(modal):
+    """sd of |H| and of the phase from the covariance equal finite differences of the response
+    with respect to each parameter (one parameter's variance at a time)."""
+    import copy
+    f = np.geomspace(1e3, 1e5, 120)
+    s = 2j * np.pi * f
+    w = 2 * np.pi * 2e4
+    G = 3.0 * w * w / (s * s + 2 * 0.1 * w * s + w * w) * np.exp(-s * 2e-6)
+    est = tffreq((f, _noisy(G, 0.01, 0)), modes=1) if modal else tffreq((f, _noisy(G, 0.01, 0)), 2, 0, delay="estimate")
+    for i in range(est.theta.size):
+        e = copy.deepcopy(est)
+        e.cov = np.zeros_like(est.cov)
+        e.cov[i, i] = (1e-3 * abs(est.theta[i])) ** 2
+        _, sd_abs, sd_ph = e.frequency_response(f)
+        dth = 1e-7 * abs(est.theta[i])
+        hi, lo = copy.deepcopy(est), copy.deepcopy(est)
+        for x, sign in ((hi, 1), (lo, -1)):
+            x.theta = est.theta.copy()
+            x.theta[i] += sign * dth
+            if modal:
+                continue
+            n = est.n_poles
+            x.den = np.concatenate(([1.0], x.theta[:n]))
+            x.num = x.theta[n:n + est.n_zeros + 1]
+            if est.delay_estimated:
+                x.delay = x.theta[-1]
+        Hh, Hl = hi.frequency_response(f)[0], lo.frequency_response(f)[0]
+        dmag = (np.abs(Hh) - np.abs(Hl)) / (2 * dth) * 1e-3 * abs(est.theta[i])
+        dph = np.angle(Hh / Hl) / (2 * dth) * 1e-3 * abs(est.theta[i])
+        scale = 1e-3 * np.max(np.abs(Hh))                  # response change of a 1e-3 relative step
+        assert np.allclose(sd_abs, np.abs(dmag), rtol=1e-4, atol=1e-8 * scale)
+        assert np.allclose(sd_ph, np.abs(dph), rtol=1e-4, atol=1e-10)
