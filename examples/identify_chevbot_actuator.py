@@ -4,9 +4,9 @@ drop the identified model back into the ChevBot diagram.
 1. Experiment: a PRBS on the laser's average power (0 / 0.6 W, 2 ms bits, 127-bit period) drives
    the simulated ChevBot (5 kHz pulses, 50 % duty, Gaussian spot 800 x 600 um); the actuator
    displacement is recorded once per pulse period (200 us) with 1 % white measurement noise.
-   With ``--rig`` the same PRBS goes over CAN to a ``hw.LaserController`` answered by
-   ``hw.SimulatedRig``, and the power the controller reports drives the laser (one communication
-   step later: the fit then estimates that delay).
+   With ``--rig`` the rig's ``hw.LaserController`` replaces the simulated laser (a drop-in: same
+   ports) and the same PRBS goes over CAN to ``hw.SimulatedRig``; the fit also estimates a
+   delay, which must come out as zero (the controller fires the commanded power at once).
 2. Identification: the power is converted to the mean irradiance on the actuator,
    ``E = 8 P / (pi w_x w_y)`` (the inverse of ``plants.systems.chevbot.average_power``), and a
    first-order ``K / (tau s + 1)`` is fitted (:func:`cosim.ident.tfest`), with intervals.
@@ -65,21 +65,12 @@ def experiment_rig(duration: float = 0.25, noise: float = 0.01, seed: int = 0,
                    channel: str = "ident_chevbot") -> Experiment:
     """The same PRBS as power commands over CAN (``hw.LaserController``), answered by
     ``hw.SimulatedRig``; the power it reports drives the simulated laser and actuator."""
-    from cosim.library import Constant
     from hw import LaserController
     from hw.simrig import SimulatedRig
     exc = excitation()
     exc.sample = SAMPLE
-    rig = DiagramBuilder("laser_over_can")
-    rig.add("prbs", exc)
-    rig.add("shutter", Constant(1.0, unit="1"))
-    rig.add("rate", Constant(RATE, unit="Hz"))
-    rig.add("ctl", LaserController(channel=channel))
-    rig.connect("prbs.y", "ctl.power_cmd")
-    rig.connect("shutter.y", "ctl.shutter")
-    rig.connect("rate.y", "ctl.rate_cmd")
-    rig.export_output("y", "ctl.power_meas")
-    d = chevbot_1d(rate=RATE).replace("power", rig.build())
+    # the rig block is a drop-in for the simulated laser: same ports, the PRBS drives its P_avg
+    d = chevbot_1d(rate=RATE).replace("power", exc).replace("laser", LaserController(channel=channel))
     from cosim.ident.experiment import upstream_diagram
     d = upstream_diagram(d, ["actuator"]).build()
     with SimulatedRig(channel=channel):
@@ -183,7 +174,7 @@ def main(argv=None) -> int:
           f" = {fit['K_continuous']:.5g} [{fit['K_continuous_ci'][0]:.5g}, {fit['K_continuous_ci'][1]:.5g}];"
           f" eq. 4-19: {K_4_19:.5g} (0.094 um at 2e7 W/m^2 -> {fit['K_continuous'] * 2e7 * 1e6:.5f} um)")
     if args.rig:
-        print(f"  delay = {fit['delay'] * 1e6:.1f} us (the controller reports the power one step later)")
+        print(f"  delay = {fit['delay'] * 1e6:.1f} us (estimated; the drop-in laser has none)")
     est.plot(out / "fit.png")
     est.bode_plot(out / "bode.png")
     cmp = compare_trajectories(fit["K_continuous"], fit["tau"], duration=args.compare)

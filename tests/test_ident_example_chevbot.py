@@ -42,4 +42,4 @@ def test_same_script_over_can_with_the_simulated_rig(ex):
     fit = ex.identify(ex.experiment_rig(0.12, channel="pytest_ident_chevbot"), delay="estimate")
     lo, hi = fit["tau_ci"]
     assert lo <= ex.TAU_4_19 <= hi
-    assert fit["delay"] == pytest.approx(ex.SAMPLE, rel=0.02)      # reported one step later
+    assert fit["delay"] < 0.05 * ex.SAMPLE     # the drop-in laser fires the commanded power at once
