@@ -18,8 +18,8 @@ the zero-order-hold input :func:`cosim.ident.tfest` models exactly. The switchin
 the same signal without a simulation (vectorized), e.g. to write an experiment's input column.
 
 Use one on the laser power of a diagram by swapping it for the block that sets the power
-(``diagram.replace("power", PRBS(...))``: its output is also ``y``), or connect ``y`` to a hardware
-block's command input (``LaserController.power_cmd``).
+(``diagram.replace("power", PRBS(...))``: its output is also ``y``); with the rig's laser
+controller swapped in for the simulated laser, the same wiring drives it over CAN.
 """
 
 from __future__ import annotations
