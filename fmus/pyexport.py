@@ -48,7 +48,7 @@ from xml.sax.saxutils import quoteattr
 from cosim.block import Block
 from cosim.diagram import Diagram
 
-from .native import _fmt, _unit_defs
+from .native import _fmt, _unit_defs  # noqa: F401
 from .safety import FmuError
 
 _SLAVE = r'''

@@ -1,0 +1,172 @@
+"""Mapping an FMU's modelDescription (as read by FMPy) onto block variables.
+
+:func:`declare_variables` turns every FMI variable of causality parameter / input / output (and
+local / calculatedParameter with ``expose_locals``) into a :class:`cosim.variables.Variable` on the
+block, with a Python-identifier name (:func:`identifier`), unit (:func:`unit_string`), start value,
+min / max and, for outputs, the direct dependencies from ``<ModelStructure>``. It returns a
+:class:`Layout` that says, per role, which variables go through the raw Float64 fast path and which
+through the typed get/set functions.
+"""
+
+from __future__ import annotations
+
+import keyword
+import re
+from dataclasses import dataclass, field
+
+from cosim import units as _units
+from cosim.variables import Input, Local, Output, Parameter
+
+from .safety import ModelDescriptionError, UnsupportedFmuError
+
+FLOAT_TYPES = {"Real", "Float64", "Float32"}
+INT_TYPES = {"Integer", "Enumeration", "Int8", "UInt8", "Int16", "UInt16", "Int32", "UInt32", "Int64", "UInt64"}
+BOOL_TYPES = {"Boolean"}
+ROLES = ("parameter", "input", "output", "local")
+
+
+def identifier(name: str, taken: set) -> str:
+    """A unique dotted Python identifier for the FMI variable ``name`` (added to ``taken``)."""
+    parts = []
+    for p in name.split("."):
+        q = re.sub(r"\W", "_", p) or "v"
+        if q[0].isdigit() or keyword.iskeyword(q):
+            q = "v_" + q
+        parts.append(q)
+    out = ".".join(parts)
+    if out.startswith("_"):
+        out = "v" + out
+    base, k = out, 2
+    while out in taken:
+        out, k = f"{base}_{k}", k + 1
+    taken.add(out)
+    return out
+
+
+def unit_string(md, var) -> str:
+    """The variable's unit as a string cosim.units can parse (from its name, else its BaseUnit)."""
+    name = var.unit or (var.declaredType.unit if var.declaredType is not None and
+                        getattr(var.declaredType, "unit", None) else None)
+    if not name:
+        return "1"
+    try:
+        _units.parse(name)
+        return name
+    except ValueError:
+        pass
+    for u in md.unitDefinitions:
+        if u.name == name and u.baseUnit is not None:
+            b = u.baseUnit
+            if float(b.factor or 1.0) != 1.0 or float(b.offset or 0.0) != 0.0:
+                break
+            num = "*".join(f"{k}^{getattr(b, k)}" for k in _units.BASE if getattr(b, k, 0) and int(getattr(b, k)) > 0)
+            den = "*".join(f"{k}^{-int(getattr(b, k))}" for k in _units.BASE
+                           if getattr(b, k, 0) and int(getattr(b, k)) < 0)
+            s = (num or "1") + (f"/({den})" if den else "")
+            try:
+                _units.parse(s)
+                return s
+            except ValueError:
+                break
+    return "1"
+
+
+def start_value(var, kind):
+    """The FMI start value as a Python value of ``kind`` ("float", "int", "bool"), or None."""
+    if var.start is None:
+        return None
+    try:
+        if kind == "bool":
+            return str(var.start).strip().lower() in ("true", "1")
+        if kind == "int":
+            return int(var.start)
+        return float(var.start)
+    except (TypeError, ValueError):
+        raise ModelDescriptionError(f"variable {var.name!r}: start value {var.start!r} is not a number") from None
+
+
+@dataclass
+class Layout:
+    """How the block's variables map to the FMU: per role, ``fast`` [(name, vr)] (Real / Float64,
+    raw calls on shared buffers) and ``typed`` [(name, vr)] (any other type, typed get/set)."""
+
+    groups: dict = field(default_factory=lambda: {r: {"float": [], "other": []} for r in ROLES})
+    fmitype: dict = field(default_factory=dict)     # block name -> FMI type name
+    fmi_names: dict = field(default_factory=dict)   # block name -> FMI name
+    skipped: list = field(default_factory=list)
+
+    def vr_of(self, name):
+        for role in self.groups.values():
+            for items in role.values():
+                for nm, vr in items:
+                    if nm == name:
+                        return vr
+        return None
+
+
+def declare_variables(block, md, expose_locals: bool, where: str = "",
+                      discrete_inputs_typed: bool = False) -> Layout:
+    """Declare the FMU's variables on ``block`` (see the module docstring); returns the layout.
+    ``discrete_inputs_typed`` (model exchange): Real inputs of variability discrete go with the
+    typed group, set only in event mode."""
+    taken: set = set()
+    lay = Layout()
+    by_var = {}
+    for v in md.modelVariables:
+        kind = "float" if v.type in FLOAT_TYPES else "int" if v.type in INT_TYPES else \
+            "bool" if v.type in BOOL_TYPES else None
+        caus = v.causality
+        role = {"parameter": "parameter", "input": "input", "output": "output",
+                "local": "local", "calculatedParameter": "local"}.get(caus)
+        if role is None or (role == "local" and not expose_locals):
+            continue
+        if role == "local" and (v.name.startswith("der(")):
+            continue
+        if kind is None or v.type == "Clock":
+            lay.skipped.append(f"{v.name} ({v.type} {caus})")
+            continue
+        if getattr(v, "dimensions", None):
+            if role in ("input", "output"):
+                raise UnsupportedFmuError(f"{where}: array variable {v.name!r} on the interface is not supported")
+            lay.skipped.append(f"{v.name} (array {caus})")
+            continue
+        pname = identifier(v.name, taken)
+        lay.fmi_names[pname] = v.name
+        by_var[id(v)] = pname
+        unit = unit_string(md, v) if kind == "float" else "1"
+        start = start_value(v, kind)
+        vmin = float(v.min) if v.min is not None and kind != "bool" else None
+        vmax = float(v.max) if v.max is not None and kind != "bool" else None
+        desc = v.description or ""
+        s0 = start if start is not None else 0
+        if role == "parameter":
+            var = Parameter(s0, unit=unit, min=vmin, max=vmax, description=desc, type=kind,
+                            variability="tunable" if v.variability == "tunable" else "fixed",
+                            source=f"FMU {md.modelName}")
+        elif role == "input":
+            var = Input(s0, unit=unit, min=vmin, max=vmax, description=desc, type=kind,
+                        variability="discrete" if v.variability == "discrete" else "continuous")
+        elif role == "output":
+            var = Output(unit=unit, start=s0, min=vmin, max=vmax, description=desc, type=kind,
+                         variability="discrete" if v.variability == "discrete" else "continuous")
+        else:
+            var = Local(s0, unit=unit, description=desc, type=kind)
+        block.declare(pname, var)
+        lay.fmitype[pname] = v.type
+        fast = v.type in ("Real", "Float64") and not (
+            discrete_inputs_typed and role == "input" and v.variability == "discrete")
+        lay.groups[role]["float" if fast else "other"].append((pname, v.valueReference))
+    # output dependencies from ModelStructure
+    deps = {}
+    for u in md.outputs:
+        if u.variable is None or id(u.variable) not in by_var:
+            continue
+        if u.dependencies is None:
+            deps[by_var[id(u.variable)]] = None
+        else:
+            deps[by_var[id(u.variable)]] = tuple(by_var[id(d)] for d in u.dependencies
+                                                 if d.causality == "input" and id(d) in by_var)
+    for name, var in list(block.outputs.items()):
+        var.depends_on = deps.get(name)
+    block.__dict__.pop("_cache", None)
+    return lay
