@@ -193,11 +193,29 @@ class Engine:
 
     # ------------------------------------------------------------------ primitive operations
     def initialize(self, t0: float):
-        for name, block in self._blocks.items():
-            ctx = self.contexts[name]
-            self.pull(name, t0)
-            block.init(ctx, t0)
-            ctx._initialized = True
+        """Initialize the blocks in output order, each one's outputs computed right after its
+        ``init``, so that every block's ``init`` sees its sources' initial outputs (not their
+        declared start values); then evaluate all outputs."""
+        done: set = set()
+
+        def init(name):
+            if name not in done:
+                done.add(name)
+                ctx = self.contexts[name]
+                self.pull(name, t0)
+                self._blocks[name].init(ctx, t0)
+                ctx._initialized = True
+        for entry in self.diagram.output_plan:
+            if entry[0] == "block":
+                init(entry[1])
+                self.pull(entry[1], t0)
+                self._blocks[entry[1]].output(self.contexts[entry[1]], t0)
+            else:
+                for b in entry[1]:
+                    init(b)
+                self._solve_loop(entry[1], entry[2], t0)
+        for name in self._blocks:
+            init(name)
         self.evaluate_outputs(t0)
         self.t = t0
 

@@ -16,6 +16,8 @@ instance, value and time, and ``err.result`` (plus the stream file) holds everyt
 
 from __future__ import annotations
 
+import logging
+
 import math
 import sys
 import time as _time
@@ -167,6 +169,8 @@ class Simulator:
                     master.advance(eng, to_seconds(k_next))
                     self._check(eng.t)
                     self.recorder.record(eng.t)
+                    if any(getattr(c, "_stop_requested", None) is not None for c in eng.contexts.values()):
+                        break   # a block (an FMU) asked to end the run: its last point is recorded
                     if bar is not None and _time.monotonic() - last_bar > 0.2:
                         bar.n = min(span, eng.t - t0)
                         bar.refresh()
@@ -246,6 +250,13 @@ def simulate(system: Block, t_end: float, *, step: float | None = None, master="
     sim = Simulator(system, master=master, step=step, n=n, values=values, record=record,
                     interval=interval, output_dir=output_dir, progress=progress, **options)
     try:
-        return sim.run(t_end, t0=t0)
-    finally:
-        sim.close()
+        res = sim.run(t_end, t0=t0)
+    except BaseException:
+        try:
+            sim.close()
+        except Exception as exc:    # noqa: BLE001 - never replace the error that ended the run
+            logging.getLogger("microcosim").warning("closing after a failed run: %s: %s",
+                                                    type(exc).__name__, exc)
+        raise
+    sim.close()
+    return res

@@ -267,7 +267,10 @@ class FmuBlock(CoSimulation, ModelExchange, Block):
             vrs.append(vr)
             vals.append(x)
         for t, (vrs, vals) in by_type.items():
-            self._typed_method(fmu, "set", t)(vrs, vals)
+            try:
+                self._typed_method(fmu, "set", t)(vrs, vals)
+            except Exception as e:     # FMPy's FMICallException: the FMU returned Error / Fatal
+                self._typed_failed(s, i, e, "setting", [nm for nm, _ in items if self._fmitype[nm] == t])
 
     def _pull_typed(self, s):
         """Read the typed outputs / locals of every instance, one exact array per variable."""
@@ -283,11 +286,24 @@ class FmuBlock(CoSimulation, ModelExchange, Block):
             for i in range(s.n):
                 fmu = s._inst[i]
                 for t, group in by_type.items():
-                    vals = self._typed_method(fmu, "get", t)([vr for _, vr in group])
+                    try:
+                        vals = self._typed_method(fmu, "get", t)([vr for _, vr in group])
+                    except Exception as e:   # noqa: BLE001
+                        self._typed_failed(s, i, e, "getting", [nm for nm, _ in group])
                     for (nm, _), x in zip(group, vals):
                         cols[nm].append(x)
             for nm, vals in cols.items():
                 d[nm] = np.array(vals, dtype=self.variables[nm].dtype)
+
+    def _typed_failed(self, s, i, e, verb, names):
+        st = getattr(e, "status", 3)
+        if st >= 3:
+            s._failed = True
+        t = getattr(s, "_t", None)
+        at = f" at t={t:.12g} s" if t is not None else ""
+        raise SimulationError(f"FMU {self.model_description.modelName!r} ({s._path}, instance {i}): "
+                              f"{verb} {', '.join(names)} returned {_STATUS.get(st, st)}{at} ({e})",
+                              block=s._path, port=names[0] if names else None, time=t) from None
 
     # ------------------------------------------------------------------ init
     def init(self, s, t0):

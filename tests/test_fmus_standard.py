@@ -1,0 +1,200 @@
+"""FMUs built by the tests from C sources written for the purpose (tests/fmu_sources: an FMI 2.0
+layer that enforces the standard's state machine, plus bouncing ball, Dahlquist, Van der Pol,
+Stair, Feedthrough), run through ``simulate`` and compared with FMPy's ``simulate_fmu`` — the
+independent implementation: co-simulation to 1e-12, model exchange (both on CVODE, same
+tolerance and maximum step) to 1e-6 relative."""
+
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cosim import simulate
+from cosim.simulator import Simulator
+from cosim.block import Block
+from cosim.diagram import DiagramBuilder
+from cosim.errors import SimulationError
+from cosim.variables import Output, Parameter
+from fmus import FmuBlock, FmuError
+
+sys.path.insert(0, str(Path(__file__).parent / "fmu_sources"))
+import build as fmu_build  # noqa: E402
+
+fmpy = pytest.importorskip("fmpy")
+
+MODELS = ["BouncingBall", "Dahlquist", "VanDerPol", "Stair", "Feedthrough"]
+
+
+@pytest.fixture(scope="session")
+def std(tmp_path_factory):
+    """name -> path of the test FMU, compiled once per test session."""
+    d = tmp_path_factory.mktemp("std_fmus")
+    return {n: str(fmu_build.build(n, d)) for n in MODELS}
+
+
+def _ours(path, itf, stop, step, **kw):
+    b = FmuBlock(path, interface=itf, **kw)
+    res = simulate(b, stop, step=step)
+    return b, res
+
+
+def _col(b, res, fmi_name):
+    name = next(k for k, v in b.fmi_names.items() if v == fmi_name)
+    return res.batched(f"{b.name}.{name}")[:, 0]
+
+
+@pytest.mark.parametrize("model", ["BouncingBall", "Dahlquist", "VanDerPol", "Stair"])
+def test_cosimulation_matches_fmpy(std, model):
+    spec = fmu_build.MODELS[model]
+    ref = fmpy.simulate_fmu(std[model], fmi_type="CoSimulation", output_interval=spec["step"])
+    b, res = _ours(std[model], "cs", spec["stop"], spec["step"])
+    assert len(res.time) == len(ref)
+    np.testing.assert_allclose(res.time, ref["time"], rtol=0, atol=1e-12)
+    for k in ref.dtype.names[1:]:
+        np.testing.assert_allclose(_col(b, res, k), ref[k], rtol=1e-12, atol=1e-12, err_msg=k)
+
+
+@pytest.mark.parametrize("model", ["BouncingBall", "Dahlquist", "VanDerPol"])
+def test_model_exchange_matches_fmpy_cvode(std, model):
+    spec = fmu_build.MODELS[model]
+    rtol = 1e-6
+    ref = fmpy.simulate_fmu(std[model], fmi_type="ModelExchange", output_interval=spec["step"],
+                            relative_tolerance=rtol, record_events=False)
+    b, res = _ours(std[model], "me", spec["stop"], spec["step"], rtol=rtol, max_step=spec["stop"] / 50)
+    assert len(res.time) == len(ref)
+    for k in ref.dtype.names[1:]:
+        y, r = _col(b, res, k), ref[k]
+        np.testing.assert_allclose(y, r, rtol=1e-6, atol=1e-6 * np.max(np.abs(r)), err_msg=k)
+
+
+def test_dahlquist_model_exchange_is_accurate(std):
+    """Against the closed form x = exp(-t): CVODE at rtol 1e-10 (absolute tolerance rtol times
+    the nominal 1) stays within 2e-9 absolute over 5 time constants."""
+    b, res = _ours(std["Dahlquist"], "me", 5.0, 0.1, rtol=1e-10)
+    x = _col(b, res, "x")
+    np.testing.assert_allclose(x, np.exp(-res.time), rtol=0, atol=2e-9)
+
+
+def test_bouncing_ball_model_exchange_repeated_bounces(std):
+    """Each bounce is a state event: v jumps from -|v| to +e|v|. The ball bounces many times and
+    its rebound speeds follow e^k (e = 0.7) from the first impact at sqrt(2 h0 / g)."""
+    b, res = _ours(std["BouncingBall"], "me", 3.0, 1e-3, rtol=1e-8)
+    v = _col(b, res, "v")
+    h = _col(b, res, "h")
+    jumps = np.flatnonzero((v[:-1] < -0.05) & (v[1:] > 0.05))
+    assert len(jumps) >= 8
+    assert h.min() > -1e-6
+    t1 = math.sqrt(2 * 1.0 / 9.81)
+    assert res.time[jumps[0] + 1] == pytest.approx(t1, abs=1.1e-3)
+    peaks = [v[j + 1] for j in jumps[:4]]
+    v1 = 9.81 * t1 * 0.7
+    np.testing.assert_allclose(peaks[0], v1, rtol=2e-2)
+
+
+@pytest.mark.parametrize("itf", ["cs", "me"])
+def test_stair_termination_ends_run_cleanly(std, itf):
+    """Stair asks to terminate at t = 9 s (counter = 10): the run ends there, no error, with the
+    last point kept — as FMPy does (co-simulation: counter 10 at t = 9)."""
+    b = FmuBlock(std["Stair"], interface=itf)
+    sim = Simulator(b, step=0.2)
+    try:
+        res = sim.run(10.0)
+        assert sim.engine.contexts[b.name].counter.dtype == np.int64
+    finally:
+        sim.close()
+    assert res.time[-1] == pytest.approx(9.0, abs=1e-9)
+    c = _col(b, res, "counter")
+    assert c[0] == 1
+    assert c[-1] == 10      # the value after the event at 9 s (FMPy's ME loop samples before it)
+    # counter counts the seconds passed: at t = 2.6 s it is 3
+    k = int(np.argmin(np.abs(res.time - 2.6)))
+    assert c[k] == 3
+
+
+class IntSource(Block):
+    """Integer / Boolean / Real staircase sources for the feedthrough test."""
+
+    i0 = Parameter(2, type="int")
+    y_int = Output(type="int", depends_on=())
+    y_enum = Output(type="int", depends_on=())
+    y_bool = Output(type="bool", depends_on=())
+    y_real = Output(depends_on=())
+
+    def output(self, s, t):
+        k = int(math.floor(t / 0.5 + 1e-9))
+        s.y_int = s.i0 + k
+        s.y_enum = np.full(s.n, 1 + (k + 1) % 3, dtype=np.int64)
+        s.y_bool = np.full(s.n, k % 2 == 1)
+        s.y_real = np.full(s.n, 0.25 * k)
+
+    def step(self, s, t, h):
+        return None
+
+
+@pytest.mark.parametrize("itf", ["cs", "me"])
+def test_feedthrough_discrete_inputs_every_type(std, itf):
+    """Discrete inputs (Integer, Enumeration, Boolean, discrete Real) change every 0.5 s. In model
+    exchange they may be set only in event mode: the FMU of the test refuses them otherwise. The
+    inputs at initialization are the sources' values (enumeration 2, not 0 — 0 is illegal)."""
+    fmu = FmuBlock(std["Feedthrough"], interface=itf)
+    b = DiagramBuilder("ft")
+    b.add("src", IntSource())
+    b.add("ft", fmu)
+    b.connect("src.y_int", "ft.int_in")
+    b.connect("src.y_enum", "ft.enum_in")
+    b.connect("src.y_bool", "ft.bool_in")
+    b.connect("src.y_real", "ft.real_discrete_in")
+    b.connect("src.y_real", "ft.real_continuous_in")
+    res = simulate(b.build(), 2.0, step=0.1)
+    t = res.time
+    k = np.floor(t / 0.5 + 1e-9).astype(int)
+    assert res.batched("ft.int_out")[:, 0].tolist() == (2 + k).tolist()
+    assert res.batched("ft.enum_out")[:, 0].tolist() == (1 + (k + 1) % 3).tolist()
+    assert res.batched("ft.bool_out")[:, 0].tolist() == (k % 2 == 1).tolist()
+    np.testing.assert_array_equal(res.batched("ft.real_discrete_out")[:, 0], 0.25 * k)
+    np.testing.assert_array_equal(res.batched("ft.real_continuous_out")[:, 0], 0.25 * k)
+
+
+def test_unconnected_inputs_start_from_the_fmu_start_values(std):
+    """Alone, the Feedthrough's inputs hold the modelDescription's start values (enum_in = 1)."""
+    b, res = _ours(std["Feedthrough"], "me", 0.3, 0.1)
+    assert res.batched(f"{b.name}.enum_out")[:, 0].tolist() == [1, 1, 1, 1]
+
+
+@pytest.mark.parametrize("itf", ["cs", "me"])
+def test_fmu_error_is_not_masked(std, itf):
+    """An illegal enumeration value makes the FMU fail in initialization; the error the caller sees
+    names that failure, not a later fmi2Terminate on the failed instance."""
+    fmu = FmuBlock(std["Feedthrough"], interface=itf)
+    with pytest.raises(FmuError, match="initializing") as ei:
+        simulate(fmu, 1.0, step=0.1, values={f"{fmu.name}.enum_in": 7})
+    assert "Terminate" not in str(ei.value)
+
+
+def test_fmu_error_during_run_is_not_masked(std):
+    """The enumeration input becomes illegal at t = 0.5 s (set at the start of the step from
+    0.4 s, Gauss-Seidel): the error is the FMU's status for that call, naming the input."""
+
+    class Bad(Block):
+        y = Output(type="int", depends_on=())
+
+        def output(self, s, t):
+            s.y = np.full(s.n, 1 if t < 0.5 - 1e-9 else 9, dtype=np.int64)
+
+        def step(self, s, t, h):
+            return None
+    b = DiagramBuilder("bad")
+    b.add("src", Bad())
+    b.add("ft", FmuBlock(std["Feedthrough"], interface="cs"))
+    b.connect("src.y", "ft.enum_in")
+    with pytest.raises(SimulationError, match="setting enum_in returned Error") as ei:
+        simulate(b.build(), 1.0, step=0.1)
+    assert ei.value.time == pytest.approx(0.4)
+    assert "Terminate" not in str(ei.value)
+
+
+def test_string_parameter_listed_not_silent(std):
+    fmu = FmuBlock(std["Feedthrough"])
+    assert any(s.startswith("string_param (String") for s in fmu.skipped)
