@@ -100,7 +100,7 @@ class FmuBlock(CoSimulation, ModelExchange, Block):
         except FmuError:
             shutil.rmtree(self.unzipdir, ignore_errors=True)
             raise
-        except (ValueError, TypeError, KeyError, AttributeError, OSError, IndexError, ArithmeticError) as e:
+        except Exception as e:     # noqa: BLE001 - whatever a hostile archive provokes
             shutil.rmtree(self.unzipdir, ignore_errors=True)
             raise FmuError(f"{spath}: cannot load the FMU: {type(e).__name__}: {e}") from None
         except BaseException:

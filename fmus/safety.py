@@ -19,6 +19,7 @@ import shutil
 import stat
 import tempfile
 import zipfile
+import zlib
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 
@@ -27,7 +28,10 @@ from cosim.errors import MicrocosimError
 #: limits on what one archive may unpack to (override per call)
 MAX_TOTAL_BYTES = 2 * 1024 ** 3
 MAX_MEMBERS = 20000
-MAX_RATIO = 1000.0
+MAX_RATIO = 200.0
+#: members (and archives) smaller than this are exempt from the ratio check (tiny files of
+#: repeated bytes compress well without being a threat)
+RATIO_FLOOR = 256 * 1024
 MAX_XML_BYTES = 64 * 1024 ** 2
 
 
@@ -79,24 +83,34 @@ def check_archive(path, *, max_total: int = MAX_TOTAL_BYTES, max_members: int = 
         raise FmuError(f"{path}: no such file")
     try:
         zf = zipfile.ZipFile(path)
-    except zipfile.BadZipFile as e:
+    except (zipfile.BadZipFile, zipfile.LargeZipFile, OSError, EOFError, ValueError, NotImplementedError) as e:
         raise FmuError(f"{path}: not a valid zip archive ({e}); an FMU/SSP must be a zip file") from None
     with zf:
         infos = zf.infolist()
         if len(infos) > max_members:
             raise UnsafeArchiveError(f"{path}: {len(infos)} members exceed the limit of {max_members}")
-        total = 0
+        total = packed = 0
         for info in infos:
             _check_member(info, path)
+            if info.flag_bits & 0x1:
+                raise UnsafeArchiveError(f"{path}: member {info.filename!r} is encrypted; refusing to extract")
+            if info.compress_type not in (zipfile.ZIP_STORED, zipfile.ZIP_DEFLATED, zipfile.ZIP_BZIP2,
+                                          zipfile.ZIP_LZMA):
+                raise FmuError(f"{path}: member {info.filename!r} uses unsupported compression method "
+                               f"{info.compress_type}")
             total += info.file_size
+            packed += info.compress_size
             if total > max_total:
                 raise UnsafeArchiveError(f"{path}: uncompressed size exceeds {max_total} bytes "
                                          f"(member {info.filename!r}); refusing to extract")
-            if info.compress_size and info.file_size / info.compress_size > max_ratio \
-                    and info.file_size > 1024 ** 2:
+            if info.file_size > RATIO_FLOOR and info.file_size > max_ratio * max(info.compress_size, 1):
                 raise UnsafeArchiveError(f"{path}: member {info.filename!r} expands {info.file_size} / "
                                          f"{info.compress_size} bytes (ratio above {max_ratio:g}): "
                                          f"looks like a zip bomb; refusing to extract")
+        if total > RATIO_FLOOR and total > max_ratio * max(packed, 1):
+            raise UnsafeArchiveError(f"{path}: the archive expands {total} / {packed} bytes in "
+                                     f"{len(infos)} members (ratio above {max_ratio:g}): looks like a "
+                                     f"zip bomb; refusing to extract")
         return infos
 
 
@@ -126,7 +140,12 @@ def safe_extract(path, target_dir=None, **limits) -> Path:
                     dest.mkdir(parents=True, exist_ok=True)
                     continue
                 dest.parent.mkdir(parents=True, exist_ok=True)
-                with zf.open(info) as src, open(dest, "xb") as dst:
+                if dest.is_symlink() or dest.is_dir():
+                    raise UnsafeArchiveError(f"{path}: member {info.filename!r} would replace a folder "
+                                             f"of the archive; refusing to extract")
+                # a duplicate name (FMPy and zipfile.extractall: the later entry wins) overwrites
+                # the file this extraction wrote itself, never anything else
+                with zf.open(info) as src, open(dest, "wb") as dst:
                     while True:  # count real bytes: the header's file_size may lie
                         chunk = src.read(1 << 20)
                         if not chunk:
@@ -136,6 +155,13 @@ def safe_extract(path, target_dir=None, **limits) -> Path:
                             raise UnsafeArchiveError(f"{path}: uncompressed data exceeds {max_total} "
                                                      f"bytes; refusing to extract")
                         dst.write(chunk)
+    except FmuError:
+        shutil.rmtree(out, ignore_errors=True)
+        raise
+    except (zipfile.BadZipFile, OSError, EOFError, RuntimeError, ValueError, NotImplementedError,
+            zlib.error) as e:
+        shutil.rmtree(out, ignore_errors=True)
+        raise FmuError(f"{path}: cannot extract the archive: {type(e).__name__}: {e}") from None
     except BaseException:
         shutil.rmtree(out, ignore_errors=True)
         raise
@@ -153,7 +179,11 @@ def read_member(path, name: str, max_bytes: int = MAX_XML_BYTES) -> bytes:
             raise ModelDescriptionError(f"{path}: the archive has no {name}") from None
         if info.file_size > max_bytes:
             raise ModelDescriptionError(f"{path}: {name} is {info.file_size} bytes (limit {max_bytes})")
-        return zf.read(info)
+        try:
+            return zf.read(info)
+        except (zipfile.BadZipFile, OSError, EOFError, RuntimeError, ValueError, NotImplementedError,
+                zlib.error) as e:
+            raise FmuError(f"{path}: cannot read {name}: {type(e).__name__}: {e}") from None
 
 
 def parse_xml(data: bytes, what: str):
