@@ -22,8 +22,8 @@ Run-time requirement (why this route is "Python-backed"): the importing process 
 embed Python with numpy, casadi (for symbolic blocks) and microcosim importable; blocks are pickled
 by reference, so their classes must be importable too. The exporter records the folders holding
 ``cosim`` and the block's module in ``resources/mc_paths.txt`` and the slave adds them to
-``sys.path``. Non-scalar variables are not exported (parameters are skipped and listed in the FMU
-description; vector inputs/outputs raise :class:`~fmus.safety.FmuError`).
+``sys.path``. Vector and matrix variables are flattened to FMI 2 structured names (``normal[1]``,
+``A[1,2]``, 1-based); Integer attributes are written as integers.
 
 Exit-time caveat (pythonfmu 0.6-0.7, NTNU-IHB/PythonFMU#228): a Linux process that loaded the
 binary frees pythonfmu's state twice at exit and may abort with ``free(): corrupted unsorted chunks``
@@ -76,6 +76,9 @@ _install_exit_guard()
 
 class McSlave(Fmi2Slave):
     def __init__(self, **kwargs):
+        # this module was imported by name from the FMU's resources folder; a host that loads the
+        # FMU again (a new extraction in another folder) must import it afresh from there
+        sys.modules.pop(__name__, None)
         super().__init__(**kwargs)
         with open(os.path.join(self.resources or _here, "block.pkl"), "rb") as f:
             spec = pickle.load(f)
@@ -85,19 +88,21 @@ class McSlave(Fmi2Slave):
         self.mc_engine = None
         self.mc_t = 0.0
         self.mc_dirty = True
-        for name, causality, vtype, start, variability in self.mc_layout:
-            self.mc_values[name] = start
+        for row in self.mc_layout:
+            fname, causality, vtype, start, variability, vname, idx = row
+            if vname not in self.mc_values:
+                self.mc_values[vname] = np.array(spec["starts"][vname])
             cls = {"float": Real, "int": Integer, "bool": Boolean}[vtype]
             caus = getattr(Fmi2Causality, causality)
             var = getattr(Fmi2Variability, variability)
-            self.register_variable(cls(name, causality=caus, variability=var,
-                                       getter=(lambda n=name: self._mc_get(n)),
-                                       setter=(lambda v, n=name: self._mc_set(n, v))), nested=False)
+            self.register_variable(cls(fname, causality=caus, variability=var,
+                                       getter=(lambda n=vname, i=idx: self._mc_get(n, i)),
+                                       setter=(lambda v, n=vname, i=idx: self._mc_set(n, i, v))), nested=False)
 
-    # ---- values
-    def _mc_get(self, name):
+    # ---- values (FMI scalars are elements ``idx`` of the block's variables)
+    def _mc_get(self, name, idx):
         if self.mc_engine is None:
-            return self.mc_values[name]
+            return self.mc_values[name][idx].item()
         blk, ctx = self.mc_block, self.mc_ctx
         if name in blk.outputs:
             if self.mc_dirty:
@@ -108,18 +113,19 @@ class McSlave(Fmi2Slave):
             v = ctx.__dict__[name]
         else:
             v = blk.get(ctx, name) if hasattr(blk, "get") and name not in ctx.__dict__ else ctx.__dict__[name]
-        return np.asarray(v).reshape(-1)[0].item()
+        return np.asarray(v)[0][idx].item()
 
-    def _mc_set(self, name, value):
-        self.mc_values[name] = value
+    def _mc_set(self, name, idx, value):
+        arr = np.array(self.mc_values[name])
+        arr[idx] = value
+        self.mc_values[name] = arr
         if self.mc_engine is not None:
             blk = self.mc_block
             if name in blk.inputs:
-                self.mc_ctx.__dict__[name] = np.array([value], dtype=blk.inputs[name].dtype)
-                self.mc_dirty = True
+                self.mc_ctx.__dict__[name] = arr[None].astype(blk.inputs[name].dtype)
             else:
-                blk.set(self.mc_ctx, name, value)
-                self.mc_dirty = True
+                blk.set(self.mc_ctx, name, arr[None])
+            self.mc_dirty = True
 
     # ---- lifecycle
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
@@ -164,34 +170,44 @@ class McSlave(Fmi2Slave):
 '''
 
 
+def _element_names(name: str, shape: tuple) -> list[tuple[str, tuple]]:
+    """FMI 2 structured names of the elements of a variable: ``x[1]``, ``A[1,2]`` (1-based)."""
+    if not shape:
+        return [(name, ())]
+    import itertools
+    return [(f"{name}[{','.join(str(i + 1) for i in ix)}]", ix)
+            for ix in itertools.product(*(range(d) for d in shape))]
+
+
 def _layout(block: Block, values: dict):
-    rows, skipped = [], []
+    """Rows (fmi_name, causality, type, start, variability, variable, index): one per scalar
+    element; vector and matrix variables are flattened to structured names."""
+    import numpy as np
+    rows, starts = [], {}
     for name, v in block.variables.items():
         if v.causality not in ("parameter", "input", "output"):
             continue
-        if v.shape:
-            if v.causality == "parameter":
-                skipped.append(name)
-                continue
-            raise FmuError(f"export_python: {v.causality} {name!r} has shape {v.shape}; only scalar "
-                           f"inputs and outputs can be exported (split it, e.g. with a demux block)")
-        start = values.get(name, v.start)
-        if v.type == "float":
-            start = float(start)
-        elif v.type == "int":
-            start = int(start)
-        else:
-            start = bool(start)
+        if v.type not in ("float", "int", "bool"):
+            raise FmuError(f"export_python: unsupported: {v.type} variable {name!r}")
+        start = np.broadcast_to(np.asarray(values.get(name, v.start), dtype=v.dtype), v.shape).copy()
+        starts[name] = start
         variability = ("tunable" if v.variability == "tunable" else "fixed") if v.causality == "parameter" else \
             ("discrete" if v.type != "float" or v.variability == "discrete" else "continuous")
-        rows.append((name, v.causality, v.type, start, variability))
-    return rows, skipped
+        for fname, ix in _element_names(name, v.shape):
+            s = start[ix].item()
+            rows.append((fname, v.causality, v.type, s, variability, name, ix))
+    return rows, starts
+
+
+def _num(x, vtype):
+    """An attribute value as the FMI type wants it: ``1`` for Integer, ``1.0`` for Real."""
+    return str(int(x)) if vtype == "int" else _fmt(x)
 
 
 def _model_description(block, rows, model_identifier, guid, default_experiment, description):
     now = datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
     v = block.variables
-    units = {v[r[0]].unit for r in rows if r[2] == "float" and v[r[0]].unit not in ("", "1")}
+    units = {v[r[5]].unit for r in rows if r[2] == "float" and v[r[5]].unit not in ("", "1")}
     out = [f'<?xml version="1.0" encoding="UTF-8"?>\n<fmiModelDescription fmiVersion="2.0" '
            f'modelName={quoteattr(model_identifier)} guid="{guid}" description={quoteattr(description)} '
            f'generationTool="microcosim fmus.pyexport (pythonfmu)" generationDateAndTime="{now}" '
@@ -212,9 +228,9 @@ def _model_description(block, rows, model_identifier, guid, default_experiment, 
         out.append(f"  <DefaultExperiment {attrs}/>")
     out.append("  <ModelVariables>")
     index = {}
-    for vr, (name, caus, vtype, start, variability) in enumerate(rows):
-        var = v[name]
-        index[name] = vr + 1
+    for vr, (name, caus, vtype, start, variability, vname, _ix) in enumerate(rows):
+        var = v[vname]
+        index.setdefault(vname, []).append(vr + 1)
         initial = ' initial="exact"' if caus == "parameter" else (' initial="calculated"' if caus == "output" else "")
         d = f" description={quoteattr(var.description)}" if var.description else ""
         out.append(f'    <ScalarVariable name={quoteattr(name)} valueReference="{vr}"{d} causality="{caus}" '
@@ -225,24 +241,24 @@ def _model_description(block, rows, model_identifier, guid, default_experiment, 
             attrs += f" unit={quoteattr(var.unit)}"
         if vtype != "bool" and caus != "output":
             if var.min is not None:
-                attrs += f' min="{_fmt(var.min)}"'
+                attrs += f' min="{_num(var.min, vtype)}"'
             if var.max is not None:
-                attrs += f' max="{_fmt(var.max)}"'
+                attrs += f' max="{_num(var.max, vtype)}"'
         if caus != "output":
-            sv = ("true" if start else "false") if vtype == "bool" else (str(int(start)) if vtype == "int" else _fmt(start))
+            sv = ("true" if start else "false") if vtype == "bool" else _num(start, vtype)
             attrs += f' start="{sv}"'
         out.append(f"      <{tag}{attrs}/>\n    </ScalarVariable>")
     out.append("  </ModelVariables>\n  <ModelStructure>")
-    outs = [r for r in rows if r[1] == "output"]
+    outs = [(vr + 1, r) for vr, r in enumerate(rows) if r[1] == "output"]
     feed = block.feedthrough()
     if outs:
         out.append("    <Outputs>")
-        for name, *_ in outs:
-            deps = " ".join(str(index[u]) for u in feed.get(name, ()) if u in index)
-            out.append(f'      <Unknown index="{index[name]}" dependencies="{deps}"/>')
+        for k, r in outs:
+            deps = " ".join(str(i) for u in feed.get(r[5], ()) for i in index.get(u, ()))
+            out.append(f'      <Unknown index="{k}" dependencies="{deps}"/>')
         out.append("    </Outputs>\n    <InitialUnknowns>")
-        for name, *_ in outs:
-            out.append(f'      <Unknown index="{index[name]}"/>')
+        for k, _ in outs:
+            out.append(f'      <Unknown index="{k}"/>')
         out.append("    </InitialUnknowns>")
     out.append("  </ModelStructure>\n</fmiModelDescription>\n")
     return "\n".join(out)
@@ -281,17 +297,16 @@ def export_python(block: Block, path, *, values: dict | None = None, model_ident
     name = model_identifier or re.sub(r"\W", "_", getattr(block, "name", None) or type(block).__name__)
     if not name.isidentifier():
         raise FmuError(f"model identifier {name!r} must be an identifier")
-    rows, skipped = _layout(block, values)
+    rows, starts = _layout(block, values)
     # start values of states etc. given in values go to the pickled block's context via the slave
     try:
-        payload = pickle.dumps({"block": block, "layout": rows}, protocol=pickle.HIGHEST_PROTOCOL)
+        payload = pickle.dumps({"block": block, "layout": rows, "starts": starts},
+                               protocol=pickle.HIGHEST_PROTOCOL)
     except Exception as e:
         raise FmuError(f"export_python: block {name!r} cannot be pickled ({e}); its class must be "
                        f"importable and its attributes picklable") from None
     guid = "{" + str(uuid.uuid4()) + "}"
     desc = description or (inspect.getdoc(type(block)) or "").strip().split("\n")[0]
-    if skipped:
-        desc += f" [not exported, non-scalar: {', '.join(skipped)}]"
     md = _model_description(block, rows, name, guid, default_experiment, desc)
     here = Path(pythonfmu.__file__).parent
     so = here / "resources" / "binaries" / "linux64" / "libpythonfmu-export.so"
