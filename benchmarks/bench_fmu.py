@@ -18,6 +18,13 @@ co-simulation step needs: set the input, doStep, get the output.
                       steps/50 steps, so its final y is earlier on the same response)
 
 Median of the repeats; the ratio is FMPy loop time over ours (higher = we are faster).
+
+Model exchange (``--me``, also run by default): FMPy's ``simulate_fmu(fmi_type="ModelExchange")``
+(CVODE) vs ``simulate(FmuBlock(interface="me"))`` (CVODE from ``fmpy.sundials``, one persistent
+integrator) on the same FMUs, same relative tolerance and maximum step, same output grid: the Van der
+Pol and bouncing-ball test FMUs built from tests/fmu_sources (C), and the native export of a
+Van der Pol SymbolicBlock. Accuracy: the largest deviation from a reference run of the same FMU by
+SciPy's DOP853 at rtol = atol = 1e-13 (bouncing ball: from the closed-form height between bounces).
 """
 
 from __future__ import annotations
@@ -28,6 +35,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
@@ -124,11 +133,84 @@ def time_raw(path, steps, h):
     return dt / steps, float(y)
 
 
+def vdp_block():
+    b = SymbolicBlock("vdp")
+    x0 = b.state("x0", 2.0)
+    x1 = b.state("x1", 0.0)
+    mu = b.parameter("mu", 1.0)
+    b.der(x0, x1)
+    b.der(x1, mu * (1 - x0 ** 2) * x1 - x0)
+    b.out("y0", x0)
+    b.out("y1", x1)
+    return b
+
+
+def _bb_closed_form(t, h0=1.0, g=9.81, e=0.7, v_min=0.1):
+    """Height of the bouncing ball (v := -e v at h = 0, at rest below v_min) at times t."""
+    out = np.zeros_like(t)
+    t0, v0 = 0.0, 0.0
+    h_start = h0
+    while True:
+        # flight from (t0, h_start, v0): h = h_start + v0 (t-t0) - g/2 (t-t0)^2
+        T = (v0 + np.sqrt(v0 * v0 + 2 * g * h_start)) / g
+        m = (t >= t0) & (t < t0 + T)
+        out[m] = h_start + v0 * (t[m] - t0) - 0.5 * g * (t[m] - t0) ** 2
+        v_hit = v0 - g * T
+        t0, v0, h_start = t0 + T, -e * v_hit, 0.0
+        if v0 < v_min or t0 > t[-1]:
+            out[t >= t0] = 0.0
+            return out
+
+
+def me_section(repeats: int):
+    import fmpy
+
+    from cosim import simulate
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests" / "fmu_sources"))
+    import build as fmu_build
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        fmus_ = {"VanDerPol (C)": (str(fmu_build.build("VanDerPol", tmp)), 20.0, 0.01, ["x0", "x1"]),
+                 "BouncingBall (C)": (str(fmu_build.build("BouncingBall", tmp)), 3.0, 0.01, ["h"]),
+                 "vdp (native export)": (str(export_native(vdp_block(), Path(tmp) / "vdp.fmu")), 20.0, 0.01,
+                                         ["y0", "y1"])}
+        for label, (path, stop, dt0, names) in fmus_.items():
+            for rtol, dt in ((1e-6, dt0), (1e-9, dt0), (1e-9, stop / 20)):
+                blk = FmuBlock(path, interface="me", rtol=rtol, max_step=stop / 50)
+                t_f, t_o = [], []
+                for _ in range(repeats):
+                    t0 = time.perf_counter()
+                    ref = fmpy.simulate_fmu(path, fmi_type="ModelExchange", stop_time=stop, output_interval=dt,
+                                            relative_tolerance=rtol, record_events=False)
+                    t_f.append(time.perf_counter() - t0)
+                    t0 = time.perf_counter()
+                    res = simulate(blk, stop, step=dt)
+                    t_o.append(time.perf_counter() - t0)
+                tt = res.time
+                if label.startswith("Bouncing"):
+                    exact = {"h": _bb_closed_form(tt)}
+                else:
+                    tight = FmuBlock(path, interface="me", solver="DOP853", rtol=1e-13, atol=1e-13)
+                    rr = simulate(tight, stop, step=dt)
+                    exact = {k: rr.batched(f"{tight.name}.{k}")[:, 0] for k in names}
+                e_f = max(float(np.max(np.abs(ref[k] - exact[k]))) for k in names)
+                e_o = max(float(np.max(np.abs(res.batched(f"{blk.name}.{k}")[:, 0] - exact[k]))) for k in names)
+                rows.append((label, rtol, len(tt), statistics.median(t_f), statistics.median(t_o), e_f, e_o))
+    print(f"\nmodel exchange: FMPy simulate_fmu (CVODE) vs FmuBlock(interface='me') (CVODE), median of {repeats}")
+    print(f"{'FMU':22s} {'rtol':>6s} {'points':>6s} {'fmpy s':>9s} {'ours s':>9s} {'fmpy/ours':>9s} "
+          f"{'err fmpy':>10s} {'err ours':>10s}")
+    for label, rtol, npts, tf, to, ef, eo in rows:
+        print(f"{label:22s} {rtol:6.0e} {npts:6d} {tf:9.4f} {to:9.4f} {tf / to:9.2f} {ef:10.2e} {eo:10.2e}")
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--steps", type=int, default=20000)
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--me", action="store_true", help="only the model-exchange section")
     a = ap.parse_args()
+    if a.me:
+        return me_section(a.repeats)
     h = 1e-4
     with tempfile.TemporaryDirectory() as tmp:
         path = export_native(lag_block(), Path(tmp) / "lag.fmu")
@@ -155,6 +237,7 @@ def main():
         print(f"target <= 2 us per FMU step (n=1): master {med['FmuBlock master'] * 1e6:.2f} us, "
               f"block alone {med['FmuBlock direct'] * 1e6:.2f} us, batch {med['FmuBlock n=100'] * 1e6:.2f} "
               f"us per instance")
+    me_section(a.repeats)
 
 
 if __name__ == "__main__":

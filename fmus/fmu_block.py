@@ -341,6 +341,9 @@ class FmuBlock(CoSimulation, ModelExchange, Block):
                 self._me_init(s, t0)
             except _Stop:
                 s._stop_requested = t0
+            if s.n == 1 and s._me[0]["solver"] is not None and not self._groups["input"]["other"] \
+                    and s._stop_requested is None:
+                s._fast = self._make_me_fast(s)
         s._initialized = True
 
     def _status(self, s, st, what, i, t):

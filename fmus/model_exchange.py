@@ -70,45 +70,6 @@ def bind_me(spath, L, fmi3: bool):
     return r
 
 
-def _cvode_class():
-    from fmpy.sundials import NV_DATA_S, CVodeSolver
-
-    class _Cvode(CVodeSolver):
-        """FMPy's CVODE wrapper with callbacks that report FMU errors to CVODE (a negative return)
-        instead of raising inside a ctypes callback."""
-
-        def f(self, t, y, ydot, user_data):
-            try:
-                self.set_time(t)
-                if self.discrete:
-                    np.ctypeslib.as_array(NV_DATA_S(ydot), (self.nx,))[:] = 0.0
-                else:
-                    self.set_x(NV_DATA_S(y), self.nx)
-                    self.get_dx(NV_DATA_S(ydot), self.nx)
-                return 0
-            except Exception as e:      # noqa: BLE001 - must not escape into C
-                self.fmu_error = e
-                return -1
-
-        def g(self, t, y, gout, user_data):
-            try:
-                self.set_time(t)
-                if not self.discrete:
-                    self.set_x(NV_DATA_S(y), self.nx)
-                self.get_z(gout, self.nz)
-                return 0
-            except Exception as e:      # noqa: BLE001
-                self.fmu_error = e
-                return -1
-    return _Cvode
-
-
-class _NoInput:
-    @staticmethod
-    def apply(*a, **k):
-        return None
-
-
 class ModelExchange:
     """Mixin of :class:`~fmus.fmu_block.FmuBlock`: model-exchange init, output and step."""
 
@@ -118,6 +79,8 @@ class ModelExchange:
         nx, nz = md.numberOfContinuousStates, md.numberOfEventIndicators
         raw = self._me_raw
         s._me = []
+        s._me_flags = (raw.flag(), raw.flag())
+        s._me_flag_refs = tuple(byref(f) for f in s._me_flags)
         for i, fmu in enumerate(s._inst):
             c = s._comps[i]
             m = {"nx": nx, "nz": nz, "x": (c_double * max(1, nx))(), "dx": (c_double * max(1, nx))(),
@@ -135,40 +98,14 @@ class ModelExchange:
             self._status(s, st, what, i, t)
 
     def _make_cvode(self, s, i, t0):
-        raw, c, m = self._me_raw, s._comps[i], s._me[i]
-        nx, nz = m["nx"], m["nz"]
-        chk, inst = self._chk, i
-        holder = {"t": t0}
-
-        def set_time(t):
-            holder["t"] = t
-            chk(s, raw.setTime(c, t), "setTime", inst, t)
-
-        def set_x(p, n):
-            chk(s, raw.setX(c, p, n), "setContinuousStates", inst, holder["t"])
-
-        def get_x(p, n):
-            chk(s, raw.getX(c, p, n), "getContinuousStates", inst, holder["t"])
-
-        def get_dx(p, n):
-            chk(s, raw.getDx(c, p, n), "getDerivatives", inst, holder["t"])
-
-        def get_z(p, n):
-            chk(s, raw.getZ(c, p, n), "getEventIndicators", inst, holder["t"])
-
-        def get_nom(p, n):
-            chk(s, raw.getNom(c, p, n), "getNominalsOfContinuousStates", inst, holder["t"])
-        Cv = _cvode_class()
+        from .cvode import Cvode, CvodeError
+        m = s._me[i]
         try:
-            solver = Cv(nx=nx, nz=nz, get_x=get_x, set_x=set_x, get_dx=get_dx, get_z=get_z,
-                        get_nominals=get_nom, set_time=set_time, input=_NoInput(), startTime=t0,
-                        maxStep=self.max_step if self.max_step else float("inf"),
-                        relativeTolerance=self.rtol, maxNumSteps=self.max_num_steps)
-        except Exception as e:
+            return Cvode(self._me_raw, s._comps[i], m["nx"], m["nz"], t0, self.rtol, self.max_step,
+                         self.max_num_steps)
+        except CvodeError as e:
             raise SimulationError(f"FMU {s._path} instance {i}: CVODE setup failed: {e}",
                                   block=s._path, time=t0) from None
-        solver.fmu_error = None
-        return solver
 
     # ------------------------------------------------------------------ events
     def _me_event_iteration(self, s, i, t):
@@ -240,13 +177,14 @@ class ModelExchange:
         self._pull_typed(s)
 
     def _me_step(self, s, t, h):
-        changed = self._push_continuous_inputs(s)
+        changed = self._push_continuous_inputs(s) if s._nu else False
         t_end = t + h
+        disc = bool(self._groups["input"]["other"])
         try:
             for i in range(s.n):
                 m = s._me[i]
-                du = self._discrete_values(s, i)
-                if du != s._u_discrete_last[i]:
+                du = self._discrete_values(s, i) if disc else ()
+                if disc and du != s._u_discrete_last[i]:
                     s._u_discrete_last[i] = du
                     self._me_handle_event(s, i, t, set_discrete=True)
                 elif changed and m["solver"] is not None:
@@ -265,22 +203,96 @@ class ModelExchange:
         s._t = t_end
         return None
 
+    def _make_me_fast(self, s):
+        """Closures for one CVODE instance without discrete inputs: the per-step work of
+        :meth:`_me_step` + :meth:`_me_output` with every lookup bound once."""
+        from .cosimulation import publish
+        from .cvode import CvodeError
+        m = s._me[0]
+        solver = m["solver"]
+        c = s._comps[0]
+        d = s.__dict__
+        raw, getR = self._me_raw, self._raw.getR
+        completed, needs = raw.completed, self._needs_completed
+        refs, flags = s._me_flag_refs, s._me_flags
+        fmi3, ny, va, yrow, fout, Y, Yflat = self.fmi3, s._ny, s._vout_addr, s._yrow[0], self._fout, s._Y, s._Yflat
+        nu, feed = s._nu, self._feedthrough_any
+        typed = bool(self._groups["output"]["other"] or self._groups["local"]["other"])
+        handle, status, pull_typed, push = self._me_handle_event, self._status, self._pull_typed, \
+            self._push_continuous_inputs
+        me_time = s._me_time
+        xbuf, nx = m["x"], m["nx"]
+
+        def step(t, h):
+            t_end = t + h
+            if nu and push(s):
+                solver.reset(t)
+            tc = t
+            try:
+                while tc < t_end - HALF_TICK:
+                    t_stop = t_end
+                    te = m["t_next"]
+                    if te is not None and tc < te < t_end - HALF_TICK:
+                        t_stop = te
+                    try:
+                        t_new, state_event = solver.advance(t_stop)
+                    except CvodeError as e:
+                        raise SimulationError(f"FMU {s._path}: CVODE failed after t={tc:.12g} s: {e}",
+                                              block=s._path, time=tc) from None
+                    s._me_stop_time = t_new
+                    step_event = False
+                    if needs:
+                        st = completed(c, True, refs[0], refs[1])
+                        if st > 1:
+                            status(s, st, "completedIntegratorStep", 0, t_new)
+                        if flags[1].value:
+                            raise _Stop()
+                        step_event = bool(flags[0].value)
+                    if state_event or step_event or (te is not None and abs(t_new - te) <= HALF_TICK):
+                        handle(s, 0, t_new)
+                    tc = t_stop if abs(t_new - t_stop) <= HALF_TICK else t_new
+            except _Stop:
+                s._stop_requested = s._t = s._me_stop_time
+                s._fast = None
+                return None
+            me_time[0] = t_end
+            s._t = t_end
+            return None
+
+        def output(t):
+            if feed and nu:
+                push(s)
+            if me_time[0] != t:
+                raw.setTime(c, t)
+                solver.states_into(xbuf)
+                if nx:
+                    raw.setX(c, xbuf, nx)
+            if ny:
+                st = getR(c, va, ny, yrow, ny) if fmi3 else getR(c, va, ny, yrow)
+                if st > 1:
+                    status(s, st, "getting outputs", 0, t)
+                publish(d, fout, Y, Yflat)
+            if typed:
+                pull_typed(s)
+        return step, output
+
     def _completed(self, s, i, t):
         raw = self._me_raw
         if not self._needs_completed:
             return False
-        ev, term = raw.flag(), raw.flag()
-        self._chk(s, raw.completed(s._comps[i], raw.flag(True), byref(ev), byref(term)),
-                  "completedIntegratorStep", i, t)
+        ev, term = s._me_flags
+        st = raw.completed(s._comps[i], True, s._me_flag_refs[0], s._me_flag_refs[1])
+        if st > 1:
+            self._status(s, st, "completedIntegratorStep", i, t)
         if term.value:
             s._me_stop_time = t
             raise _Stop()
         return bool(ev.value)
 
     def _me_step_cvode(self, s, i, t, t_end):
+        from .cvode import CvodeError
         m = s._me[i]
         solver = m["solver"]
-        raw, c = self._me_raw, s._comps[i]
         tc = t
         for _ in range(100000):
             if tc >= t_end - HALF_TICK:
@@ -289,25 +301,19 @@ class ModelExchange:
             te = m["t_next"]
             if te is not None and tc < te < t_end - HALF_TICK:
                 t_stop = te
-            solver.fmu_error = None
             try:
-                state_event, _, t_new = solver.step(tc, t_stop)
-            except RuntimeError as e:
-                err = solver.fmu_error
-                raise SimulationError(f"FMU {s._path} instance {i}: CVODE failed at t={tc:.12g} s: "
-                                      f"{err if err is not None else e}", block=s._path, time=tc) from None
-            if solver.fmu_error is not None:
-                raise solver.fmu_error
-            self._chk(s, raw.setTime(c, t_new), "setTime", i, t_new)
+                t_new, state_event = solver.advance(t_stop)
+            except CvodeError as e:
+                raise SimulationError(f"FMU {s._path} instance {i}: CVODE failed after t={tc:.12g} s: {e}",
+                                      block=s._path, time=tc) from None
             s._me_stop_time = t_new
-            step_event = self._completed(s, i, t_new)
+            step_event = self._completed(s, i, t_new) if self._needs_completed else False
             time_event = te is not None and abs(t_new - te) <= HALF_TICK
             if state_event or time_event or step_event:
-                s._me_stop_time = t_new
                 self._me_handle_event(s, i, t_new)
-            elif m["nx"]:
-                self._chk(s, raw.getX(c, m["x"], m["nx"]), "getContinuousStates", i, t_new)
-            tc = t_new if not (abs(t_new - t_stop) <= HALF_TICK) else t_stop
+            else:
+                solver.states_into(m["x"])
+            tc = t_stop if abs(t_new - t_stop) <= HALF_TICK else t_new
         else:
             raise SimulationError(f"FMU {s._path} instance {i}: more than 100000 events in one "
                                   f"communication step at t={tc:.12g} s", block=s._path, time=tc)
