@@ -123,7 +123,11 @@ def declare_variables(block, md, expose_locals: bool, where: str = "",
         if role == "local" and (v.name.startswith("der(")):
             continue
         if kind is None or v.type == "Clock":
-            lay.skipped.append(f"{v.name} ({v.type} {caus})")
+            if role in ("input", "output"):
+                # never silently dropped: a run without this port would be a different model
+                raise UnsupportedFmuError(f"{where}: unsupported: {v.type} {role} {v.name!r} (String, "
+                                          f"Binary and Clock ports are not implemented)")
+            lay.skipped.append(f"{v.name} ({v.type} {caus}, FMU start value kept)")
             continue
         if getattr(v, "dimensions", None):
             if role in ("input", "output"):

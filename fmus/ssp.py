@@ -169,7 +169,7 @@ def write_ssp(diagram: Diagram, path, *, stop_time: float | None = None, fmus: d
             sb, db = diagram.blocks[c.src.block], diagram.blocks[c.dst.block]
             attrs = (f'startElement={quoteattr(c.src.block)} startConnector={quoteattr(fmi_name(sb, c.src.port))} '
                      f'endElement={quoteattr(c.dst.block)} endConnector={quoteattr(fmi_name(db, c.dst.port))}')
-            if c.scale != 1.0 or c.offset != 0.0:
+            if c.explicit or c.scale != 1.0 or c.offset != 0.0:   # an explicit scale=1.0 too
                 cl.append(f'      <ssd:Connection {attrs}><ssc:LinearTransformation factor="{_fmt(c.scale)}" '
                           f'offset="{_fmt(c.offset)}"/></ssd:Connection>')
             else:
@@ -218,8 +218,13 @@ def _q(prefix, tag):
     return f"{{{NS[prefix]}}}{tag}"
 
 
-def read_ssp(path, *, extract_dir=None, validate: bool = True, **fmu_options) -> Diagram:
-    """Read an ``.ssp`` into a diagram of :class:`FmuBlock` s (see module docstring)."""
+def read_ssp(path, *, extract_dir=None, validate: bool = True, loops: str = "error", **fmu_options) -> Diagram:
+    """Read an ``.ssp`` into a diagram of :class:`FmuBlock` s (see module docstring).
+
+    ``loops``: what to do with algebraic loops, as in :meth:`cosim.DiagramBuilder.build`
+    (``"error"`` or ``"solve"``); FMUs that declare no output dependencies feed every output
+    through from every input, so an SSP of such FMUs from another tool usually needs ``"solve"``.
+    """
     path = Path(path)
     data = read_member(path, "SystemStructure.ssd")
     root = parse_xml(data, f"{path}: SystemStructure.ssd")
@@ -328,6 +333,6 @@ def read_ssp(path, *, extract_dir=None, validate: bool = True, **fmu_options) ->
         if sys_kinds.get(name) not in (None, "input", "parameter"):
             raise FmuError(f"{path}: system connector {name!r} feeds inputs but is a {sys_kinds[name]}")
         b.export_input(name, *targets)
-    d = b.build()
+    d = b.build(loops=loops)
     d.ssp_folder = folder
     return d

@@ -156,3 +156,46 @@ def test_hostile_ssp(tmp_path, system):
         zo.writestr("readme.txt", b"no ssd")
     with pytest.raises(FmuError, match="SystemStructure.ssd"):
         read_ssp(nossd)
+
+
+def test_explicit_unit_scale_one_reads_back(tmp_path):
+    """An explicit scale=1.0 (the user's statement that the units are meant to be bridged) is
+    written as a LinearTransformation and read back as an explicit connection."""
+    from cosim.library import Gain
+    b = DiagramBuilder("scaled")
+    b.add("src", oscillator(), w=2.0)
+    b.add("g", Gain(), k=3.0)
+    b.connect("src.y", "g.u", scale=1.0)
+    d = b.build()
+    back = read_ssp(write_ssp(d, tmp_path / "s.ssp"), extract_dir=tmp_path / "x")
+    (c,) = back.connections
+    assert c.explicit and c.scale == 1.0
+    r1 = simulate(d, 0.5, step=0.01, record=["g.y"])
+    r2 = simulate(back, 0.5, step=0.01, record=["g.y"])
+    np.testing.assert_allclose(r2["g.y"], r1["g.y"], rtol=0, atol=1e-12)
+
+
+def test_read_ssp_algebraic_loop_option(tmp_path):
+    """Two gains in a loop (each output depends on its input): refused by default, naming the
+    cycle; read with loops="solve" it runs, and y = k1 (u0 + k2 y) gives y = k1 u0 / (1 - k1 k2)."""
+    from cosim.errors import AlgebraicLoopError
+    from cosim.library import Gain, Sum
+    b = DiagramBuilder("loop")
+    b.add("s", Sum())
+    b.add("g1", Gain(), k=0.5)
+    b.add("g2", Gain(), k=0.4)
+    b.connect("s.y", "g1.u")
+    b.connect("g1.y", "g2.u")
+    b.connect("g2.y", "s.u1")
+    b.export_input("u0", "s.u0")
+    d = b.build(loops="solve")
+    path = write_ssp(d, tmp_path / "loop.ssp")
+    with pytest.raises(AlgebraicLoopError):
+        read_ssp(path, extract_dir=tmp_path / "a")
+    back = read_ssp(path, extract_dir=tmp_path / "b", loops="solve")
+    from cosim import Simulator
+    sim = Simulator(back, step=0.1)
+    sim.engine.set_exported_input("u0", np.array([1.0]))
+    res = sim.run(0.2)
+    sim.close()
+    np.testing.assert_allclose(res.batched("g1.y")[-1, 0], 0.5 / (1 - 0.2), rtol=1e-7)

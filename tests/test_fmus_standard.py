@@ -197,4 +197,15 @@ def test_fmu_error_during_run_is_not_masked(std):
 
 def test_string_parameter_listed_not_silent(std):
     fmu = FmuBlock(std["Feedthrough"])
-    assert any(s.startswith("string_param (String") for s in fmu.skipped)
+    assert "string_param (String parameter, FMU start value kept)" in fmu.skipped
+
+
+def test_string_ports_give_a_precise_unsupported_error(tmp_path):
+    """A String input/output cannot be dropped silently: loading names the feature and variable.
+    (The FMU itself is valid: FMPy runs it.)"""
+    from fmus import UnsupportedFmuError
+    path = fmu_build.build("StringFeedthrough", tmp_path)
+    from fmpy.validation import validate_fmu
+    assert validate_fmu(str(path)) == []
+    with pytest.raises(UnsupportedFmuError, match=r"unsupported: String input 'string_in'"):
+        FmuBlock(path)

@@ -134,3 +134,10 @@ def build(name: str, out_dir: Path) -> Path:
         z.writestr("modelDescription.xml", model_description(name, MODELS[name]))
         z.write(so, f"binaries/linux64/{name}.so")
     return fmu
+
+
+# the Feedthrough binary with its String input and output on the interface
+MODELS["StringFeedthrough"] = dict(MODELS["Feedthrough"], vars=MODELS["Feedthrough"]["vars"] + [
+    ("string_in", 0, "String", "input", "discrete", None, "Set me!", {}),
+    ("string_out", 1, "String", "output", "discrete", "calculated", None, {})],
+    outputs=MODELS["Feedthrough"]["outputs"] + [(14, (13,))])
