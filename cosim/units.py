@@ -131,6 +131,26 @@ def parse(text: str | None) -> Unit:
     return Unit(raw, factor, tuple(exps), offset)
 
 
+def define(name: str, factor: float, exponents: tuple[int, ...], offset: float = 0.0) -> Unit:
+    """Make ``name`` a unit symbol (e.g. an FMU's ``<Unit name="bar"><BaseUnit kg="1" m="-1"
+    s="-2" factor="1e5"/>``). Defining a name again with the same meaning is a no-op; with another
+    meaning, or redefining a built-in unit, it is a :class:`UnitError`."""
+    exps = tuple(int(e) for e in exponents)
+    if len(exps) != len(BASE) or not re.fullmatch(r"[A-Za-zµμ%°][A-Za-z0-9µμ%°]*", name):
+        raise UnitError(f"cannot define unit {name!r} with exponents {exponents!r}")
+    new = (float(factor), exps, float(offset))
+    old = _UNITS.get(name)
+    if old is not None:
+        if old[1] == exps and math.isclose(old[0], new[0], rel_tol=1e-12) and old[2] == new[2]:
+            return parse(name)
+        raise UnitError(f"unit {name!r} is already defined as factor {old[0]!r}, exponents {old[1]}, "
+                        f"offset {old[2]!r}")
+    _UNITS[name] = new
+    _NO_PREFIX.add(name)
+    parse.cache_clear()
+    return parse(name)
+
+
 def conversion(src: str | None, dst: str | None) -> tuple[float, float]:
     """(scale, offset) such that ``value_dst = scale * value_src + offset``.
 

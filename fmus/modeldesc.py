@@ -44,31 +44,40 @@ def identifier(name: str, taken: set) -> str:
 
 
 def unit_string(md, var) -> str:
-    """The variable's unit as a string cosim.units can parse (from its name, else its BaseUnit)."""
+    """The variable's unit as a string cosim.units can parse. With a ``<BaseUnit>`` in the
+    modelDescription, the unit means exactly what it says there (factor and offset included): a
+    name cosim.units knows with the same meaning is used as it is; an unknown name is defined from
+    the BaseUnit (:func:`cosim.units.define`); a known name with another meaning is an error."""
     name = var.unit or (var.declaredType.unit if var.declaredType is not None and
                         getattr(var.declaredType, "unit", None) else None)
     if not name:
         return "1"
+    base = next((u.baseUnit for u in md.unitDefinitions if u.name == name and u.baseUnit is not None), None)
+    known = None
     try:
-        _units.parse(name)
-        return name
+        known = _units.parse(name)
     except ValueError:
         pass
-    for u in md.unitDefinitions:
-        if u.name == name and u.baseUnit is not None:
-            b = u.baseUnit
-            if float(b.factor or 1.0) != 1.0 or float(b.offset or 0.0) != 0.0:
-                break
-            num = "*".join(f"{k}^{getattr(b, k)}" for k in _units.BASE if getattr(b, k, 0) and int(getattr(b, k)) > 0)
-            den = "*".join(f"{k}^{-int(getattr(b, k))}" for k in _units.BASE
-                           if getattr(b, k, 0) and int(getattr(b, k)) < 0)
-            s = (num or "1") + (f"/({den})" if den else "")
-            try:
-                _units.parse(s)
-                return s
-            except ValueError:
-                break
-    return "1"
+    if base is None:
+        if known is None:
+            raise ModelDescriptionError(f"variable {var.name!r}: unit {name!r} is neither defined in the "
+                                        f"modelDescription's UnitDefinitions nor a known unit")
+        return name
+    exps = tuple(int(getattr(base, k, 0) or 0) for k in _units.BASE)
+    factor, offset = float(base.factor or 1.0), float(base.offset or 0.0)
+    if known is not None:
+        if known.exponents == exps and abs(known.factor - factor) <= 1e-12 * abs(factor) and \
+                known.offset == offset:
+            return name
+        raise ModelDescriptionError(
+            f"variable {var.name!r}: unit {name!r} is defined in the modelDescription as factor {factor!r}, "
+            f"offset {offset!r}, exponents {exps}, but {name!r} means factor {known.factor!r}, offset "
+            f"{known.offset!r}, exponents {known.exponents} in microcosim")
+    try:
+        _units.define(name, factor, exps, offset)
+        return name
+    except ValueError as e:
+        raise ModelDescriptionError(f"variable {var.name!r}: unit {name!r}: {e}") from None
 
 
 def start_value(var, kind):

@@ -209,3 +209,32 @@ def test_string_ports_give_a_precise_unsupported_error(tmp_path):
     assert validate_fmu(str(path)) == []
     with pytest.raises(UnsupportedFmuError, match=r"unsupported: String input 'string_in'"):
         FmuBlock(path)
+
+
+def test_units_with_factor_from_the_base_unit(tmp_path):
+    """x in bar (BaseUnit factor 1e5 Pa) and k in a unit of the FMU's own ("cpm" = 1/min): the
+    block's units mean exactly what the BaseUnits say, so a connection into an input in Pa
+    converts by 1e5 (before, both became dimensionless "1")."""
+    from cosim import units
+    from cosim.variables import Input
+    path = fmu_build.build("DahlquistBar", tmp_path)
+    fmu = FmuBlock(path)
+    assert fmu.variables["x"].unit == "bar" and fmu.variables["k"].unit == "cpm"
+    assert units.conversion("bar", "Pa") == pytest.approx((1e5, 0.0))
+    assert units.conversion("cpm", "1/s") == pytest.approx((1 / 60, 0.0))
+
+    class Sink(Block):
+        p = Input(None, unit="Pa")
+        y = Output(unit="Pa", depends_on=("p",))
+
+        def output(self, s, t):
+            s.y = s.p
+
+        def step(self, s, t, h):
+            return None
+    b = DiagramBuilder("bar")
+    b.add("fmu", fmu)
+    b.add("sink", Sink())
+    b.connect("fmu.x", "sink.p", convert_units=True)
+    res = simulate(b.build(), 0.5, step=0.1)
+    np.testing.assert_allclose(res.batched("sink.y")[:, 0], 1e5 * res.batched("fmu.x")[:, 0], rtol=1e-15)

@@ -141,3 +141,13 @@ MODELS["StringFeedthrough"] = dict(MODELS["Feedthrough"], vars=MODELS["Feedthrou
     ("string_in", 0, "String", "input", "discrete", None, "Set me!", {}),
     ("string_out", 1, "String", "output", "discrete", "calculated", None, {})],
     outputs=MODELS["Feedthrough"]["outputs"] + [(14, (13,))])
+
+# Dahlquist with its state in bar (BaseUnit factor 1e5) and its rate in a unit of its own
+MODELS["DahlquistBar"] = dict(MODELS["Dahlquist"],
+                              units={"bar": {"kg": "1", "m": "-1", "s": "-2", "factor": "100000"},
+                                     "bar/s": {"kg": "1", "m": "-1", "s": "-3", "factor": "100000"},
+                                     "cpm": {"s": "-1", "factor": "0.016666666666666666"}},
+                              vars=[("x", 0, "Real", "output", "continuous", "exact", "1", {"unit": "bar"}),
+                                    ("der(x)", 1, "Real", "local", "continuous", "calculated", None,
+                                     {"derivative": "1", "unit": "bar/s"}),
+                                    ("k", 2, "Real", "parameter", "fixed", "exact", "1", {"unit": "cpm"})])
