@@ -30,7 +30,7 @@ from . import units as _units
 
 CAUSALITIES = ("parameter", "input", "output", "state", "local")
 VARIABILITIES = ("constant", "fixed", "tunable", "discrete", "continuous")
-_DTYPES = {"float": np.float64, "int": np.int64, "bool": np.bool_}
+_DTYPES = {"float": np.float64, "int": np.int64, "uint": np.uint64, "bool": np.bool_}
 
 
 @dataclass

@@ -87,7 +87,7 @@ def start_value(var, kind):
     try:
         if kind == "bool":
             return str(var.start).strip().lower() in ("true", "1")
-        if kind == "int":
+        if kind in ("int", "uint"):
             return int(var.start)
         return float(var.start)
     except (TypeError, ValueError):
@@ -122,8 +122,8 @@ def declare_variables(block, md, expose_locals: bool, where: str = "",
     lay = Layout()
     by_var = {}
     for v in md.modelVariables:
-        kind = "float" if v.type in FLOAT_TYPES else "int" if v.type in INT_TYPES else \
-            "bool" if v.type in BOOL_TYPES else None
+        kind = "float" if v.type in FLOAT_TYPES else "uint" if v.type == "UInt64" else \
+            "int" if v.type in INT_TYPES else "bool" if v.type in BOOL_TYPES else None
         caus = v.causality
         role = {"parameter": "parameter", "input": "input", "output": "output",
                 "local": "local", "calculatedParameter": "local"}.get(caus)
@@ -148,8 +148,9 @@ def declare_variables(block, md, expose_locals: bool, where: str = "",
         by_var[id(v)] = pname
         unit = unit_string(md, v) if kind == "float" else "1"
         start = start_value(v, kind)
-        vmin = float(v.min) if v.min is not None and kind != "bool" else None
-        vmax = float(v.max) if v.max is not None and kind != "bool" else None
+        num = float if kind == "float" else int          # Int64 limits stay exact
+        vmin = num(v.min) if v.min is not None and kind != "bool" else None
+        vmax = num(v.max) if v.max is not None and kind != "bool" else None
         desc = v.description or ""
         s0 = start if start is not None else 0
         if role == "parameter":

@@ -238,3 +238,58 @@ def test_units_with_factor_from_the_base_unit(tmp_path):
     b.connect("fmu.x", "sink.p", convert_units=True)
     res = simulate(b.build(), 0.5, step=0.1)
     np.testing.assert_allclose(res.batched("sink.y")[:, 0], 1e5 * res.batched("fmu.x")[:, 0], rtol=1e-15)
+
+
+class Int64Source(Block):
+    """Int64 and UInt64 values that float64 cannot hold."""
+    i = Output(type="int", depends_on=())
+    u = Output(type="uint", depends_on=())
+
+    def output(self, s, t):
+        k = int(round(t / 0.1))
+        s.i = np.full(s.n, [2 ** 63 - 1, -2 ** 63, 2 ** 53 + 1][k % 3], dtype=np.int64)
+        s.u = np.full(s.n, [2 ** 64 - 1, 2 ** 63 + 1, 2 ** 53 + 1][k % 3], dtype=np.uint64)
+
+    def step(self, s, t, h):
+        return None
+
+
+def test_fmi3_int64_and_uint64_exact_end_to_end(tmp_path):
+    """Int64 / UInt64 extremes go through a connection into an FMI 3 FMU and come back out of it
+    unchanged, as int64 / uint64 arrays (never through float64: 2^53 + 1 stays odd)."""
+    from cosim.simulator import Simulator
+    fmu = FmuBlock(fmu_build.build_fmi3_feedthrough(tmp_path))
+    assert (fmu.variables["i_out"].dtype, fmu.variables["u_out"].dtype) == (np.int64, np.uint64)
+    assert fmu.variables["u_in"].start == 2 ** 64 - 1
+    b = DiagramBuilder("i64")
+    b.add("src", Int64Source())
+    b.add("ft", fmu)
+    b.connect("src.i", "ft.i_in")
+    b.connect("src.u", "ft.u_in")
+    seen = []
+    sim = Simulator(b.build(), step=0.1)
+    try:
+        sim.initialize(0.0)
+        ctx = sim.engine.contexts["ft"]
+        for k in range(1, 4):
+            sim.advance_to(0.1 * k)
+            seen.append((ctx.i_out.dtype, ctx.u_out.dtype, int(ctx.i_out[0]), int(ctx.u_out[0])))
+    finally:
+        sim.close()
+    want = [(2 ** 63 - 1, 2 ** 64 - 1), (-2 ** 63, 2 ** 63 + 1), (2 ** 53 + 1, 2 ** 53 + 1)]
+    got = [(i, u) for _, _, i, u in seen]
+    assert all(a == np.int64 and b == np.uint64 for a, b, _, _ in seen)
+    assert sorted(got) == sorted(want)
+    assert any(i == 2 ** 53 + 1 for i, _ in got)
+
+
+def test_fmi3_unconnected_int64_input_keeps_its_start(tmp_path):
+    from cosim.simulator import Simulator
+    fmu = FmuBlock(fmu_build.build_fmi3_feedthrough(tmp_path))
+    sim = Simulator(fmu, step=0.1)
+    try:
+        sim.run(0.2)
+        ctx = sim.engine.contexts[fmu.name]
+        assert int(ctx.i_out[0]) == 2 ** 63 - 1 and int(ctx.u_out[0]) == 2 ** 64 - 1
+    finally:
+        sim.close()

@@ -151,3 +151,61 @@ MODELS["DahlquistBar"] = dict(MODELS["Dahlquist"],
                                     ("der(x)", 1, "Real", "local", "continuous", "calculated", None,
                                      {"derivative": "1", "unit": "bar/s"}),
                                     ("k", 2, "Real", "parameter", "fixed", "exact", "1", {"unit": "cpm"})])
+
+
+_FMI3_DEFINED = {"fmi3GetVersion", "fmi3SetDebugLogging", "fmi3InstantiateCoSimulation", "fmi3FreeInstance",
+                 "fmi3EnterInitializationMode", "fmi3ExitInitializationMode", "fmi3EnterStepMode",
+                 "fmi3Terminate", "fmi3Reset", "fmi3GetFloat64", "fmi3SetFloat64", "fmi3GetInt64",
+                 "fmi3SetInt64", "fmi3GetUInt64", "fmi3SetUInt64", "fmi3DoStep"}
+
+
+def _fmi3_stubs(inc: Path) -> str:
+    """Every other FMI 3 function, returning fmi3Error (signatures from FMPy's header)."""
+    import re
+    text = re.sub(r"/\*.*?\*/", "", (inc / "fmi3FunctionTypes.h").read_text(), flags=re.S)
+    out = []
+    for ret, name, params in re.findall(r"typedef\s+([\w\s\*]+?)\s+(fmi3\w+)TYPE\s*\(([^;]*?)\)\s*;", text):
+        if name in _FMI3_DEFINED or "Callback" in name:
+            continue
+        ret = ret.strip()
+        body = "return fmi3Error;" if ret == "fmi3Status" else "return;" if ret == "void" else "return NULL;"
+        out.append(f"{ret} {name}({params}) {{ {body} }}")
+    return "\n".join(out) + "\n"
+
+
+def build_fmi3_feedthrough(out_dir: Path) -> Path:
+    """FMI 3.0 CS FMU with Float64, Int64 and UInt64 feedthrough (start values at the extremes)."""
+    import fmpy
+    out_dir = Path(out_dir)
+    inc = Path(fmpy.__file__).parent / "c-code"
+    src = out_dir / "fmi3_feedthrough_all.c"
+    src.write_text((HERE / "fmi3_feedthrough.c").read_text() + _fmi3_stubs(inc))
+    so = out_dir / "bin3" / "Feedthrough3.so"
+    so.parent.mkdir(parents=True, exist_ok=True)
+    subprocess.run(["gcc", "-shared", "-fPIC", "-O2", "-std=gnu11", f"-I{inc}", "-o", str(so), str(src)],
+                   check=True, capture_output=True, text=True)
+    root = ET.Element("fmiModelDescription", fmiVersion="3.0", modelName="Feedthrough3",
+                      instantiationToken="{a1f1c4d6-3b4e-4f33-9c0f-64b1f3e0c0de}",
+                      generationTool="microcosim tests")
+    ET.SubElement(root, "CoSimulation", modelIdentifier="Feedthrough3", canHandleVariableCommunicationStepSize="true")
+    ET.SubElement(root, "DefaultExperiment", startTime="0", stopTime="1", stepSize="0.1")
+    mv = ET.SubElement(root, "ModelVariables")
+    ET.SubElement(mv, "Float64", name="time", valueReference="0", causality="independent", variability="continuous")
+    ET.SubElement(mv, "Float64", name="f_in", valueReference="1", causality="input", start="0")
+    ET.SubElement(mv, "Float64", name="f_out", valueReference="2", causality="output")
+    ET.SubElement(mv, "Int64", name="i_in", valueReference="3", causality="input", variability="discrete",
+                  start=str(2 ** 63 - 1))
+    ET.SubElement(mv, "Int64", name="i_out", valueReference="4", causality="output", variability="discrete")
+    ET.SubElement(mv, "UInt64", name="u_in", valueReference="5", causality="input", variability="discrete",
+                  start=str(2 ** 64 - 1))
+    ET.SubElement(mv, "UInt64", name="u_out", valueReference="6", causality="output", variability="discrete")
+    ms = ET.SubElement(root, "ModelStructure")
+    for vr, dep in ((2, 1), (4, 3), (6, 5)):
+        ET.SubElement(ms, "Output", valueReference=str(vr), dependencies=str(dep))
+    for vr, dep in ((2, 1), (4, 3), (6, 5)):
+        ET.SubElement(ms, "InitialUnknown", valueReference=str(vr), dependencies=str(dep))
+    fmu = out_dir / "Feedthrough3.fmu"
+    with zipfile.ZipFile(fmu, "w", zipfile.ZIP_DEFLATED) as z:
+        z.writestr("modelDescription.xml", ET.tostring(root, encoding="UTF-8", xml_declaration=True))
+        z.write(so, f"binaries/{fmpy.platform_tuple}/Feedthrough3.so")
+    return fmu
