@@ -17,7 +17,9 @@ exchange) through FMPy.
   ``canGetAndSetFMUstate``; otherwise ``can_save_state`` is False and masters that need rollback
   say so.
 * Every FMI type stays exact: Float64/Real outputs are float64 arrays, Int64 / Integer /
-  Enumeration int64, UInt64 uint64, Boolean bool.
+  Enumeration int64, UInt64 uint64, Boolean bool. FMI 3 array variables are ports of their shape.
+  String, Binary and Clock inputs / outputs raise ``UnsupportedFmuError("…unsupported: …")``;
+  such parameters keep the FMU's start value and are listed in :attr:`FmuBlock.skipped`.
 
 Errors are :class:`~fmus.safety.FmuError` subclasses naming file and reason: broken archives, a
 missing or malformed modelDescription, no binary for this platform, unsupported features. An FMU
@@ -261,11 +263,13 @@ class FmuBlock(CoSimulation, ModelExchange, Block):
         by_type: dict[str, tuple[list, list]] = {}
         for nm, vr in items:
             t = self._fmitype[nm]
-            x = d[nm][i].item()
-            x = bool(x) if t == "Boolean" else float(x) if t in FLOAT_TYPES else int(x)
+            conv = bool if t == "Boolean" else float if t in FLOAT_TYPES else int
             vrs, vals = by_type.setdefault(t, ([], []))
             vrs.append(vr)
-            vals.append(x)
+            if nm in self._layout.shapes:       # FMI 3 array: row-major values after one vr
+                vals.extend(conv(x) for x in d[nm][i].ravel().tolist())
+            else:
+                vals.append(conv(d[nm][i].item()))
         for t, (vrs, vals) in by_type.items():
             try:
                 self._typed_method(fmu, "set", t)(vrs, vals)
@@ -286,14 +290,20 @@ class FmuBlock(CoSimulation, ModelExchange, Block):
             for i in range(s.n):
                 fmu = s._inst[i]
                 for t, group in by_type.items():
+                    sizes = [self.variables[nm].size for nm, _ in group]
                     try:
-                        vals = self._typed_method(fmu, "get", t)([vr for _, vr in group])
+                        get = self._typed_method(fmu, "get", t)
+                        vrs = [vr for _, vr in group]
+                        vals = get(vrs, sum(sizes)) if self.fmi3 else get(vrs)
                     except Exception as e:   # noqa: BLE001
                         self._typed_failed(s, i, e, "getting", [nm for nm, _ in group])
-                    for (nm, _), x in zip(group, vals):
-                        cols[nm].append(x)
+                    k = 0
+                    for (nm, _), sz in zip(group, sizes):
+                        cols[nm].append(vals[k] if not self.variables[nm].shape else vals[k:k + sz])
+                        k += sz
             for nm, vals in cols.items():
-                d[nm] = np.array(vals, dtype=self.variables[nm].dtype)
+                var = self.variables[nm]
+                d[nm] = np.array(vals, dtype=var.dtype).reshape((s.n,) + var.shape)
 
     def _typed_failed(self, s, i, e, verb, names):
         st = getattr(e, "status", 3)

@@ -80,10 +80,41 @@ def unit_string(md, var) -> str:
         raise ModelDescriptionError(f"variable {var.name!r}: unit {name!r}: {e}") from None
 
 
-def start_value(var, kind):
-    """The FMI start value as a Python value of ``kind`` ("float", "int", "bool"), or None."""
+def array_shape(md, var, where="") -> tuple:
+    """Shape of an FMI 3 array variable from its ``<Dimension>`` elements (a fixed ``start``, or
+    the start value of the structural parameter its ``valueReference`` names)."""
+    by_vr = {v.valueReference: v for v in md.modelVariables}
+    shape = []
+    for d in var.dimensions:
+        if d.start is not None:
+            n = int(d.start)
+        else:
+            p = by_vr.get(d.valueReference)
+            if p is None or p.start is None:
+                raise ModelDescriptionError(f"{where}: array variable {var.name!r}: dimension refers to "
+                                            f"value reference {d.valueReference!r} without a start value")
+            n = int(p.start)
+        if not 0 < n <= 1_000_000:
+            raise ModelDescriptionError(f"{where}: array variable {var.name!r}: dimension {n} out of range")
+        shape.append(n)
+    return tuple(shape)
+
+
+def start_value(var, kind, shape=()):
+    """The FMI start value as a Python value of ``kind`` ("float", "int", "uint", "bool") — an
+    array of ``shape`` for an FMI 3 array variable (row-major) — or None."""
     if var.start is None:
         return None
+    if shape:
+        import numpy as np
+        items = str(var.start).split()
+        try:
+            vals = [start_value(type("S", (), {"start": x, "name": var.name})(), kind) for x in items]
+            arr = np.array(vals)
+            return arr.reshape(shape) if arr.size == int(np.prod(shape)) else np.broadcast_to(arr, shape).copy()
+        except ValueError:
+            raise ModelDescriptionError(f"variable {var.name!r}: start value {var.start!r} does not fit "
+                                        f"shape {shape}") from None
     try:
         if kind == "bool":
             return str(var.start).strip().lower() in ("true", "1")
@@ -103,6 +134,7 @@ class Layout:
     fmitype: dict = field(default_factory=dict)     # block name -> FMI type name
     fmi_names: dict = field(default_factory=dict)   # block name -> FMI name
     skipped: list = field(default_factory=list)
+    shapes: dict = field(default_factory=dict)      # block name -> shape of FMI 3 array variables
 
     def vr_of(self, name):
         for role in self.groups.values():
@@ -138,36 +170,34 @@ def declare_variables(block, md, expose_locals: bool, where: str = "",
                                           f"Binary and Clock ports are not implemented)")
             lay.skipped.append(f"{v.name} ({v.type} {caus}, FMU start value kept)")
             continue
-        if getattr(v, "dimensions", None):
-            if role in ("input", "output"):
-                raise UnsupportedFmuError(f"{where}: array variable {v.name!r} on the interface is not supported")
-            lay.skipped.append(f"{v.name} (array {caus})")
-            continue
+        shape = array_shape(md, v, where) if getattr(v, "dimensions", None) else ()
         pname = identifier(v.name, taken)
         lay.fmi_names[pname] = v.name
         by_var[id(v)] = pname
         unit = unit_string(md, v) if kind == "float" else "1"
-        start = start_value(v, kind)
+        start = start_value(v, kind, shape)
         num = float if kind == "float" else int          # Int64 limits stay exact
         vmin = num(v.min) if v.min is not None and kind != "bool" else None
         vmax = num(v.max) if v.max is not None and kind != "bool" else None
         desc = v.description or ""
         s0 = start if start is not None else 0
         if role == "parameter":
-            var = Parameter(s0, unit=unit, min=vmin, max=vmax, description=desc, type=kind,
+            var = Parameter(s0, unit=unit, shape=shape, min=vmin, max=vmax, description=desc, type=kind,
                             variability="tunable" if v.variability == "tunable" else "fixed",
                             source=f"FMU {md.modelName}")
         elif role == "input":
-            var = Input(s0, unit=unit, min=vmin, max=vmax, description=desc, type=kind,
+            var = Input(s0, unit=unit, shape=shape, min=vmin, max=vmax, description=desc, type=kind,
                         variability="discrete" if v.variability == "discrete" else "continuous")
         elif role == "output":
-            var = Output(unit=unit, start=s0, min=vmin, max=vmax, description=desc, type=kind,
+            var = Output(unit=unit, shape=shape, start=s0, min=vmin, max=vmax, description=desc, type=kind,
                          variability="discrete" if v.variability == "discrete" else "continuous")
         else:
-            var = Local(s0, unit=unit, description=desc, type=kind)
+            var = Local(s0, unit=unit, shape=shape, description=desc, type=kind)
         block.declare(pname, var)
         lay.fmitype[pname] = v.type
-        fast = v.type in ("Real", "Float64") and not (
+        if shape:
+            lay.shapes[pname] = shape
+        fast = not shape and v.type in ("Real", "Float64") and not (
             discrete_inputs_typed and role == "input" and v.variability == "discrete")
         lay.groups[role]["float" if fast else "other"].append((pname, v.valueReference))
     # output dependencies from ModelStructure

@@ -293,3 +293,33 @@ def test_fmi3_unconnected_int64_input_keeps_its_start(tmp_path):
         assert int(ctx.i_out[0]) == 2 ** 63 - 1 and int(ctx.u_out[0]) == 2 ** 64 - 1
     finally:
         sim.close()
+
+
+class VecSource(Block):
+    y = Output(shape=(3,), depends_on=())
+
+    def output(self, s, t):
+        s.y = np.tile(np.array([1.0, -2.0, 0.5]) * (1 + t), (s.n, 1))
+
+    def step(self, s, t, h):
+        return None
+
+
+def test_fmi3_array_variables_are_vector_ports(tmp_path):
+    """FMI 3 arrays (<Dimension start="3">) become ports of shape (3,): the start value is the
+    array's, a vector connection feeds it, and the output array comes back element by element
+    (a_out = 2 a_in in the FMU's C code)."""
+    fmu = FmuBlock(fmu_build.build_fmi3_feedthrough(tmp_path))
+    assert fmu.variables["a_in"].shape == (3,) and fmu.variables["a_out"].shape == (3,)
+    np.testing.assert_array_equal(fmu.variables["a_in"].start, [1.0, 2.0, 3.0])
+    alone = simulate(fmu, 0.2, step=0.1)
+    np.testing.assert_array_equal(alone.batched(f"{fmu.name}.a_out")[-1, 0], [2.0, 4.0, 6.0])
+    b = DiagramBuilder("arr")
+    b.add("src", VecSource())
+    b.add("ft", fmu)
+    b.connect("src.y", "ft.a_in")
+    res = simulate(b.build(), 0.3, step=0.1, n=2)
+    out = res.batched("ft.a_out")
+    assert out.shape == (4, 2, 3)
+    want = 2 * np.array([1.0, -2.0, 0.5])[None, :] * (1 + res.time)[:, None]
+    np.testing.assert_allclose(out[:, 1], want, rtol=1e-15)

@@ -178,6 +178,7 @@ def build_fmi3_feedthrough(out_dir: Path) -> Path:
     import fmpy
     out_dir = Path(out_dir)
     inc = Path(fmpy.__file__).parent / "c-code"
+    out_dir.mkdir(parents=True, exist_ok=True)
     src = out_dir / "fmi3_feedthrough_all.c"
     src.write_text((HERE / "fmi3_feedthrough.c").read_text() + _fmi3_stubs(inc))
     so = out_dir / "bin3" / "Feedthrough3.so"
@@ -199,10 +200,14 @@ def build_fmi3_feedthrough(out_dir: Path) -> Path:
     ET.SubElement(mv, "UInt64", name="u_in", valueReference="5", causality="input", variability="discrete",
                   start=str(2 ** 64 - 1))
     ET.SubElement(mv, "UInt64", name="u_out", valueReference="6", causality="output", variability="discrete")
+    a_in = ET.SubElement(mv, "Float64", name="a_in", valueReference="7", causality="input", start="1 2 3")
+    ET.SubElement(a_in, "Dimension", start="3")
+    a_out = ET.SubElement(mv, "Float64", name="a_out", valueReference="8", causality="output")
+    ET.SubElement(a_out, "Dimension", start="3")
     ms = ET.SubElement(root, "ModelStructure")
-    for vr, dep in ((2, 1), (4, 3), (6, 5)):
+    for vr, dep in ((2, 1), (4, 3), (6, 5), (8, 7)):
         ET.SubElement(ms, "Output", valueReference=str(vr), dependencies=str(dep))
-    for vr, dep in ((2, 1), (4, 3), (6, 5)):
+    for vr, dep in ((2, 1), (4, 3), (6, 5), (8, 7)):
         ET.SubElement(ms, "InitialUnknown", valueReference=str(vr), dependencies=str(dep))
     fmu = out_dir / "Feedthrough3.fmu"
     with zipfile.ZipFile(fmu, "w", zipfile.ZIP_DEFLATED) as z:
