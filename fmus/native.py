@@ -11,7 +11,8 @@ the system C compiler (``gcc``/``cc``) against the FMI headers that FMPy ships:
   declares ``mightReturnEarlyFromDoStep``: when the importer allowed early return, ``fmi3DoStep`` stops at a state event (after applying the reset) and reports
   ``earlyReturn`` / ``lastSuccessfulTime``.
 
-Both support get/set of the FMU state (``canGetAndSetFMUstate``). The modelDescription carries
+Both support get/set of the FMU state (``canGetAndSetFMUstate``). The modelDescription (built with
+``xml.etree`` in :mod:`fmus.native_md`; the C layer is package data in ``fmus/templates``) carries
 units (``UnitDefinitions`` with ``BaseUnit`` from :meth:`cosim.units.Unit.base_unit_attributes`),
 descriptions, parameters with their start values, min/max, a ``DefaultExperiment`` and the output
 dependencies. The C sources are included in the archive under ``sources/``.
@@ -29,13 +30,10 @@ import subprocess
 import tempfile
 import uuid
 import zipfile
-from datetime import datetime, timezone
 from importlib import resources
 from pathlib import Path
-from xml.sax.saxutils import quoteattr
 
-from cosim import units as _units
-
+from . import native_md
 from .safety import FmuError
 from .symbolic import EVENT_BISECTIONS, MAX_EVENTS_PER_SUBSTEP, SymbolicBlock
 
@@ -59,8 +57,7 @@ def find_compiler() -> str:
     raise CompileError("no C compiler found (tried $CC, gcc, cc, clang); native FMU export needs one")
 
 
-def _fmt(x: float) -> str:
-    return repr(float(x)) if x == x else "0.0"
+_fmt = native_md.fmt
 
 
 # ------------------------------------------------------------------------------------ C sources
@@ -162,142 +159,7 @@ def compile_shared(out_dir: Path, so_path: Path, cc: str | None = None):
 
 
 # ------------------------------------------------------------------------------------ modelDescription
-def _unit_defs(units: set[str]) -> str:
-    rows = []
-    for u in sorted(units):
-        attrs = _units.parse(u).base_unit_attributes()
-        a = " ".join(f'{k}="{v}"' for k, v in attrs.items())
-        rows.append(f'    <Unit name={quoteattr(u)}>\n      <BaseUnit {a}/>\n    </Unit>')
-    return "  <UnitDefinitions>\n" + "\n".join(rows) + "\n  </UnitDefinitions>\n" if rows else ""
-
-
-def model_description(block: SymbolicBlock, fmi_version: str, model_identifier: str, token: str,
-                      default_experiment: dict | None = None, generation_tool: str = "microcosim fmus.native",
-                      me: bool = True) -> str:
-    """modelDescription.xml text for the native FMU of ``block`` (layout as in :func:`generate_sources`)."""
-    names = block.names
-    v = block.variables
-    fmi3 = fmi_version.startswith("3")
-    nx = len(names["x"])
-    rows = []      # (name, vr, causality, variability, initial, start, unit, desc, extra)
-
-    def add(name, causality, variability, initial, start, var=None, extra=""):
-        vr = len(rows)
-        rows.append((name, vr, causality, variability, initial, start, var, extra))
-        return vr
-
-    for n in names["x"]:
-        add(n, "local", "continuous", "exact", v[n].start, v[n])
-    for i, n in enumerate(names["x"]):
-        add(f"der({n})", "local", "continuous", "calculated", None, None,
-            f' derivative="{i if fmi3 else i + 1}"')
-    for n in names["p"]:
-        add(n, "parameter", v[n].variability if v[n].variability in ("fixed", "tunable") else "fixed",
-            "exact", v[n].start, v[n])
-    for n in names["u"]:
-        add(n, "input", "continuous", None, v[n].start, v[n])
-    for n, _ in block._outs:
-        add(n, "output", "continuous", "calculated", None, v[n])
-    add("time", "independent", "continuous", None, None, None)
-    if fmi3:   # FMI 3 event indicators are variables (value references NR + 1 + i in the C layer)
-        for i in range(len(block._events)):
-            add(f"eventIndicator{i}", "local", "continuous", "calculated", None, None)
-    units = {r[6].unit for r in rows if r[6] is not None and r[6].unit not in ("1", "")}
-    # derivative units
-    der_units = {}
-    for n in names["x"]:
-        du = "1/s" if v[n].unit in ("1", "") else f"{v[n].unit}/s"
-        try:
-            _units.parse(du)
-        except ValueError:
-            continue
-        der_units[f"der({n})"] = du
-        units.add(du)
-    now = datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
-    desc = block.description or (block.__doc__ or "").strip().splitlines()[0]
-    head = (f'<?xml version="1.0" encoding="UTF-8"?>\n<fmiModelDescription fmiVersion="{fmi_version}" '
-            f'modelName={quoteattr(block.name)} {"instantiationToken" if fmi3 else "guid"}="{token}" '
-            f'description={quoteattr(desc)} generationTool={quoteattr(generation_tool)} '
-            f'generationDateAndTime="{now}" variableNamingConvention="structured"'
-            + ('' if fmi3 else f' numberOfEventIndicators="{len(block._events)}"') + '>\n')
-    caps = ' canHandleVariableCommunicationStepSize="true" canGetAndSetFMUState="true"' if fmi3 else \
-        (' canHandleVariableCommunicationStepSize="true" canGetAndSetFMUstate="true" '
-         'canSerializeFMUstate="true" canNotUseMemoryManagementFunctions="true"')
-    if fmi3:
-        if me:
-            head += f'  <ModelExchange modelIdentifier="{model_identifier}" canGetAndSetFMUState="true"/>\n'
-        head += (f'  <CoSimulation modelIdentifier="{model_identifier}"{caps} '
-                 f'mightReturnEarlyFromDoStep="true" canReturnEarlyAfterIntermediateUpdate="false"/>\n')
-    else:
-        if me:
-            head += (f'  <ModelExchange modelIdentifier="{model_identifier}" canGetAndSetFMUstate="true" '
-                     f'canSerializeFMUstate="true" canNotUseMemoryManagementFunctions="true"/>\n')
-        head += f'  <CoSimulation modelIdentifier="{model_identifier}"{caps}/>\n'
-    head += _unit_defs(units)
-    de = default_experiment or {}
-    if de:
-        attrs = " ".join(f'{k}="{_fmt(de[k0])}"' for k0, k in (("start", "startTime"), ("stop", "stopTime"),
-                                                                ("tolerance", "tolerance"), ("step", "stepSize"))
-                         if de.get(k0) is not None)
-        head += f"  <DefaultExperiment {attrs}/>\n"
-    body = ["  <ModelVariables>"]
-    for name, vr, caus, varia, initial, start, var, extra in rows:
-        unit = var.unit if var is not None and var.unit not in ("1", "") else der_units.get(name)
-        attr = f'name={quoteattr(name)} valueReference="{vr}"'
-        attr_d = f' description={quoteattr(var.description)}' if var is not None and var.description else ""
-        common = f' causality="{caus}" variability="{varia}"' + (f' initial="{initial}"' if initial else "")
-        type_attr = (f' unit={quoteattr(unit)}' if unit else "")
-        if var is not None and var.causality == "parameter":
-            if var.min is not None:
-                type_attr += f' min="{_fmt(var.min)}"'
-            if var.max is not None:
-                type_attr += f' max="{_fmt(var.max)}"'
-        start_attr = f' start="{_fmt(start)}"' if start is not None else ""
-        if fmi3:
-            body.append(f'    <Float64 {attr}{attr_d}{common}{type_attr}{start_attr}{extra}/>')
-        else:
-            body.append(f'    <ScalarVariable {attr}{attr_d}{common}>\n'
-                        f'      <Real{type_attr}{start_attr}{extra}/>\n    </ScalarVariable>')
-    body.append("  </ModelVariables>")
-    # structure
-    index = {r[0]: r[1] for r in rows}
-    ref = (lambda n: str(index[n])) if fmi3 else (lambda n: str(index[n] + 1))
-    unames = names["u"]
-    outs = []
-    for n, _ in block._outs:
-        deps = [ref(u) for u in block.variables[n].depends_on or ()] + [ref(x) for x in names["x"]]
-        outs.append((n, deps))
-    body.append("  <ModelStructure>")
-    if fmi3:
-        for n, deps in outs:
-            body.append(f'    <Output valueReference="{ref(n)}" dependencies="{" ".join(deps)}"/>'
-                        if deps else f'    <Output valueReference="{ref(n)}" dependencies=""/>')
-        for n in names["x"]:
-            body.append(f'    <ContinuousStateDerivative valueReference="{ref("der(" + n + ")")}"/>')
-        for n, _ in outs:
-            body.append(f'    <InitialUnknown valueReference="{ref(n)}"/>')
-        for n in names["x"]:
-            body.append(f'    <InitialUnknown valueReference="{ref("der(" + n + ")")}"/>')
-        for i in range(len(block._events)):
-            body.append(f'    <EventIndicator valueReference="{ref(f"eventIndicator{i}")}"/>')
-    else:
-        if outs:
-            body.append("    <Outputs>")
-            for n, deps in outs:
-                body.append(f'      <Unknown index="{ref(n)}" dependencies="{" ".join(deps)}"/>')
-            body.append("    </Outputs>")
-        if nx:
-            body.append("    <Derivatives>")
-            for n in names["x"]:
-                body.append(f'      <Unknown index="{ref("der(" + n + ")")}" dependencies="{" ".join(ref(x) for x in names["x"]) + (" " if unames else "") + " ".join(ref(u) for u in unames)}"/>')
-            body.append("    </Derivatives>")
-        if outs or nx:
-            body.append("    <InitialUnknowns>")
-            for idx in sorted([int(ref(n)) for n, _ in outs] + [int(ref("der(" + n + ")")) for n in names["x"]]):
-                body.append(f'      <Unknown index="{idx}"/>')
-            body.append("    </InitialUnknowns>")
-    body.append("  </ModelStructure>")
-    return head + "\n".join(body) + "\n</fmiModelDescription>\n"
+model_description = native_md.model_description     # the XML is built in fmus.native_md
 
 
 def platform_dir(fmi_version: str) -> str:

@@ -48,7 +48,8 @@ from xml.sax.saxutils import quoteattr
 from cosim.block import Block
 from cosim.diagram import Diagram
 
-from .native import _fmt, _unit_defs  # noqa: F401
+from .native_md import fmt as _fmt
+from .native_md import unit_definitions
 from .safety import FmuError
 
 _SLAVE = r'''
@@ -168,6 +169,16 @@ class McSlave(Fmi2Slave):
         self.mc_values = dict(state["values"])
         self.mc_dirty = state["dirty"]
 '''
+
+
+def _unit_defs(units: set[str]) -> str:
+    import xml.etree.ElementTree as ET
+    holder = ET.Element("x")
+    unit_definitions(holder, units)
+    if not len(holder):
+        return ""
+    ET.indent(holder, "  ", level=0)
+    return "  " + ET.tostring(holder[0], encoding="unicode").rstrip() + "\n"
 
 
 def _element_names(name: str, shape: tuple) -> list[tuple[str, tuple]]:
