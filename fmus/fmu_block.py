@@ -53,6 +53,42 @@ log = logging.getLogger("microcosim.fmus")
 _STATUS = {0: "OK", 1: "Warning", 2: "Discard", 3: "Error", 4: "Fatal", 5: "Pending"}
 
 
+_LEVELS = {0: logging.DEBUG, 1: logging.WARNING, 2: logging.WARNING, 3: logging.ERROR, 4: logging.CRITICAL,
+           5: logging.INFO}
+_CALLBACKS: dict = {}
+
+
+def _log_message(status, name, category, message):
+    def txt(x):
+        return x.decode("utf-8", "replace") if isinstance(x, bytes) else str(x or "")
+    log.log(_LEVELS.get(int(status), logging.INFO), "FMU %s [%s] %s", txt(name), txt(category), txt(message))
+
+
+def _fmi2_callbacks():
+    """FMI 2 callbacks whose logger writes the FMU's messages to the ``microcosim.fmus`` logger
+    (FMPy's C proxy formats the printf-style message first)."""
+    cb = _CALLBACKS.get(2)
+    if cb is None:
+        from fmpy.fmi2 import (fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE, fmi2CallbackFunctions,
+                               fmi2CallbackLoggerTYPE)
+        from fmpy import calloc, free
+        cb = fmi2CallbackFunctions()
+        cb.logger = fmi2CallbackLoggerTYPE(lambda env, name, st, cat, msg: _log_message(st, name, cat, msg))
+        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        try:
+            from fmpy.logging import addLoggerProxy
+            addLoggerProxy(byref(cb))
+        except Exception as e:   # noqa: BLE001 - messages then arrive unformatted
+            log.debug("FMPy logger proxy unavailable: %s", e)
+        _CALLBACKS[2] = cb
+    return cb
+
+
+def _fmi3_log(env, status, category, message):
+    _log_message(status, b"", category, message)
+
+
 class _States:
     """FMU state handles of a batch (from getFMUstate); freed when the snapshot is dropped."""
 
@@ -190,16 +226,16 @@ class FmuBlock(CoSimulation, ModelExchange, Block):
         try:
             if self.fmi3 and self.interface == "me":
                 fmu = FMU3Model(**kw)
-                fmu.instantiate()
+                fmu.instantiate(logMessage=_fmi3_log)
             elif self.fmi3:
                 fmu = FMU3Slave(**kw)
-                fmu.instantiate(earlyReturnAllowed=self._early)
+                fmu.instantiate(earlyReturnAllowed=self._early, logMessage=_fmi3_log)
             elif self.interface == "cs":
                 fmu = FMU2Slave(**kw)
-                fmu.instantiate()
+                fmu.instantiate(callbacks=_fmi2_callbacks())
             else:
                 fmu = FMU2Model(**kw)
-                fmu.instantiate()
+                fmu.instantiate(callbacks=_fmi2_callbacks())
         except Exception as e:
             raise FmuError(f"{self.origin.path}: instantiating {s._path}[{i}] failed: {e}") from None
         return fmu

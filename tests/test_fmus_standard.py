@@ -323,3 +323,14 @@ def test_fmi3_array_variables_are_vector_ports(tmp_path):
     assert out.shape == (4, 2, 3)
     want = 2 * np.array([1.0, -2.0, 0.5])[None, :] * (1 + res.time)[:, None]
     np.testing.assert_allclose(out[:, 1], want, rtol=1e-15)
+
+
+def test_fmu_messages_go_to_the_microcosim_logger(std, caplog):
+    """The FMU's log messages (here its error about the illegal enumeration) reach
+    logging.getLogger("microcosim.fmus"), not stdout."""
+    import logging
+    fmu = FmuBlock(std["Feedthrough"], interface="cs")
+    with caplog.at_level(logging.DEBUG, logger="microcosim"), pytest.raises(FmuError):
+        simulate(fmu, 0.2, step=0.1, values={f"{fmu.name}.enum_in": 7})
+    assert any(r.name == "microcosim.fmus" and r.levelno == logging.ERROR and "illegal" in r.getMessage()
+               for r in caplog.records)
