@@ -1,9 +1,13 @@
 """FMU import/export and SSP system files.
 
 * :class:`FmuBlock` — load an FMI 2.0 / 3.0 FMU, co-simulation or model exchange, as a block
-  (batch axis = FMU instances); see :mod:`fmus.fmu_block`.
+  (batch axis = FMU instances); see :mod:`fmus.fmu_block`. Its concerns: :mod:`fmus.loader`
+  (archive, modelDescription checks, binary), :mod:`fmus.modeldesc` (FMI variables → block
+  variables, units from BaseUnit), :mod:`fmus.cosimulation` (the co-simulation hot path),
+  :mod:`fmus.model_exchange` + :mod:`fmus.cvode` (model exchange on SUNDIALS CVODE).
 * :class:`SymbolicBlock` + :func:`export_native` — equations as CasADi expressions → native FMU
-  (C, compiled with the system compiler; FMI 2.0 and 3.0, CS + ME in one binary); see :mod:`fmus.native`.
+  (C, compiled with the system compiler; FMI 2.0 and 3.0, CS + ME in one binary); see :mod:`fmus.native`
+  (C layer: package data ``fmus/templates/*.c``; modelDescription: :mod:`fmus.native_md`).
 * :func:`export_python` — any block or diagram → Python-backed FMI 2.0 CS FMU (pythonfmu).
 * :func:`write_ssp` / :func:`read_ssp` / :func:`validate_ssp` — SSP 1.0 archives.
 * :mod:`fmus.safety` — safe extraction, safe XML, provenance (:class:`Origin`).
