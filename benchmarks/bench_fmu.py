@@ -117,7 +117,7 @@ def time_raw(path, steps, h):
     blk = FmuBlock(path, name="lag")
     s = blk.create_context(1, u=1.0)
     blk.init(s, 0.0)
-    c, setR, doStep, getR = s._comps[0], blk._setR, blk._doStep, blk._getR
+    c, setR, doStep, getR = s._comps[0], blk._raw.setR, blk._raw.doStep, blk._raw.getR
     va_in, va_out, ur, yr = s._vin_addr, s._vout_addr, s._urow[0], s._yrow[0]
     s._U[0, 0] = 1.0
     t = 0.0

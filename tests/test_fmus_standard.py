@@ -334,3 +334,19 @@ def test_fmu_messages_go_to_the_microcosim_logger(std, caplog):
         simulate(fmu, 0.2, step=0.1, values={f"{fmu.name}.enum_in": 7})
     assert any(r.name == "microcosim.fmus" and r.levelno == logging.ERROR and "illegal" in r.getMessage()
                for r in caplog.records)
+
+
+def test_stiff_robertson_model_exchange(tmp_path):
+    """Robertson's stiff kinetics over its default experiment (1e5 s, 1000 points): CVODE (BDF)
+    runs it quickly, conserves y1 + y2 + y3 = 1, matches FMPy's CVODE to 1e-6 relative and the
+    published value y1(1e5) = 1.786592e-2 (Hairer & Wanner, reference solution)."""
+    path = str(fmu_build.build("Robertson", tmp_path))
+    rtol = 1e-8
+    ref = fmpy.simulate_fmu(path, fmi_type="ModelExchange", output_interval=100.0, relative_tolerance=rtol,
+                            record_events=False)
+    b, res = _ours(path, "me", 1e5, 100.0, rtol=rtol, max_step=1e5 / 50)
+    y = np.stack([_col(b, res, k) for k in ("y1", "y2", "y3")])
+    np.testing.assert_allclose(y.sum(axis=0), 1.0, atol=1e-6)
+    for j, k in enumerate(("y1", "y2", "y3")):
+        np.testing.assert_allclose(y[j], ref[k], rtol=1e-6, atol=1e-6 * np.max(np.abs(ref[k])), err_msg=k)
+    assert y[0, -1] == pytest.approx(1.786592e-2, rel=1e-4)

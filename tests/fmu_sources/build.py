@@ -214,3 +214,13 @@ def build_fmi3_feedthrough(out_dir: Path) -> Path:
         z.writestr("modelDescription.xml", ET.tostring(root, encoding="UTF-8", xml_declaration=True))
         z.write(so, f"binaries/{fmpy.platform_tuple}/Feedthrough3.so")
     return fmu
+
+MODELS["Robertson"] = dict(
+    src="robertson.c", guid="{5b3e0a4f-8d7c-4c1e-9a3d-0b0b7e5e1a11}", nz=0, step=100.0, stop=1e5,
+    vars=[("y1", 0, "Real", "output", "continuous", "exact", "1", {}),
+          ("der(y1)", 1, "Real", "local", "continuous", "calculated", None, {"derivative": "1"}),
+          ("y2", 2, "Real", "output", "continuous", "exact", "0", {}),
+          ("der(y2)", 3, "Real", "local", "continuous", "calculated", None, {"derivative": "3"}),
+          ("y3", 4, "Real", "output", "continuous", "exact", "0", {}),
+          ("der(y3)", 5, "Real", "local", "continuous", "calculated", None, {"derivative": "5"})],
+    outputs=[(1, ()), (3, ()), (5, ())], derivatives=[(2, ()), (4, ()), (6, ())])
