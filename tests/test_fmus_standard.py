@@ -350,3 +350,21 @@ def test_stiff_robertson_model_exchange(tmp_path):
     for j, k in enumerate(("y1", "y2", "y3")):
         np.testing.assert_allclose(y[j], ref[k], rtol=1e-6, atol=1e-6 * np.max(np.abs(ref[k])), err_msg=k)
     assert y[0, -1] == pytest.approx(1.786592e-2, rel=1e-4)
+
+
+def test_fmi3_clocks_give_a_precise_unsupported_error(tmp_path):
+    import zipfile as zf
+    from fmus import UnsupportedFmuError
+    src = fmu_build.build_fmi3_feedthrough(tmp_path)
+    with zf.ZipFile(src) as z:
+        md = z.read("modelDescription.xml").decode()
+        so = [(n, z.read(n)) for n in z.namelist() if n.startswith("binaries/")]
+    md = md.replace("</ModelVariables>", '<Clock name="tick" valueReference="9" causality="input" '
+                    'intervalVariability="constant" intervalDecimal="0.1"/></ModelVariables>')
+    dst = tmp_path / "clocked.fmu"
+    with zf.ZipFile(dst, "w") as z:
+        z.writestr("modelDescription.xml", md)
+        for n, data in so:
+            z.writestr(n, data)
+    with pytest.raises(UnsupportedFmuError, match=r"unsupported: FMI 3 clocks \(variables \['tick'\]\)"):
+        FmuBlock(dst)
