@@ -32,6 +32,7 @@ from cosim.diagram import Diagram, DiagramBuilder
 from .fmu_block import FmuBlock
 from .native import _fmt, export_native
 from .pyexport import export_python
+from .modeldesc import identifier
 from .safety import FmuError, ModelDescriptionError, parse_xml, read_member, safe_extract
 from .symbolic import SymbolicBlock
 
@@ -51,6 +52,21 @@ def _connector(name, var, kind, fmi_name=None):
     unit = f" unit={quoteattr(var.unit)}" if var.type == "float" and var.unit not in ("", "1") else ""
     return (f'          <ssd:Connector name={quoteattr(fmi_name or name)} kind="{kind}">'
             f'<ssc:{_tag(var)}{unit}/></ssd:Connector>')
+
+
+def _elements(port: str, shape: tuple, index=None) -> list[str]:
+    """FMI 2 structured names of the elements of ``port`` (all, or those selected by ``index``,
+    a tuple of ints / slices over the port's own axes), as the Python-backed export names them."""
+    if not shape:
+        return [port]
+    sel = np.arange(int(np.prod(shape))).reshape(shape)
+    if index is not None:
+        sel = sel[index]
+    out = []
+    for flat in np.ravel(sel):
+        ix = np.unravel_index(int(flat), shape)
+        out.append(f"{port}[{','.join(str(int(i) + 1) for i in ix)}]")
+    return out
 
 
 def _scalar(v):
@@ -104,9 +120,9 @@ def write_ssp(diagram: Diagram, path, *, stop_time: float | None = None, fmus: d
                  f'  <ssd:System name={quoteattr(diagram.name)}>']
         sys_conn = []
         for ex in diagram.exported_inputs.values():
-            sys_conn.append(_connector(ex.name, ex.var, "input"))
+            sys_conn += [_connector(el, ex.var, "input") for el in _elements(ex.name, ex.var.shape)]
         for ex in diagram.exported_outputs.values():
-            sys_conn.append(_connector(ex.name, ex.var, "output"))
+            sys_conn += [_connector(el, ex.var, "output") for el in _elements(ex.name, ex.var.shape)]
         if sys_conn:
             lines.append("    <ssd:Connectors>")
             lines += [c[4:] for c in sys_conn]
@@ -121,10 +137,14 @@ def write_ssp(diagram: Diagram, path, *, stop_time: float | None = None, fmus: d
         for name, block in diagram.blocks.items():
             lines.append(f'      <ssd:Component name={quoteattr(name)} type="{FMU_TYPE}" '
                          f'source="{comp_res[name]}">')
-            conns = [_connector(p, v, "input", fmi_name(block, p)) for p, v in block.inputs.items() if not v.shape]
-            conns += [_connector(p, v, "output", fmi_name(block, p)) for p, v in block.outputs.items() if not v.shape]
-            conns += [_connector(p, v, "parameter", fmi_name(block, p)) for p, v in block.parameters.items()
-                      if not v.shape]
+            if isinstance(block, FmuBlock) and any(v.shape for v in block.variables.values()):
+                raise FmuError(f"write_ssp: component {name!r} is an FMI 3 FMU with array variables; "
+                               f"unsupported: SSP 1.0 connectors are scalars")
+            conns = []
+            for kind, group in (("input", block.inputs), ("output", block.outputs), ("parameter", block.parameters)):
+                for p, v in group.items():
+                    for el in _elements(fmi_name(block, p), v.shape):
+                        conns.append(_connector(el, v, kind))
             for v in list(block.inputs.values()) + list(block.outputs.values()) + list(block.parameters.values()):
                 if v.type == "float" and v.unit not in ("", "1"):
                     units.add(v.unit)
@@ -136,21 +156,22 @@ def write_ssp(diagram: Diagram, path, *, stop_time: float | None = None, fmus: d
             params = []
             for k, val in vals.items():
                 var = block.variables[k]
-                sv = _scalar(val)
-                if sv is None:
-                    raise FmuError(f"write_ssp: value of {name}.{k} is an array; SSP parameter values are "
-                                   f"scalars (per-instance values cannot be stored)")
+                a = np.asarray(val)
+                if a.shape != var.shape and a.ndim != 0:
+                    raise FmuError(f"write_ssp: value of {name}.{k} has shape {a.shape} (variable shape "
+                                   f"{var.shape}); per-instance values cannot be stored in SSP")
                 if var.causality not in ("parameter", "input", "state"):
                     continue
-                if var.type == "float":
-                    unit = f" unit={quoteattr(var.unit)}" if var.unit not in ("", "1") else ""
-                    body = f'<ssv:Real value="{_fmt(sv)}"{unit}/>'
-                elif var.type == "int":
-                    body = f'<ssv:Integer value="{int(sv)}"/>'
-                else:
-                    body = f'<ssv:Boolean value="{"true" if sv else "false"}"/>'
-                params.append(f'                <ssv:Parameter name={quoteattr(fmi_name(block, k))}>{body}'
-                              f'</ssv:Parameter>')
+                a = np.broadcast_to(a, var.shape)
+                for el, sv in zip(_elements(fmi_name(block, k), var.shape), np.ravel(a).tolist()):
+                    if var.type == "float":
+                        unit = f" unit={quoteattr(var.unit)}" if var.unit not in ("", "1") else ""
+                        body = f'<ssv:Real value="{_fmt(sv)}"{unit}/>'
+                    elif var.type in ("int", "uint"):
+                        body = f'<ssv:Integer value="{int(sv)}"/>'
+                    else:
+                        body = f'<ssv:Boolean value="{"true" if sv else "false"}"/>'
+                    params.append(f'                <ssv:Parameter name={quoteattr(el)}>{body}</ssv:Parameter>')
             if params:
                 lines += ["        <ssd:ParameterBindings>", "          <ssd:ParameterBinding>",
                           "            <ssd:ParameterValues>",
@@ -164,24 +185,33 @@ def write_ssp(diagram: Diagram, path, *, stop_time: float | None = None, fmus: d
         lines.append("    </ssd:Elements>")
         cl = []
         for c in diagram.connections:
-            if c.src.index is not None or c.dst.index is not None:
-                raise FmuError(f"write_ssp: indexed connection {c} cannot be written as SSP")
             sb, db = diagram.blocks[c.src.block], diagram.blocks[c.dst.block]
-            attrs = (f'startElement={quoteattr(c.src.block)} startConnector={quoteattr(fmi_name(sb, c.src.port))} '
-                     f'endElement={quoteattr(c.dst.block)} endConnector={quoteattr(fmi_name(db, c.dst.port))}')
-            if c.explicit or c.scale != 1.0 or c.offset != 0.0:   # an explicit scale=1.0 too
-                cl.append(f'      <ssd:Connection {attrs}><ssc:LinearTransformation factor="{_fmt(c.scale)}" '
-                          f'offset="{_fmt(c.offset)}"/></ssd:Connection>')
-            else:
-                cl.append(f"      <ssd:Connection {attrs}/>")
+            # vector ports and indexed connections: one connection per element
+            srcs = _elements(fmi_name(sb, c.src.port), sb.variables[c.src.port].shape, c.src.index)
+            dsts = _elements(fmi_name(db, c.dst.port), db.variables[c.dst.port].shape, c.dst.index)
+            if len(srcs) != len(dsts):
+                raise FmuError(f"write_ssp: connection {c} joins {len(srcs)} to {len(dsts)} elements")
+            for se_, de_ in zip(srcs, dsts):
+                attrs = (f'startElement={quoteattr(c.src.block)} startConnector={quoteattr(se_)} '
+                         f'endElement={quoteattr(c.dst.block)} endConnector={quoteattr(de_)}')
+                if c.explicit or c.scale != 1.0 or c.offset != 0.0:   # an explicit scale=1.0 too
+                    cl.append(f'      <ssd:Connection {attrs}><ssc:LinearTransformation factor="{_fmt(c.scale)}" '
+                              f'offset="{_fmt(c.offset)}"/></ssd:Connection>')
+                else:
+                    cl.append(f"      <ssd:Connection {attrs}/>")
         for ex in diagram.exported_inputs.values():
             for t in ex.targets:
-                cl.append(f'      <ssd:Connection startConnector={quoteattr(ex.name)} endElement={quoteattr(t.block)} '
-                          f'endConnector={quoteattr(fmi_name(diagram.blocks[t.block], t.port))}/>')
+                tb = diagram.blocks[t.block]
+                for se_, de_ in zip(_elements(ex.name, ex.var.shape),
+                                    _elements(fmi_name(tb, t.port), tb.variables[t.port].shape, t.index)):
+                    cl.append(f'      <ssd:Connection startConnector={quoteattr(se_)} endElement={quoteattr(t.block)} '
+                              f'endConnector={quoteattr(de_)}/>')
         for ex in diagram.exported_outputs.values():
-            cl.append(f'      <ssd:Connection startElement={quoteattr(ex.src.block)} '
-                      f'startConnector={quoteattr(fmi_name(diagram.blocks[ex.src.block], ex.src.port))} '
-                      f'endConnector={quoteattr(ex.name)}/>')
+            sb = diagram.blocks[ex.src.block]
+            for se_, de_ in zip(_elements(fmi_name(sb, ex.src.port), sb.variables[ex.src.port].shape, ex.src.index),
+                                _elements(ex.name, ex.var.shape)):
+                cl.append(f'      <ssd:Connection startElement={quoteattr(ex.src.block)} '
+                          f'startConnector={quoteattr(se_)} endConnector={quoteattr(de_)}/>')
         if cl:
             lines += ["    <ssd:Connections>"] + cl + ["    </ssd:Connections>"]
         lines.append("  </ssd:System>")
@@ -301,6 +331,7 @@ def read_ssp(path, *, extract_dir=None, validate: bool = True, loops: str = "err
     sys_kinds = {c.get("name"): c.get("kind") for c in system.findall(f"{_q('ssd', 'Connectors')}/{_q('ssd', 'Connector')}")}
     conns = system.find(_q("ssd", "Connections"))
     exported_in: dict[str, list] = {}
+    taken_ports: set = set()
     for c in (conns.findall(_q("ssd", "Connection")) if conns is not None else []):
         se, sc_, ee, ec = c.get("startElement"), c.get("startConnector"), c.get("endElement"), c.get("endConnector")
 
@@ -317,7 +348,7 @@ def read_ssp(path, *, extract_dir=None, validate: bool = True, loops: str = "err
             exported_in.setdefault(sc_, []).append(local(ee, ec))
             continue
         if ee is None and se is not None:
-            b.export_output(ec, local(se, sc_))
+            b.export_output(identifier(ec, taken_ports), local(se, sc_))   # "y[1]" -> "y_1_"
             continue
         if se is None and ee is None:
             raise FmuError(f"{path}: a connection between two system connectors is not supported")
@@ -332,7 +363,7 @@ def read_ssp(path, *, extract_dir=None, validate: bool = True, loops: str = "err
     for name, targets in exported_in.items():
         if sys_kinds.get(name) not in (None, "input", "parameter"):
             raise FmuError(f"{path}: system connector {name!r} feeds inputs but is a {sys_kinds[name]}")
-        b.export_input(name, *targets)
+        b.export_input(identifier(name, taken_ports), *targets)
     d = b.build(loops=loops)
     d.ssp_folder = folder
     return d

@@ -199,3 +199,20 @@ def test_read_ssp_algebraic_loop_option(tmp_path):
     res = sim.run(0.2)
     sim.close()
     np.testing.assert_allclose(res.batched("g1.y")[-1, 0], 0.5 / (1 - 0.2), rtol=1e-7)
+
+
+def test_ssp_of_a_system_with_vector_ports_and_parameters(tmp_path):
+    """A built-in system with vector ports and vector parameters (SerpenBot kinematic: legs.K_l
+    is a (2,) parameter, the laser's regions a vector port) is written element by element with
+    FMI 2 structured names and, read back as FMUs, gives the same trajectory."""
+    from cosim.registry import systems
+    spec = systems()["serpenbot_kinematic"]
+    d = spec.factory()
+    back = read_ssp(write_ssp(d, tmp_path / "sk.ssp"), extract_dir=tmp_path / "x")
+    assert all(isinstance(b, FmuBlock) for b in back.blocks.values())
+    rec = ["drive.x", "drive.y", "drive.theta"]
+    r1 = simulate(d, 3 * spec.step, step=spec.step, record=rec)
+    r2 = simulate(back, 3 * spec.step, step=spec.step, record=rec)
+    assert np.ptp(r1.batched("drive.x")) > 0
+    for k in rec:
+        np.testing.assert_allclose(r2.batched(k), r1.batched(k), rtol=1e-12, atol=1e-15, err_msg=k)
