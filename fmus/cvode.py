@@ -66,6 +66,7 @@ class Cvode:
         self._ok(S.CVodeSetNoInactiveRootWarn(self.mem), "CVodeSetNoInactiveRootWarn")
         self._ok(S.SUNContext_PushErrHandler(self.ctx, self._eh, None), "SUNContext_PushErrHandler")
         self._tret = c_double(0.0)
+        self._tret_ref = byref(self._tret)
         self._CVode, self._NORMAL, self._ROOT = S.CVode, S.CV_NORMAL, S.CV_ROOT_RETURN
         self._ReInit = S.CVodeReInit
         self._fin = weakref.finalize(self, _free, self.mem, self.x, self.abstol)
@@ -113,7 +114,7 @@ class Cvode:
         """Integrate to ``t_stop`` (or the first root); the FMU holds the solution afterwards.
         Returns (time reached, root found)."""
         self.error = None
-        flag = self._CVode(self.mem, t_stop, self.x, byref(self._tret), self._NORMAL)
+        flag = self._CVode(self.mem, t_stop, self.x, self._tret_ref, self._NORMAL)
         if flag < 0:
             raise CvodeError(self.error or f"CVode failed (flag {flag})")
         t = self._tret.value
