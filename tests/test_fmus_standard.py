@@ -368,3 +368,26 @@ def test_fmi3_clocks_give_a_precise_unsupported_error(tmp_path):
             z.writestr(n, data)
     with pytest.raises(UnsupportedFmuError, match=r"unsupported: FMI 3 clocks \(variables \['tick'\]\)"):
         FmuBlock(dst)
+
+
+def test_model_exchange_batch_equals_single_runs(std):
+    """Two ME instances with different restitution e each run their own CVODE: the batch equals
+    the single runs exactly."""
+    path = std["BouncingBall"]
+    blk = FmuBlock(path, interface="me", rtol=1e-8)
+    both = simulate(blk, 2.0, step=0.01, n=2, values={f"{blk.name}.e": [0.7, 0.5]})
+    for i, e in enumerate((0.7, 0.5)):
+        one = simulate(FmuBlock(path, interface="me", rtol=1e-8), 2.0, step=0.01, values={f"{blk.name}.e": e})
+        np.testing.assert_array_equal(both.batched(f"{blk.name}.h")[:, i], one.batched(f"{blk.name}.h")[:, 0])
+
+
+def test_model_exchange_rollback_with_variable_step_master(std):
+    """The variable-step master saves and restores the FMU state (getFMUstate / setFMUstate);
+    the CVODE integrator restarts from the restored states (every restart begins again at first
+    order, so the error is a few hundred times CVODE's 1e-10 per-step tolerance), and the result
+    stays on the closed form x = exp(-t)."""
+    from cosim import VariableStep
+    blk = FmuBlock(std["Dahlquist"], interface="me", rtol=1e-10)
+    res = simulate(blk, 3.0, master=VariableStep(rtol=1e-6, atol=1e-9), step=0.5)
+    x = res.batched(f"{blk.name}.x")[:, 0]
+    np.testing.assert_allclose(x, np.exp(-res.time), rtol=0, atol=5e-8)
