@@ -153,3 +153,71 @@ register_system(SystemSpec(
     record=_GOAL_RECORD,
     plots=[("SerpenBot PID-N-RFL to goal", ["drive.x", "drive.y", "ctrl.distance", "ctrl.action"])],
     postprocess=goal_summary))
+
+
+# ---------------------------------------------------------------- PID-N-RFL through the camera, judged over many goals
+def _goal_camera():
+    from .serpenbot_camera import serpenbot_goal_camera
+    from .serpenbot_control import train_default
+    return serpenbot_goal_camera(train_default()[0])
+
+
+def _goal_camera_values(n):
+    from .serpenbot_camera import camera_start_values
+    from .serpenbot_eval import TOLERANCE
+    names = list(EXPERIMENTS)[:n]
+    vals = camera_start_values([EXPERIMENTS[k]["start"] for k in names], [EXPERIMENTS[k]["goal"][:2] for k in names])
+    vals["ctrl.tolerance"] = np.full(len(names), TOLERANCE)
+    return vals
+
+
+def _goal_camera_post(res, out):
+    from .serpenbot_eval import eval_summary
+    s = goal_summary(res, out)
+    s.update(eval_summary(res, out, "PID-N-RFL through the camera, Figs. 6-20/6-21 goals"))
+    return s
+
+
+def _eval_values(camera):
+    def values(n):
+        from .serpenbot_eval import eval_values, random_pairs
+        return eval_values(*random_pairs(n, seed=0), camera=camera)
+    return values
+
+
+def _eval_post(title):
+    def post(res, out):
+        from .serpenbot_eval import eval_summary
+        return eval_summary(res, out, title)
+    return post
+
+
+def _goal_ideal():
+    return serpenbot_goal()
+
+
+_EVAL_RECORD = ["ctrl.goal", "drive.x", "drive.y", "drive.theta", "ctrl.distance", "ctrl.laser_on"]
+register_system(SystemSpec(
+    "serpenbot_goal_camera", _goal_camera,
+    "SerpenBot PID-N-RFL closed through the camera (30 fps, 5 ms exposure, 20 ms latency, 1.25 um/px; "
+    "assumed), pose estimate, visual servo 6-22..6-24 and stage; stopping rule 0.25 mm "
+    "(--set ctrl.tolerance=0: the printed law); goals of Figs. 6-20a, 6-21a, 6-21b",
+    duration=300.0, step=1.0 / 30.0, interval=1.0 / 30.0, n=len(EXPERIMENTS), values=_goal_camera_values,
+    record=["ctrl.goal", "drive.x", "drive.y", "drive.theta", "est.x", "est.y", "ctrl.distance", "ctrl.action",
+            "ctrl.laser_on", "stage.pos", "servo.err"],
+    plots=[("SerpenBot PID-N-RFL through the camera", ["drive.x", "drive.y", "ctrl.distance", "servo.err"])],
+    postprocess=_goal_camera_post))
+register_system(SystemSpec(
+    "serpenbot_goal_eval", _goal_camera,
+    "SerpenBot PID-N-RFL through the camera over random start/goal pairs (1-10 mm; one batch of n, "
+    "default 100): success within 0.5 mm, final error, time to goal, path ratio; stopping rule 0.25 mm",
+    duration=400.0, step=1.0 / 30.0, interval=1.0 / 30.0, n=100, values=_eval_values(True),
+    record=_EVAL_RECORD, plots=[("distance to goal", ["ctrl.distance"])],
+    postprocess=_eval_post("PID-N-RFL through the camera, random goals")))
+register_system(SystemSpec(
+    "serpenbot_goal_eval_ideal", _goal_ideal,
+    "SerpenBot PID-N-RFL with the ideal pose and spot over the random start/goal pairs of "
+    "serpenbot_goal_eval (stopping rule 0.25 mm)",
+    duration=400.0, step=1.0 / 30.0, interval=1.0 / 30.0, n=100, values=_eval_values(False),
+    record=_EVAL_RECORD, plots=[("distance to goal", ["ctrl.distance"])],
+    postprocess=_eval_post("PID-N-RFL, ideal pose, random goals")))

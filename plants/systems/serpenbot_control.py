@@ -21,7 +21,8 @@ import functools
 
 import numpy as np
 
-from plants.controllers import ACTIONS, PIDNRFL, train_inverse
+from plants.controllers import ACTIONS, PIDNRFL
+from plants.controllers.cache import train_inverse_cached
 from plants.controllers.pid_rfl import MAX_OFFSET
 from cosim import simulate
 
@@ -64,11 +65,13 @@ def training_data(n: int = 20000, hold: float = 1.0, seed: int = 0, max_offset: 
 
 
 @functools.lru_cache(maxsize=4)
-def train_default(n: int = 20000, epochs: int = 40, seed: int = 0):
-    """The inverse network trained on :func:`training_data` (cached per process). Returns
-    (:class:`controllers.InverseNet`, per-epoch losses)."""
+def train_default(n: int = 20000, epochs: int = 40, seed: int = 0, cache=None):
+    """The inverse network trained on :func:`training_data`, cached per process and on disk
+    (:mod:`plants.controllers.cache`: keyed by a hash of the data and the settings; ``cache``
+    overrides the folder). Returns (:class:`controllers.InverseNet`, per-epoch losses)."""
     d = training_data(n=n, seed=seed)
-    return train_inverse(d["v"], d["omega"], d["action"], d["gain"], epochs=epochs, seed=seed)
+    net, losses, _ = train_inverse_cached(d, cache=cache, epochs=epochs, seed=seed)
+    return net, losses
 
 
 def serpenbot_goal(net=None):
