@@ -24,8 +24,9 @@ def data():
 
 
 @pytest.fixture(scope="module")
-def trained():
-    return train_default()            # the network the registered system uses (20,000 samples)
+def trained(tmp_path_factory):
+    # the network the registered system uses (20,000 samples), trained into a temporary cache
+    return train_default(cache=tmp_path_factory.mktemp("nets"))
 
 
 @pytest.fixture(scope="module")

@@ -8,9 +8,15 @@ import pytest
 
 from cosim.errors import DiagramError
 from plants.camera import camera_matrix, image_heading
-from plants.controllers import InverseNet, PIDNRFL, train_inverse, wrap_angle
-from plants.controllers.cache import (cache_dir, cached_arrays, load_network, network_key, save_network,
-                                      train_inverse_cached)
+from plants.controllers import PIDNRFL, InverseNet, train_inverse, wrap_angle
+from plants.controllers.cache import (
+    cache_dir,
+    cached_arrays,
+    load_network,
+    network_key,
+    save_network,
+    train_inverse_cached,
+)
 from plants.controllers.pid_rfl import MAX_OFFSET
 from plants.controllers.pose import OffsetToPixels, PoseEstimator
 from plants.servo import spot_offset
@@ -233,7 +239,11 @@ def test_loop_through_the_camera_reaches_a_near_goal_and_stops(small_net):
     closes the shutter within the tolerance; the pose it saw is the true one to within the frame's
     delay and pixel rounding; the stage kept the robot in view."""
     from cosim import simulate
-    from plants.systems.serpenbot_camera import CAMERA_RECORD, camera_start_values, serpenbot_goal_camera
+    from plants.systems.serpenbot_camera import (
+        CAMERA_RECORD,
+        camera_start_values,
+        serpenbot_goal_camera,
+    )
     start = np.array([[1e-3, 2e-3, 0.3]])
     goal = start[:, :2] + 1e-3 * np.array([[np.cos(0.3), np.sin(0.3)]])
     vals = camera_start_values(start, goal)
@@ -254,7 +264,10 @@ def test_loop_through_the_camera_reaches_a_near_goal_and_stops(small_net):
 def test_tracker_cannot_replace_the_camera_and_says_why(small_net):
     pytest.importorskip("cantools")
     from hw.blocks import Tracker
-    from plants.systems.serpenbot_camera import serpenbot_goal_camera, tracker_ports_missing
+    from plants.systems.serpenbot_camera import (
+        serpenbot_goal_camera,
+        tracker_ports_missing,
+    )
     d = serpenbot_goal_camera(small_net)
     assert tracker_ports_missing(d) == {"inputs": ["heading", "pos", "stage"], "outputs": ["frame", "q_frame"]}
     with pytest.raises(DiagramError):
@@ -264,7 +277,13 @@ def test_tracker_cannot_replace_the_camera_and_says_why(small_net):
 def test_eval_metrics_over_random_pairs(small_net, tmp_path):
     """Ideal-pose loop over 4 random pairs at 1-2 mm: metrics consistent with the trajectories;
     the plot is written."""
-    from plants.systems.serpenbot_eval import aggregate, goal_metrics, plot_eval, random_pairs, run_eval
+    from plants.systems.serpenbot_eval import (
+        aggregate,
+        goal_metrics,
+        plot_eval,
+        random_pairs,
+        run_eval,
+    )
     start, goal = random_pairs(200, seed=3, d_min=1e-3, d_max=10e-3)
     dist = np.hypot(*(goal - start[:, :2]).T)
     assert dist.min() >= 1e-3 and dist.max() <= 10e-3 and dist.max() > 8e-3

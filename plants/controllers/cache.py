@@ -24,8 +24,15 @@ import numpy as np
 
 from .pid_rfl import InverseNet, train_inverse
 
-__all__ = ["cache_dir", "network_key", "save_network", "load_network", "train_inverse_cached", "cached_arrays",
-           "FORMAT"]
+__all__ = [
+    "FORMAT",
+    "cache_dir",
+    "cached_arrays",
+    "load_network",
+    "network_key",
+    "save_network",
+    "train_inverse_cached",
+]
 
 log = logging.getLogger("microcosim.controllers")
 

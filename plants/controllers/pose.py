@@ -31,7 +31,7 @@ import numpy as np
 from cosim import Block, Input, Local, Output, Parameter, State
 from plants.camera import camera_matrix
 
-__all__ = ["PoseEstimator", "OffsetToPixels"]
+__all__ = ["OffsetToPixels", "PoseEstimator"]
 
 _IN = ("px", "heading", "q", "in_view", "frame")
 
@@ -86,7 +86,6 @@ class PoseEstimator(Block):
         if ok.any():
             s.last = np.where(ok[:, None], p[:, 1:], s.last)
             s.pending = np.zeros_like(p)
-        return None
 
 
 class OffsetToPixels(Block):

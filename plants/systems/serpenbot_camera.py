@@ -45,7 +45,7 @@ from plants.stage import Stage
 
 from .serpenbot import CALIBRATED, LEG_DISTANCE, REGIONS, SPOT
 
-__all__ = ["serpenbot_goal_camera", "camera_start_values", "tracker_ports_missing", "CAMERA_RECORD"]
+__all__ = ["CAMERA_RECORD", "camera_start_values", "serpenbot_goal_camera", "tracker_ports_missing"]
 
 CAMERA_RECORD = ["ctrl.goal", "drive.x", "drive.y", "drive.theta", "est.x", "est.y", "est.theta",
                  "ctrl.action", "ctrl.gain", "ctrl.distance", "ctrl.laser_on", "ctrl.samples",

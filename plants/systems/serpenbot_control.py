@@ -9,7 +9,10 @@ irradiation: the controller moves the laser spot sideways in the robot frame (at
 Training (Fig. 6-10): :func:`training_data` applies random actions (right / forward / left, offset
 gain uniform in [0, 1]) to ``n`` instances of the same plant in **one batched run**, holds each
 for ``hold`` seconds and measures (v, omega) by backward differences of the poses (6-28);
-:func:`train_default` fits the 2 x 128 tanh network on them (:func:`plants.controllers.train_inverse`).
+:func:`train_default` fits the 2 x 128 tanh network on them (:func:`plants.controllers.train_inverse`)
+and keeps it on disk (:mod:`plants.controllers.cache`: state dict and settings keyed by a hash of
+the data and the settings, in ``$MICROCOSIM_CACHE_DIR``, ``$XDG_CACHE_HOME/microcosim`` or
+``~/.cache/microcosim``), so a second run loads it instead of retraining.
 
 ``serpenbot_goal(net, goal, start)`` is the closed loop. The seed's experiment runs:
 :data:`EXPERIMENTS` (start and goal configurations of 6.5.3, positions in mm in the arena frame).
@@ -126,15 +129,14 @@ def goal_summary(res, out=None, window: float = 60.0):
 
 def plot_goal(res, path):
     """Trajectory in the arena (mm) with start and goal, and distance / action over time."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
     t = res.time
     x = res.batched("drive.x").reshape(len(t), -1) / MM
     y = res.batched("drive.y").reshape(len(t), -1) / MM
     dist = res.batched("ctrl.distance").reshape(len(t), -1) / MM
     act = res.batched("ctrl.action").reshape(len(t), -1)
-    fig, (a0, a1) = plt.subplots(1, 2, figsize=(11, 4.5))
+    fig = Figure(figsize=(11, 4.5))
+    a0, a1 = fig.subplots(1, 2)
     goal = res.batched("ctrl.goal")[0].reshape(-1, 2) / MM if "ctrl.goal" in res.signals else None
     for i in range(x.shape[1]):
         line, = a0.plot(x[:, i], y[:, i], lw=1)
@@ -153,5 +155,4 @@ def plot_goal(res, path):
     a2.set_ylabel("action of run 1 (-1 right, 0 forward, +1 left)")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
-    plt.close(fig)
     return path

@@ -29,8 +29,20 @@ import numpy as np
 
 from cosim import simulate
 
-__all__ = ["random_pairs", "eval_values", "run_eval", "goal_metrics", "aggregate", "plot_eval",
-           "eval_summary", "EVAL_RECORD", "RADIUS", "TOLERANCE"]
+__all__ = [
+    "EVAL_RECORD",
+    "RADIUS",
+    "SWEEP",
+    "TOLERANCE",
+    "aggregate",
+    "eval_summary",
+    "eval_values",
+    "goal_metrics",
+    "plot_eval",
+    "random_pairs",
+    "run_eval",
+    "sweep",
+]
 
 MM = 1e-3
 RADIUS = 0.5 * MM          #: success radius (the acceptance criterion)
@@ -162,3 +174,38 @@ def eval_summary(res, out=None, title: str = "PID-N-RFL over random goals"):
     if out is not None:
         s["eval_plot"] = str(plot_eval(m, out / "goal_eval.png", title))
     return s
+
+
+#: the latency / noise sweep of docs/reproduction.md: (label, latency [s], pixel noise [px],
+#: heading noise [rad], stopping tolerance [m]); the rig's assumed latency is 20 ms
+SWEEP = (("rig: 20 ms, no noise", 20e-3, 0.0, 0.0, TOLERANCE),
+         ("0 ms latency", 0.0, 0.0, 0.0, TOLERANCE),
+         ("100 ms latency", 100e-3, 0.0, 0.0, TOLERANCE),
+         ("200 ms latency", 200e-3, 0.0, 0.0, TOLERANCE),
+         ("20 ms, noise 1 px / 0.01 rad", 20e-3, 1.0, 0.01, TOLERANCE),
+         ("20 ms, noise 4 px / 0.05 rad", 20e-3, 4.0, 0.05, TOLERANCE),
+         ("20 ms, noise 10 px / 0.2 rad", 20e-3, 10.0, 0.2, TOLERANCE),
+         ("20 ms, printed law (no stop)", 20e-3, 0.0, 0.0, 0.0))
+
+
+def sweep(net, conditions=SWEEP, pairs: int = 10, seed: int = 1, duration: float = 300.0):
+    """Every condition on the same ``pairs`` random start/goal pairs, all in one batched run through
+    the camera. Returns (rows: label + :func:`aggregate` per condition, metrics of the whole batch)."""
+    from .serpenbot_camera import serpenbot_goal_camera
+    start, goal = random_pairs(pairs, seed)
+    k = len(conditions)
+    S, G = np.tile(start, (k, 1)), np.tile(goal, (k, 1))
+    vals = eval_values(S, G, camera=True)
+    col = np.repeat(np.arange(k), pairs)
+    c = np.array([row[1:] for row in conditions], float)[col]
+    vals.update({"camera.latency": c[:, 0], "camera.noise": c[:, 1], "camera.noise_heading": c[:, 2],
+                 "ctrl.tolerance": c[:, 3], "camera.seed": np.arange(k * pairs, dtype=np.int64)})
+    res = simulate(serpenbot_goal_camera(net), duration, step=1.0 / 30.0, n=k * pairs, interval=1.0 / 30.0,
+                   record=EVAL_RECORD, values=vals)
+    m = goal_metrics(res)
+    rows = []
+    for i, row in enumerate(conditions):
+        sel = col == i
+        sub = {key: (v[sel] if isinstance(v, np.ndarray) and v.shape[:1] == sel.shape else v) for key, v in m.items()}
+        rows.append({"condition": row[0], **aggregate(sub)})
+    return rows, m

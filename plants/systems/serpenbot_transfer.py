@@ -30,7 +30,7 @@ from plants.controllers.pid_rfl import MAX_OFFSET
 
 from .serpenbot import serpenbot
 
-__all__ = ["dynamic_training_data", "inverse_accuracy", "transfer_curve", "samples_needed"]
+__all__ = ["dynamic_training_data", "inverse_accuracy", "samples_needed", "transfer_curve"]
 
 
 def _dynamic_batch(n, seed, t_end, settle, step, max_offset):
@@ -50,20 +50,21 @@ def _dynamic_batch(n, seed, t_end, settle, step, max_offset):
     return {"v": v, "omega": w, "action": A, "gain": s}
 
 
-def dynamic_training_data(n: int = 1000, seed: int = 0, t_end: float = 0.02, settle: float = 0.01,
-                          step: float = 1e-5, batch: int = 250, max_offset: float = MAX_OFFSET,
+def dynamic_training_data(n: int = 300, seed: int = 0, t_end: float = 0.015, settle: float = 0.0075,
+                          step: float = 1e-5, batch: int = 50, max_offset: float = MAX_OFFSET,
                           cache=None, use_cache: bool = True) -> dict:
     """Random actions on the calibrated dynamic SerpenBot (the stand-in for experimental data), in
     batches of ``batch`` instances; speed and turn rate over ``[settle, t_end]``. Cached on disk.
     Returns a dict of arrays ``v`` [m/s], ``omega`` [rad/s], ``action``, ``gain``."""
-    spec = {"what": "serpenbot_dynamic_random_actions", "n": int(n), "seed": int(seed), "t_end": t_end,
-            "settle": settle, "step": step, "batch": int(batch), "max_offset": max_offset}
-
-    def make():
-        parts = [_dynamic_batch(min(batch, n - i), seed * 100003 + i, t_end, settle, step, max_offset)
-                 for i in range(0, n, batch)]
-        return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
-    return cached_arrays("dynamic_data", spec, make, cache, use_cache)
+    parts = []
+    for i in range(0, n, batch):          # each batch cached on its own (a long run keeps its progress)
+        m, sd = min(batch, n - i), seed * 100003 + i
+        spec = {"what": "serpenbot_dynamic_random_actions", "n": int(m), "seed": int(sd), "t_end": t_end,
+                "settle": settle, "step": step, "max_offset": max_offset}
+        parts.append(cached_arrays("dynamic_data", spec,
+                                   lambda m=m, sd=sd: _dynamic_batch(m, sd, t_end, settle, step, max_offset),
+                                   cache, use_cache))
+    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
 
 def inverse_accuracy(net, data, min_gain: float = 0.05) -> dict:
@@ -79,7 +80,7 @@ def _subset(data, idx):
     return {k: np.asarray(v)[idx] for k, v in data.items()}
 
 
-def transfer_curve(kinematic_net, pool: dict, test: dict, counts=(25, 50, 100, 200, 400, 600),
+def transfer_curve(kinematic_net, pool: dict, test: dict, counts=(10, 20, 40, 80, 160, 300),
                    steps: int = 3000, seeds=(0, 1, 2), batch: int = 64, lr: float = 1.7e-4, hidden: int = 128) -> list:
     """For each ``N`` in ``counts`` and each seed: ``N`` samples drawn from ``pool``; scratch and
     pre-trained (``init=kinematic_net``) networks trained with the same number of optimizer steps
