@@ -154,7 +154,8 @@ def plot_eval(m: dict, path, title: str = "PID-N-RFL over random goals", radius:
     a0.set_ylabel("goal - start, y [mm]")
     a0.legend(fontsize=8, loc="upper right")
     a0.set_title(title, fontsize=10)
-    a1.hist(m["final_error"] / MM, bins=30, color="tab:blue")
+    err = m["final_error"] / MM
+    a1.hist(err, bins=np.linspace(0.0, max(1.2 * radius / MM, float(err.max())), 31), color="tab:blue")
     a1.axvline(radius / MM, color="k", ls="--", lw=1)
     a1.set_xlabel("final error [mm]")
     a1.set_ylabel("instances")
