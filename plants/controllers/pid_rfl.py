@@ -49,7 +49,9 @@ runs (and exports) without torch. Inputs outside the training range are clipped 
 
 Gains (6.5.3): ``K_v = 1 /s``, ``K_omega,P = 10``, ``K_omega,I = 0.001``, ``K_omega,D = 0.1``
 (units of 1/s, 1/s^2 and 1 on a heading error in rad). Sample period: the camera frame, 1/30 s
-(the camera defaults of :mod:`plants.camera`, an assumption).
+(the camera defaults of :mod:`plants.camera`, an assumption); with ``sync`` the controller samples
+on each new camera frame instead (input ``frame``), as in the rig loop of
+:mod:`plants.systems.serpenbot_camera`.
 """
 
 from __future__ import annotations
