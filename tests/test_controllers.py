@@ -138,7 +138,9 @@ def test_closed_loop_reaches_the_goals(net):
     d = r.batched("ctrl.distance").reshape(len(r.time), -1)
     assert np.all(d[0] > 7e-3) and np.all(d.min(axis=0) < 0.5e-3)
     one = run_goal(net, names[1], duration=30.0)
-    assert np.allclose(one.batched("drive.x")[:, 0], r.batched("drive.x")[:len(one.time), 1], atol=1e-12)
+    k = int(np.searchsorted(r.time, one.time[-1] - 1e-9))       # the batch's record points up to 30 s
+    assert np.allclose(r.time[:k], one.time[:k])
+    assert np.allclose(one.batched("drive.x")[:k, 0], r.batched("drive.x")[:k, 1], atol=1e-12)
 
 
 def test_tolerance_closes_the_shutter_and_the_robot_stops(net):

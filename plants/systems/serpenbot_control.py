@@ -113,10 +113,16 @@ def run_goal(net=None, experiment: str = "fig_6_20a", duration: float = 300.0, t
 
 
 def goal_summary(res, out=None, window: float = 60.0):
-    """Distance to the goal: first time within 0.5 mm, and min / mean / max over the last
-    ``window`` seconds (the steady-state error of Fig. 6-21), per instance, in mm."""
+    """Distance to the goal (true pose, when ``drive.x``/``y`` and ``ctrl.goal`` are recorded):
+    first time within 0.5 mm, and min / mean / max over the last ``window`` seconds (the
+    steady-state error of Fig. 6-21), per instance, in mm."""
     t = res.time
-    dist = res.batched("ctrl.distance").reshape(len(t), -1)
+    if all(k in res.signals for k in ("drive.x", "drive.y", "ctrl.goal")):   # the true distance
+        goal = res.batched("ctrl.goal")[0].reshape(-1, 2)
+        dist = np.hypot(res.batched("drive.x").reshape(len(t), -1) - goal[:, 0],
+                        res.batched("drive.y").reshape(len(t), -1) - goal[:, 1])
+    else:                       # the controller's (measured) distance, 0 before its first sample
+        dist = res.batched("ctrl.distance").reshape(len(t), -1)
     last = t >= t[-1] - window
     reach = [float(t[np.argmax(col <= 0.5 * MM)]) if np.any(col <= 0.5 * MM) else None for col in dist.T]
     summary = {"time_within_0.5mm_s": reach,
