@@ -182,7 +182,7 @@ def test_pose_estimator_inverts_the_camera(rotation, flip):
     p = rng.uniform(-3e-3, 3e-3, (n, 2))
     q = rng.uniform(-3e-3, 3e-3, (n, 2))
     h = rng.uniform(-3, 3, n)
-    vals = dict(scale=1.1e-6, rotation=rotation, flip_y=flip, principal=(300.0, 250.0), axis=(1e-4, -2e-4))
+    vals = {"scale": 1.1e-6, "rotation": rotation, "flip_y": flip, "principal": (300.0, 250.0), "axis": (1e-4, -2e-4)}
     A = camera_matrix(1.1e-6, rotation, flip)
     s_px = np.array([300.0, 250.0]) + (A @ (p + q - np.array([1e-4, -2e-4]))[..., None])[..., 0]
     est = PoseEstimator()
