@@ -269,7 +269,8 @@ def test_tracker_cannot_replace_the_camera_and_says_why(small_net):
         tracker_ports_missing,
     )
     d = serpenbot_goal_camera(small_net)
-    assert tracker_ports_missing(d) == {"inputs": ["heading", "pos", "stage"], "outputs": ["frame", "q_frame"]}
+    assert tracker_ports_missing(d, Tracker()) == {"inputs": ["heading", "pos", "stage"],
+                                                   "outputs": ["frame", "q_frame"]}
     with pytest.raises(DiagramError):
         d.replace("camera", Tracker())
 

@@ -124,13 +124,10 @@ def camera_start_values(start, goal, n: int | None = None, seed=None) -> dict:
             "camera.seed": np.arange(m, dtype=np.int64) + (0 if seed is None else int(seed))}
 
 
-def tracker_ports_missing(diagram, name: str = "camera", tracker=None) -> dict:
-    """The ports the diagram uses on block ``name`` that ``tracker`` (default a ``hw.Tracker``,
-    not connected to any bus) lacks: ``{"inputs": [...], "outputs": [...]}`` (empty: the swap
-    would build)."""
-    if tracker is None:
-        from hw.blocks import Tracker
-        tracker = Tracker()
+def tracker_ports_missing(diagram, tracker, name: str = "camera") -> dict:
+    """The ports the diagram uses on block ``name`` that the block ``tracker`` (e.g. a
+    ``hw.Tracker``, not connected to any bus; passed in because plants do not import hw) lacks:
+    ``{"inputs": [...], "outputs": [...]}`` (empty: the swap would build)."""
     ins = sorted({c.dst.port for c in diagram.connections if c.dst.block == name} - set(tracker.inputs))
     outs = sorted({c.src.port for c in diagram.connections if c.src.block == name} - set(tracker.outputs))
     return {"inputs": ins, "outputs": outs}
