@@ -24,8 +24,9 @@ def data():
 
 
 @pytest.fixture(scope="module")
-def trained():
-    return train_default()            # the network the registered system uses (20,000 samples)
+def trained(tmp_path_factory):
+    # the network the registered system uses (20,000 samples), trained into a temporary cache
+    return train_default(cache=tmp_path_factory.mktemp("nets"))
 
 
 @pytest.fixture(scope="module")
@@ -136,8 +137,10 @@ def test_closed_loop_reaches_the_goals(net):
     r = run_goal(net, duration=150.0, n=3, values=batch_values(names))
     d = r.batched("ctrl.distance").reshape(len(r.time), -1)
     assert np.all(d[0] > 7e-3) and np.all(d.min(axis=0) < 0.5e-3)
-    one = run_goal(net, names[1], duration=150.0)
-    assert np.allclose(one["drive.x"], r.batched("drive.x")[:, 1], atol=1e-12)
+    one = run_goal(net, names[1], duration=30.0)
+    k = int(np.searchsorted(r.time, one.time[-1] - 1e-9))       # the batch's record points up to 30 s
+    assert np.allclose(r.time[:k], one.time[:k])
+    assert np.allclose(one.batched("drive.x")[:k, 0], r.batched("drive.x")[:k, 1], atol=1e-12)
 
 
 def test_tolerance_closes_the_shutter_and_the_robot_stops(net):

@@ -9,7 +9,10 @@ irradiation: the controller moves the laser spot sideways in the robot frame (at
 Training (Fig. 6-10): :func:`training_data` applies random actions (right / forward / left, offset
 gain uniform in [0, 1]) to ``n`` instances of the same plant in **one batched run**, holds each
 for ``hold`` seconds and measures (v, omega) by backward differences of the poses (6-28);
-:func:`train_default` fits the 2 x 128 tanh network on them (:func:`plants.controllers.train_inverse`).
+:func:`train_default` fits the 2 x 128 tanh network on them (:func:`plants.controllers.train_inverse`)
+and keeps it on disk (:mod:`plants.controllers.cache`: state dict and settings keyed by a hash of
+the data and the settings, in ``$MICROCOSIM_CACHE_DIR``, ``$XDG_CACHE_HOME/microcosim`` or
+``~/.cache/microcosim``), so a second run loads it instead of retraining.
 
 ``serpenbot_goal(net, goal, start)`` is the closed loop. The seed's experiment runs:
 :data:`EXPERIMENTS` (start and goal configurations of 6.5.3, positions in mm in the arena frame).
@@ -21,7 +24,8 @@ import functools
 
 import numpy as np
 
-from plants.controllers import ACTIONS, PIDNRFL, train_inverse
+from plants.controllers import ACTIONS, PIDNRFL
+from plants.controllers.cache import train_inverse_cached
 from plants.controllers.pid_rfl import MAX_OFFSET
 from cosim import simulate
 
@@ -64,11 +68,13 @@ def training_data(n: int = 20000, hold: float = 1.0, seed: int = 0, max_offset: 
 
 
 @functools.lru_cache(maxsize=4)
-def train_default(n: int = 20000, epochs: int = 40, seed: int = 0):
-    """The inverse network trained on :func:`training_data` (cached per process). Returns
-    (:class:`controllers.InverseNet`, per-epoch losses)."""
+def train_default(n: int = 20000, epochs: int = 40, seed: int = 0, cache=None):
+    """The inverse network trained on :func:`training_data`, cached per process and on disk
+    (:mod:`plants.controllers.cache`: keyed by a hash of the data and the settings; ``cache``
+    overrides the folder). Returns (:class:`controllers.InverseNet`, per-epoch losses)."""
     d = training_data(n=n, seed=seed)
-    return train_inverse(d["v"], d["omega"], d["action"], d["gain"], epochs=epochs, seed=seed)
+    net, losses, _ = train_inverse_cached(d, cache=cache, epochs=epochs, seed=seed)
+    return net, losses
 
 
 def serpenbot_goal(net=None):
@@ -107,10 +113,16 @@ def run_goal(net=None, experiment: str = "fig_6_20a", duration: float = 300.0, t
 
 
 def goal_summary(res, out=None, window: float = 60.0):
-    """Distance to the goal: first time within 0.5 mm, and min / mean / max over the last
-    ``window`` seconds (the steady-state error of Fig. 6-21), per instance, in mm."""
+    """Distance to the goal (true pose, when ``drive.x``/``y`` and ``ctrl.goal`` are recorded):
+    first time within 0.5 mm, and min / mean / max over the last ``window`` seconds (the
+    steady-state error of Fig. 6-21), per instance, in mm."""
     t = res.time
-    dist = res.batched("ctrl.distance").reshape(len(t), -1)
+    if all(k in res.signals for k in ("drive.x", "drive.y", "ctrl.goal")):   # the true distance
+        goal = res.batched("ctrl.goal")[0].reshape(-1, 2)
+        dist = np.hypot(res.batched("drive.x").reshape(len(t), -1) - goal[:, 0],
+                        res.batched("drive.y").reshape(len(t), -1) - goal[:, 1])
+    else:                       # the controller's (measured) distance, 0 before its first sample
+        dist = res.batched("ctrl.distance").reshape(len(t), -1)
     last = t >= t[-1] - window
     reach = [float(t[np.argmax(col <= 0.5 * MM)]) if np.any(col <= 0.5 * MM) else None for col in dist.T]
     summary = {"time_within_0.5mm_s": reach,
@@ -123,15 +135,14 @@ def goal_summary(res, out=None, window: float = 60.0):
 
 def plot_goal(res, path):
     """Trajectory in the arena (mm) with start and goal, and distance / action over time."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
     t = res.time
     x = res.batched("drive.x").reshape(len(t), -1) / MM
     y = res.batched("drive.y").reshape(len(t), -1) / MM
     dist = res.batched("ctrl.distance").reshape(len(t), -1) / MM
     act = res.batched("ctrl.action").reshape(len(t), -1)
-    fig, (a0, a1) = plt.subplots(1, 2, figsize=(11, 4.5))
+    fig = Figure(figsize=(11, 4.5))
+    a0, a1 = fig.subplots(1, 2)
     goal = res.batched("ctrl.goal")[0].reshape(-1, 2) / MM if "ctrl.goal" in res.signals else None
     for i in range(x.shape[1]):
         line, = a0.plot(x[:, i], y[:, i], lw=1)
@@ -150,5 +161,4 @@ def plot_goal(res, path):
     a2.set_ylabel("action of run 1 (-1 right, 0 forward, +1 left)")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
-    plt.close(fig)
     return path
