@@ -261,18 +261,23 @@ def test_loop_through_the_camera_reaches_a_near_goal_and_stops(small_net):
     assert r.batched("ctrl.samples")[-1, 0] == pytest.approx(14.0 * 30, abs=2)   # one sample per frame
 
 
-def test_tracker_cannot_replace_the_camera_and_says_why(small_net):
+def test_the_rig_tracker_replaces_the_camera(small_net):
+    """hw.Tracker is a drop-in for the camera of the goal loop: nothing missing, the swap builds;
+    a block without the camera's ports is named with what it lacks."""
     pytest.importorskip("cantools")
+    from cosim.library import Constant
     from hw.blocks import Tracker
     from plants.systems.serpenbot_camera import (
         serpenbot_goal_camera,
         tracker_ports_missing,
     )
     d = serpenbot_goal_camera(small_net)
-    assert tracker_ports_missing(d, Tracker()) == {"inputs": ["heading", "pos", "stage"],
-                                                   "outputs": ["frame", "q_frame"]}
+    assert tracker_ports_missing(d, Tracker()) == {"inputs": [], "outputs": []}
+    d.replace("camera", Tracker())
+    missing = tracker_ports_missing(d, Constant(0.0))
+    assert missing["inputs"] == ["heading", "pos", "stage"] and "px" in missing["outputs"]
     with pytest.raises(DiagramError):
-        d.replace("camera", Tracker())
+        d.replace("camera", Constant(0.0))
 
 
 def test_eval_metrics_over_random_pairs(small_net, tmp_path):

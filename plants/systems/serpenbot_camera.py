@@ -22,11 +22,10 @@ the pixel count):
 So the spot lands where the servo puts it (with the frame's delay, the stage's dynamics and the
 servo's lag), not where the controller asks, and the controller sees the pose as the camera does.
 
-``diagram.replace("camera", hw.Tracker(...))`` does not build: the Tracker has no inputs (it
-measures the real robot, so the three camera inputs ``pos``, ``heading``, ``stage`` have nothing to
-connect to) and lacks the outputs ``frame`` (new-frame counter) and ``q_frame`` (stage position at
-the frame's exposure) that the servo and the pose estimate read. :func:`tracker_ports_missing`
-lists them; the test suite checks the swap fails on exactly those.
+``diagram.replace("camera", hw.Tracker(...))`` builds: the rig's tracker has the camera's ports
+(in lock-step with a simulated rig it forwards the simulated pose; on a bench it images the real
+robot). :func:`tracker_ports_missing` lists the ports a replacement block lacks (none for the
+Tracker; the test suite checks that the swap builds).
 """
 
 from __future__ import annotations
