@@ -719,9 +719,9 @@ class Diagram(Block):
 
     def step(self, s, t, h):
         self._push_inputs(s)
-        reached = s._engine.advance(t + h)
+        reached = s._engine.advance_by(h)   # integer ticks inside: no float time read back
         self._pull_outputs(s)
-        return None if reached >= t + h - 1e-15 else reached
+        return reached
 
     def next_event(self, s, t):
         return s._engine.next_event_time()

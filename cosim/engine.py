@@ -6,14 +6,28 @@ for the next time event. Masters (:mod:`cosim.masters`) decide *when* to call wh
 Inputs are pulled by small closures built once, at engine creation: the common case (one whole-port
 connection, no conversion, hold) is a single dict assignment, so the per-step overhead stays near
 that of a hand-written loop.
+
+Time is an integer number of ticks (:mod:`cosim.timebase`): ``Engine.k`` is the truth, ``Engine.t``
+the float seconds derived from it for the blocks. Every call into a block (``init``, ``output``,
+``step``, ``next_event``, ``save``, ``restore``, ``terminate``) goes through this module, and any
+exception it raises is re-raised with the block's path, the method and the simulated time
+(:func:`located`): a :class:`~cosim.errors.BlockError` chained to the original, or the original
+:class:`~cosim.errors.MicrocosimError` with that location prefixed.
+
+The engine holds no master state: a master keeps its grid origin, look-ahead and counters in the
+:class:`~cosim.masters.MasterRun` it starts on an engine.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .block import Context
-from .errors import LoopConvergenceError, NonFiniteError, ParameterError, SimulationError
+from .errors import (BlockError, LoopConvergenceError, MicrocosimError, NonFiniteError, ParameterError,
+                     SimulationError)
+from .timebase import HALF_TICK, TICK, to_ticks
 
 
 class EarlyReturn(Exception):
@@ -37,6 +51,7 @@ class Engine:
         unknown = set(values) - set(diagram.blocks)
         if unknown:
             raise ParameterError(_unknown_blocks(diagram, unknown))
+        validate_values(diagram, values, self.path)
         self.contexts: dict[str, Context] = {}
         for name, block in diagram.blocks.items():
             merged = dict(diagram.values.get(name, {}))
@@ -53,12 +68,8 @@ class Engine:
             self._hist_ports.setdefault(b, []).append(p)
         self.event_blocks = [b for b, blk in diagram.blocks.items() if blk.has_events]
         self._finite: list = []                 # outputs checked for NaN/Inf (enable_finite_check)
-        self.t = None
-        # master bookkeeping, kept with the run state so that a nested diagram's engine has its own
-        self.grid_origin: int | None = None     # tick the fixed communication grids start from
-        self.k_final: int | None = None         # tick the whole run ends at (multi-rate look-ahead)
-        self.local_ticks: dict | None = None    # multi-rate: each block's own time
-        self.vs_step: float | None = None       # variable step: the step size to try next
+        self.k: int | None = None               # current time [ticks]; None before initialize
+        self._nested_run = None                 # the master run of a nested diagram (advance_by)
         self.loop_tol = (1e-10, 1e-8)   # (atol, rtol)
         self.loop_max_iter = 50
         self.loop_method = "newton"
@@ -191,15 +202,33 @@ class Engine:
             raise ParameterError(_unknown_blocks(self.diagram, {block}))
         self._blocks[block].set(self.contexts[block], var, value)
 
+    # ------------------------------------------------------------------ time
+    @property
+    def t(self) -> float | None:
+        """Current time in seconds (derived from the integer tick count :attr:`k`)."""
+        return None if self.k is None else self.k * TICK
+
+    def path_of(self, name: str) -> str:
+        return self.contexts[name]._path
+
+    def _fail(self, exc: BaseException, name: str, method: str, t) -> BaseException:
+        return located(exc, self.contexts[name]._path, self._blocks[name].type_name, method, t)
+
     # ------------------------------------------------------------------ primitive operations
-    def initialize(self, t0: float):
+    def initialize(self, t0: float = 0.0, *, k0: int | None = None):
+        """Initialize every block at ``t0`` seconds (or exactly at tick ``k0``)."""
+        k0 = to_ticks(t0) if k0 is None else int(k0)
+        t0 = k0 * TICK
         for name, block in self._blocks.items():
             ctx = self.contexts[name]
             self.pull(name, t0)
-            block.init(ctx, t0)
+            try:
+                block.init(ctx, t0)
+            except Exception as exc:
+                raise self._fail(exc, name, "init", t0) from _cause(exc)
             ctx._initialized = True
         self.evaluate_outputs(t0)
-        self.t = t0
+        self.k = k0
 
     def evaluate_outputs(self, t: float):
         """Pull inputs and compute outputs of every block at ``t``, in dependency order."""
@@ -207,7 +236,10 @@ class Engine:
             if entry[0] == "block":
                 name = entry[1]
                 self.pull(name, t)
-                self._blocks[name].output(self.contexts[name], t)
+                try:
+                    self._blocks[name].output(self.contexts[name], t)
+                except Exception as exc:
+                    raise self._fail(exc, name, "output", t) from _cause(exc)
                 if name in self._hist_ports:
                     self._note_outputs(name, t)
             else:
@@ -219,91 +251,147 @@ class Engine:
             self.pull(name, t)
         ctx = self.contexts[name]
         block = self._blocks[name]
-        reached = block.step(ctx, t, h)
+        t1 = t + h
+        try:
+            reached = block.step(ctx, t, h)
+        except Exception as exc:
+            raise self._fail(exc, name, "step", t) from _cause(exc)
         self.stats["block_steps"] += 1
-        if reached is not None and reached < t + h:
+        if reached is not None and _early(reached, t1):
             raise EarlyReturn(name, float(reached))
         if with_output:
-            block.output(ctx, t + h)
+            try:
+                block.output(ctx, t1)
+            except Exception as exc:
+                raise self._fail(exc, name, "output", t1) from _cause(exc)
             if name in self._hist_ports:
-                self._note_outputs(name, t + h)
+                self._note_outputs(name, t1)
 
-    def gauss_seidel_step(self, t: float, h: float):
-        """One macro step: blocks in signal-flow order, each seeing its upstream at t + h."""
+    def gauss_seidel_step(self, k: int, k1: int):
+        """One macro step from tick k to k1: blocks in signal-flow order, each seeing its upstream
+        at the step's end."""
+        t, h = k * TICK, (k1 - k) * TICK
         for name in self.diagram.step_order:
             self.step_block(name, t, h)
         if not self.diagram.gs_outputs_final:
-            self.evaluate_outputs(t + h)
-        self.t = t + h
+            self.evaluate_outputs(k1 * TICK)
+        self.k = k1
 
-    def run_fixed_gauss_seidel(self, k: int, k_end: int, H: int, k_grid: int) -> int:
+    def run_fixed_gauss_seidel(self, k: int, k_end: int, H: int, k_grid: int, rec=None) -> int:
         """Fast path of :meth:`gauss_seidel_step` repeated on a fixed grid (in ticks), for diagrams
         without time events or early return: the same operations (including the NaN/Inf check of
-        :meth:`check_outputs`), with the per-step lookups hoisted out of the loop. Returns the tick
-        reached (``k_end``)."""
-        from .timebase import TICK
+        :meth:`check_outputs`), with the per-step lookups hoisted out of the loop. ``rec`` (a
+        :class:`~cosim.recording.RecordPoints`) records at its points, which also end steps.
+        Returns the tick reached (``k_end``)."""
         plan = [(self._pulls[n], self._blocks[n].step, self._blocks[n].output, self.contexts[n],
                  n in self._hist_ports, n) for n in self.diagram.step_order]
         final = self.diagram.gs_outputs_final
         note = self._note_outputs
         finite = self._finite
+        big = k_end + 1
+        k_rec = rec.next if rec is not None else big
         steps = 0
-        k_next = min(k_end, k_grid + ((k - k_grid) // H + 1) * H)   # first grid point after k
-        while k < k_end:
-            t = k * TICK
-            h = k_next * TICK - t
-            t1 = t + h          # the same float arithmetic as gauss_seidel_step
-            for pulls, step, output, ctx, hist, name in plan:
-                for p in pulls:
-                    p(t)
-                reached = step(ctx, t, h)
-                if reached is not None and reached < t1:
-                    self.stats["block_steps"] += steps
-                    raise EarlyReturn(name, float(reached))
-                output(ctx, t1)
-                if hist:
-                    note(name, t1)
-            steps += len(plan)
-            if not final:
-                self.evaluate_outputs(t1)
-            self.t = t1
-            for dd, port, _ in finite:                  # inlined check_outputs (fast exit)
-                v = dd[port]
-                x = v.item() if v.size == 1 else float(np.add.reduce(v, axis=None))
-                if x - x != 0.0:
-                    self.check_outputs(t1)
-            k = k_next
-            k_next = k_next + H if k_next + H < k_end else k_end
+        k_g = k_grid + ((k - k_grid) // H + 1) * H           # first grid point after k
+        name, where, t = None, "step", k * TICK
+        try:
+            while k < k_end:
+                k_next = k_g if k_g < k_end else k_end
+                if k_rec < k_next:
+                    k_next = k_rec
+                t = k * TICK
+                h = (k_next - k) * TICK
+                t1 = k_next * TICK
+                for pulls, step, output, ctx, hist, name in plan:
+                    for p in pulls:
+                        p(t)
+                    where = "step"
+                    reached = step(ctx, t, h)
+                    if reached is not None and _early(reached, t1):
+                        raise EarlyReturn(name, float(reached))
+                    where = "output"
+                    output(ctx, t1)
+                    if hist:
+                        note(name, t1)
+                steps += len(plan)
+                if not final:
+                    name = None
+                    self.evaluate_outputs(t1)
+                self.k = k = k_next
+                for dd, port, _ in finite:                  # inlined check_outputs (fast exit)
+                    v = dd[port]
+                    x = v.item() if v.size == 1 else float(np.add.reduce(v, axis=None))
+                    if x - x != 0.0:
+                        self.check_outputs(t1)
+                if k == k_g:
+                    k_g += H
+                if k == k_rec:
+                    name = None
+                    rec.take(k)
+                    k_rec = rec.next
+        except (EarlyReturn, MicrocosimError) as exc:
+            self.stats["block_steps"] += steps
+            if name is None or isinstance(exc, EarlyReturn) or getattr(exc, "block", None):
+                raise
+            raise self._fail(exc, name, where, t if where == "step" else t1) from None
+        except Exception as exc:
+            self.stats["block_steps"] += steps
+            if name is None:
+                raise
+            raise self._fail(exc, name, where, t if where == "step" else t1) from exc
         self.stats["block_steps"] += steps
         return k
 
-    def jacobi_step(self, t: float, h: float):
-        """One macro step: every block sees its inputs at t, then outputs are evaluated at t + h."""
+    def jacobi_step(self, k: int, k1: int):
+        """One macro step from tick k to k1: every block sees its inputs at the step's start, then
+        outputs are evaluated at its end."""
+        t, h = k * TICK, (k1 - k) * TICK
+        t1 = k1 * TICK
         for name in self._blocks:
             self.pull(name, t)
         for name, block in self._blocks.items():
-            reached = block.step(self.contexts[name], t, h)
+            try:
+                reached = block.step(self.contexts[name], t, h)
+            except Exception as exc:
+                raise self._fail(exc, name, "step", t) from _cause(exc)
             self.stats["block_steps"] += 1
-            if reached is not None and reached < t + h:
+            if reached is not None and _early(reached, t1):
                 raise EarlyReturn(name, float(reached))
-        self.evaluate_outputs(t + h)
-        self.t = t + h
+        self.evaluate_outputs(t1)
+        self.k = k1
 
     def next_event_time(self, t: float | None = None) -> float | None:
         """Earliest announced time event strictly after ``t`` over all blocks, or None."""
         t = self.t if t is None else t
         best = None
         for name in self.event_blocks:
-            te = self._blocks[name].next_event(self.contexts[name], t)
+            try:
+                te = self._blocks[name].next_event(self.contexts[name], t)
+            except Exception as exc:
+                raise self._fail(exc, name, "next_event", t) from _cause(exc)
             if te is not None and (best is None or te < best):
                 best = float(te)
         return best
 
+    def next_event_tick(self, k: int) -> int | None:
+        """:meth:`next_event_time` after tick ``k``, as a tick (the block's float converted once)."""
+        te = self.next_event_time(k * TICK)
+        return None if te is None else to_ticks(te)
+
+    def advance_by(self, h: float) -> float | None:
+        """Advance all blocks by ``h`` seconds with this engine's master (nested diagrams): the
+        tick target is the current tick plus ``h`` in ticks, so no float time is read back.
+        Returns None when the whole step was taken, else the (earlier) time reached."""
+        if self._nested_run is None:
+            from .masters import GaussSeidel
+            self._nested_run = (self.master or GaussSeidel()).start(self)
+        k_end = self.k + to_ticks(h)
+        self._nested_run.advance(k_end)
+        return None if self.k >= k_end else self.t
+
     def advance(self, t_end: float) -> float:
-        """Advance all blocks to ``t_end`` with this engine's master (used by nested diagrams)."""
-        from .masters import GaussSeidel
-        master = self.master or GaussSeidel()
-        return master.advance(self, t_end)
+        """Advance all blocks to ``t_end`` seconds with this engine's master (one-shot)."""
+        self.advance_by(t_end - self.t)
+        return self.t
 
     # ------------------------------------------------------------------ rollback
     def save(self):
@@ -312,21 +400,34 @@ class Engine:
             if not block.can_save_state:
                 raise SimulationError(f"block {name!r} ({block.type_name}) cannot save its state, "
                                       f"so this master cannot roll it back", block=name)
-            snap[name] = block.save(self.contexts[name])
+            try:
+                snap[name] = block.save(self.contexts[name])
+            except Exception as exc:
+                raise self._fail(exc, name, "save", self.t) from _cause(exc)
         hist = {k: list(v) for k, v in self._hist.items()}
-        return {"blocks": snap, "hist": hist, "t": self.t, "in": dict(self._exported_in)}
+        return {"blocks": snap, "hist": hist, "k": self.k, "in": dict(self._exported_in)}
 
     def restore(self, snap):
         for name, s in snap["blocks"].items():
-            self._blocks[name].restore(self.contexts[name], s)
+            try:
+                self._blocks[name].restore(self.contexts[name], s)
+            except Exception as exc:
+                raise self._fail(exc, name, "restore", self.t) from _cause(exc)
         for k, v in snap["hist"].items():
             self._hist[k][:] = v
-        self.t = snap["t"]
+        self.k = snap["k"]
         self._exported_in.update(snap["in"])
 
     def terminate(self):
+        """Terminate every block; all are terminated even if one fails (the first error is raised)."""
+        first = None
         for name, block in self._blocks.items():
-            block.terminate(self.contexts[name])
+            try:
+                block.terminate(self.contexts[name])
+            except Exception as exc:
+                first = first or self._fail(exc, name, "terminate", self.t)
+        if first is not None:
+            raise first
 
     # ------------------------------------------------------------------ algebraic loops
     def _solve_loop(self, blocks: list[str], tear: list[tuple[str, str]], t: float):
@@ -341,7 +442,10 @@ class Engine:
                 for b, p in tear:
                     if b == name:
                         ctxs[b].__dict__[p] = current[(b, p)]
-                self._blocks[name].output(ctxs[name], t)
+                try:
+                    self._blocks[name].output(ctxs[name], t)
+                except Exception as exc:
+                    raise self._fail(exc, name, "output", t) from _cause(exc)
 
         def g():
             out = []
@@ -411,6 +515,96 @@ class Engine:
             f"algebraic loop through blocks {blocks} did not converge at t={t:.9g} s after "
             f"{self.loop_max_iter} iterations: scaled residual {res:.3g} on tear input(s) {ports} "
             f"(value {u.ravel()[:4].tolist()})", block=blocks[0], port=ports, time=t)
+
+
+def _early(reached, t1: float) -> bool:
+    """A block's returned time is earlier than the step end by more than float resolution."""
+    return reached + max(HALF_TICK, 4.0 * math.ulp(t1)) < t1
+
+
+def _cause(exc):
+    """The cause to chain a located error to: the original, unless it is already ours."""
+    return None if isinstance(exc, MicrocosimError) else exc
+
+
+def located(exc: BaseException, path: str, type_name: str, method: str, t) -> BaseException:
+    """``exc`` raised by block ``path`` in ``method`` at time ``t``, with that location attached.
+
+    An error that already names its place (``block`` set, e.g. raised by a nested diagram's engine)
+    is returned unchanged. Other microcosim errors keep their type and get the location prefixed to
+    their message; any other exception becomes a :class:`BlockError` (chained to it by the caller).
+    """
+    if isinstance(exc, EarlyReturn):
+        return exc
+    if getattr(exc, "block", None) is not None:
+        return exc
+    ts = "?" if t is None else f"{t:.12g}"
+    where = f"block {path!r} ({type_name}).{method}() at t={ts} s"
+    if isinstance(exc, MicrocosimError):
+        msg = exc.args[0] if exc.args else ""
+        exc.args = (f"{where}: {msg}",) + tuple(exc.args[1:])
+        try:
+            exc.block, exc.method, exc.time = path, method, t
+        except AttributeError:  # pragma: no cover
+            pass
+        return exc
+    return BlockError(f"{where}: {type(exc).__name__}: {exc}", block=path, method=method, time=t,
+                      original=exc)
+
+
+def validate_values(diagram, values: dict, path: str = "") -> None:
+    """Check run values (``{block: {variable: value}}``) before they are applied: the variable
+    must be settable (not an output; an input only when unconnected), of its declared type (no bool
+    for a number, no fraction for an integer) and within the declared ``min``/``max``. Raises
+    :class:`~cosim.errors.ParameterError` naming block, variable, value and the allowed range."""
+    connected = {(c.dst.block, c.dst.port) for c in diagram.connections}
+    for ex in diagram.exported_inputs.values():
+        connected.update((t.block, t.port) for t in ex.targets)
+    for blk, vals in values.items():
+        block = diagram.blocks[blk]
+        bpath = f"{path}.{blk}" if path else blk
+        variables = block.variables
+        for name, value in vals.items():
+            var = variables.get(name)
+            if var is None:
+                if "." in name:      # a nested diagram's inner variable: its own engine checks it
+                    continue
+                raise ParameterError(f"block {bpath!r} ({block.type_name}) has no variable {name!r}; "
+                                     f"it has {sorted(variables)}")
+            check_assignment(bpath, var, value, connected=(blk, name) in connected)
+
+
+def check_assignment(path: str, var, value, connected: bool = False) -> None:
+    """One value for variable ``var`` of block ``path`` (see :func:`validate_values`)."""
+    what = f"block {path!r}: {var.causality} {var.name!r}"
+    if var.causality == "output":
+        raise ParameterError(f"{what} is an output, computed by the block; it cannot be set "
+                             f"(set a parameter or a start value instead)")
+    if var.causality == "input" and connected:
+        raise ParameterError(f"{what} is connected; a value set on it would be overwritten by its "
+                             f"source (set the source, or disconnect the input)")
+    try:
+        arr = np.asarray(value)
+    except Exception:  # noqa: BLE001 - ragged or odd objects
+        raise ParameterError(f"{what} = {value!r}: not a number or array") from None
+    kind = arr.dtype.kind
+    if var.type in ("float", "int") and kind == "b":
+        raise ParameterError(f"{what} = {value!r}: a bool given for a {var.type} [{var.unit}] variable")
+    if kind not in "biuf" or arr.dtype == object:
+        raise ParameterError(f"{what} = {value!r}: not a number (expected {var.type} [{var.unit}])")
+    if var.type == "int" and kind == "f":
+        if not np.all(np.isfinite(arr)) or np.any(arr != np.round(arr)):
+            raise ParameterError(f"{what} = {value!r}: not an integer (declared type int)")
+    if var.type == "bool" and kind in "iuf" and np.any((arr != 0) & (arr != 1)):
+        raise ParameterError(f"{what} = {value!r}: not a bool (declared type bool)")
+    if var.causality == "parameter" and kind in "iuf":
+        lo, hi = var.min, var.max
+        rng = f"[{'-inf' if lo is None else lo!r}, {'inf' if hi is None else hi!r}] {var.unit}"
+        if kind == "f" and not np.all(np.isfinite(arr)):
+            raise ParameterError(f"{what} = {value!r} is not finite (allowed range {rng})")
+        if (lo is not None and np.any(arr < lo)) or (hi is not None and np.any(arr > hi)):
+            bad = arr[(arr < lo) if lo is not None and np.any(arr < lo) else (arr > hi)].ravel()[0].item()
+            raise ParameterError(f"{what} = {bad!r} [{var.unit}] is outside its allowed range {rng}")
 
 
 def _pull_ref(dd, port, sd, sp):

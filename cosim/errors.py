@@ -55,3 +55,26 @@ class LoopConvergenceError(SimulationError):
 
 class StepRejectedError(SimulationError):
     """A step could not be completed (error control gave up, or rollback is impossible)."""
+
+
+class BlockError(SimulationError):
+    """A block's callback (``init``, ``output``, ``step``, ...) raised: the message names the block's
+    path, the method and the simulated time; ``original`` is the exception the block raised."""
+
+    def __init__(self, msg, *, block=None, method=None, time=None, original=None, result=None):
+        super().__init__(msg, block=block, time=time, result=result)
+        self.method, self.original = method, original
+
+
+class ResourceError(MicrocosimError, ValueError):
+    """A run whose settings need more memory (or steps) than is sensible; the message gives the
+    estimate and the limit."""
+
+
+class ResultFileError(MicrocosimError, ValueError):
+    """A result file that cannot be read (not a result file, truncated before its header, corrupt)."""
+
+
+class ResultWriteError(SimulationError):
+    """Results could not be written (disk full, file system error); ``result`` holds every row
+    computed, in memory."""

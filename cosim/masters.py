@@ -11,7 +11,8 @@ Each master is a small configuration object whose :meth:`Master.advance` moves a
 ``VariableStep(rtol, atol)``  step doubling with an error estimate, rejected steps rolled back
                         through ``save``/``restore``
 
-All of them work on an integer picosecond grid (:mod:`cosim.timebase`), land exactly on every time
+A master is configuration only; :meth:`Master.start` returns the :class:`MasterRun` that holds one
+run's state. All of them work on an integer picosecond grid (:mod:`cosim.timebase`), land exactly on every time
 event a block announces (``next_event``), and honour early return (a block's ``step`` that stops
 short): every block is rolled back to the start of the macro step and the step is redone up to the
 returned time. Algebraic loops are solved at every output evaluation with the loop options below.
@@ -21,15 +22,66 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
-from .engine import EarlyReturn, Engine
 from .errors import DiagramError, StepRejectedError
-from .timebase import to_seconds, to_ticks
+from .timebase import TICK, to_ticks
+
+if TYPE_CHECKING:  # the engine is handed in; masters never construct one (no import cycle)
+    from .engine import Engine
+
+
+def _early_return_type():
+    from .engine import EarlyReturn
+    return EarlyReturn
+
+
+class MasterRun:
+    """The state of one run of a master on one engine: the tick its communication grids start
+    from (``origin``), the tick the whole run ends at (``k_final``, for look-ahead), per-master
+    bookkeeping (``local``: multi-rate block times; ``next_step``: the variable-step size to try
+    next) and counters (``stats``). The master (configuration) and the engine (block state) hold
+    none of it, so one master object can drive many runs and a nested diagram has its own run."""
+
+    def __init__(self, master: "Master", engine: "Engine", origin: int | None = None):
+        if engine.k is None:
+            raise RuntimeError("engine is not initialized: call engine.initialize(t0) first")
+        self.master = master
+        self.engine = engine
+        self.origin = engine.k if origin is None else int(origin)
+        self.k_final: int | None = None
+        self.local: dict | None = None
+        self.next_step: int | None = None
+        self.stats: dict = {}
+        master.configure(engine)
+
+    def advance(self, k_end: int, rec=None) -> int:
+        """Advance the engine to tick ``k_end``; ``rec`` (a :class:`~cosim.recording.RecordPoints`)
+        records at its points on the way, inside the master's loop. Returns the tick reached."""
+        if k_end > self.engine.k:
+            self.master._advance(self, int(k_end), rec)
+        return self.engine.k
+
+
+class _NoRecord:
+    """Record points that never come (a run without recording)."""
+
+    next = math.inf
+
+    def take(self, k):  # pragma: no cover - never due
+        pass
+
+
+NO_RECORD = _NoRecord()
 
 
 @dataclass
 class Master:
-    """Common options. ``step`` is the communication step in seconds (None: one step per call)."""
+    """Common options. ``step`` is the communication step in seconds (None: one step per call).
+
+    ``fast_loop`` declares that :meth:`macro_step` is plain Gauss-Seidel, so the engine's hoisted
+    fixed-step loop may replace it; a subclass that overrides ``macro_step`` without declaring
+    ``fast_loop`` itself loses it automatically (its own ``macro_step`` is then always called)."""
 
     step: float | None = None
     loop_method: str = "newton"        #: "newton" or "fixed-point"
@@ -37,69 +89,90 @@ class Master:
     loop_rtol: float = 1e-8
     loop_max_iter: int = 50
     name = "master"
+    fast_loop = False
 
-    def configure(self, engine: Engine):
+    def __init_subclass__(cls, **kw):
+        super().__init_subclass__(**kw)
+        if "macro_step" in cls.__dict__ and "fast_loop" not in cls.__dict__:
+            cls.fast_loop = False
+
+    def configure(self, engine: "Engine"):
+        if self.loop_method not in ("newton", "fixed-point"):
+            raise ValueError(f"loop_method must be 'newton' or 'fixed-point', got {self.loop_method!r}")
         engine.loop_tol = (self.loop_atol, self.loop_rtol)
         engine.loop_max_iter = self.loop_max_iter
         engine.loop_method = self.loop_method
-        if self.loop_method not in ("newton", "fixed-point"):
-            raise ValueError(f"loop_method must be 'newton' or 'fixed-point', got {self.loop_method!r}")
 
-    def _event_cap(self, engine: Engine, k: int, k_next: int) -> tuple[int, bool]:
-        """(end of the step, whether it ends on an announced event)."""
-        if engine.event_blocks:
-            te = engine.next_event_time(to_seconds(k))
-            if te is not None:
-                kt = to_ticks(te)
-                if k < kt <= k_next:
-                    return kt, True
-        return k_next, False
+    def start(self, engine: "Engine", origin: int | None = None) -> MasterRun:
+        """A run of this master on ``engine`` (initialized), grids starting at tick ``origin``
+        (default: the engine's current tick)."""
+        return MasterRun(self, engine, origin)
 
-    # fixed-step masters share this loop; subclasses give the macro step
-    def advance(self, engine: Engine, t_end: float) -> float:
-        self.configure(engine)
-        k = to_ticks(engine.t)
-        k_end = to_ticks(t_end)
+    def advance(self, engine: "Engine", t_end: float) -> float:
+        """One-shot: advance ``engine`` from its current time to ``t_end`` seconds."""
+        self.start(engine).advance(to_ticks(t_end))
+        return engine.t
+
+    def step_ticks(self, k: int, k_end: int) -> int:
         H = to_ticks(self.step) if self.step else k_end - k
         if H <= 0:
             raise ValueError(f"{self.name}: communication step must be positive, got {self.step!r}")
+        return H
+
+    def _event_cap(self, engine: "Engine", k: int, k_next: int) -> tuple[int, bool]:
+        """(end of the step, whether it ends on an announced event)."""
+        if engine.event_blocks:
+            kt = engine.next_event_tick(k)
+            if kt is not None and k < kt <= k_next:
+                return kt, True
+        return k_next, False
+
+    # fixed-step masters share this loop; subclasses give the macro step
+    def _advance(self, run: MasterRun, k_end: int, rec) -> None:
+        engine = run.engine
+        rec = rec or NO_RECORD
+        k = engine.k
+        H = self.step_ticks(k, k_end)
         may_return_early = engine.diagram.can_return_early
-        k_grid = k if engine.grid_origin is None else engine.grid_origin
-        if type(self) is GaussSeidel and not may_return_early and not engine.event_blocks:
+        k_grid = run.origin
+        if self.fast_loop and not may_return_early and not engine.event_blocks:
             try:
-                return to_seconds(engine.run_fixed_gauss_seidel(k, k_end, H, k_grid))
-            except EarlyReturn as er:
+                engine.run_fixed_gauss_seidel(k, k_end, H, k_grid, None if rec is NO_RECORD else rec)
+                return
+            except _early_return_type() as er:
                 raise _undeclared_early_return(engine, er) from None
         while k < k_end:
             k_next = min(k_end, k_grid + ((k - k_grid) // H + 1) * H)
+            if rec.next < k_next:
+                k_next = rec.next
             k_next, at_event = self._event_cap(engine, k, k_next)
             k = self._macro(engine, k, k_next, may_return_early, at_event)
-        return to_seconds(k)
+            if k == rec.next:
+                rec.take(k)
 
     def _macro(self, engine, k, k_next, may_return_early, at_event=False) -> int:
         snap = engine.save() if may_return_early else None
-        t = to_seconds(k)
         while True:
             try:
-                self.macro_step(engine, t, to_seconds(k_next) - t, at_event)
+                self.macro_step(engine, k, k_next, at_event)
                 engine.check_outputs(engine.t)
                 if at_event:
                     engine.mark_event()
                 return k_next
-            except EarlyReturn as er:
+            except _early_return_type() as er:
                 if snap is None:
                     raise _undeclared_early_return(engine, er) from None
                 kr = to_ticks(er.t_reached)
                 if not (k < kr < k_next):
                     raise StepRejectedError(
                         f"block {er.block!r} returned early at t={er.t_reached!r} s, outside the step "
-                        f"[{t!r}, {to_seconds(k_next)!r}]", block=er.block, time=er.t_reached)
+                        f"[{k * TICK!r}, {k_next * TICK!r}]", block=er.block, time=er.t_reached)
                 engine.restore(snap)
                 k_next, at_event = kr, True
 
-    def macro_step(self, engine: Engine, t: float, h: float, at_event: bool = False):
-        """One communication step of every block from t over h."""
-        engine.jacobi_step(t, h)
+    def macro_step(self, engine: "Engine", k: int, k_next: int, at_event: bool = False):
+        """One communication step of every block from tick ``k`` to ``k_next``."""
+        engine.jacobi_step(k, k_next)
 
 
 def _undeclared_early_return(engine, er) -> StepRejectedError:
@@ -120,12 +193,13 @@ class GaussSeidel(Master):
     """
 
     name = "gauss-seidel"
+    fast_loop = True
 
-    def macro_step(self, engine, t, h, at_event=False):
+    def macro_step(self, engine, k, k_next, at_event=False):
         if at_event:
-            engine.jacobi_step(t, h)
+            engine.jacobi_step(k, k_next)
         else:
-            engine.gauss_seidel_step(t, h)
+            engine.gauss_seidel_step(k, k_next)
 
 
 @dataclass
@@ -140,13 +214,16 @@ class MultiRate(Master):
     """Each block advances on its own grid: ``steps`` maps block names to communication steps;
     blocks not named use ``step`` (or their ``preferred_step``). The block furthest behind steps
     next; its inputs come from its sources' latest samples (held, or linearly extrapolated where the
-    connection says so). Time events of any block cap every block's step."""
+    connection says so). Time events of any block cap every block's step. A record point is taken
+    once every block has reached it (blocks may be ahead, up to their own next grid point)."""
 
     steps: dict = field(default_factory=dict)
     name = "multi-rate"
 
-    def advance(self, engine: Engine, t_end: float) -> float:
-        self.configure(engine)
+    def _advance(self, run: MasterRun, k_end: int, rec) -> None:
+        engine = run.engine
+        rec = rec or NO_RECORD
+        EarlyReturn = _early_return_type()
         d = engine.diagram
         if d.loops:
             raise DiagramError(f"multi-rate master cannot run diagram {d.name!r} with algebraic loops "
@@ -154,8 +231,6 @@ class MultiRate(Master):
         unknown = set(self.steps) - set(d.blocks)
         if unknown:
             raise DiagramError(f"multi-rate steps name unknown block(s) {sorted(unknown)}")
-        k0 = to_ticks(engine.t)
-        k_end = to_ticks(t_end)
         H = {}
         for name, block in d.blocks.items():
             h = self.steps.get(name, self.step or block.preferred_step)
@@ -163,11 +238,13 @@ class MultiRate(Master):
                 raise DiagramError(f"multi-rate master: no communication step for block {name!r}; give "
                                    f"MultiRate(steps={{'{name}': ...}}) or step=")
             H[name] = to_ticks(h)
-        local = engine.local_ticks or {name: k0 for name in d.blocks}
-        origin = k0 if engine.grid_origin is None else engine.grid_origin
-        # blocks may run ahead of an intermediate t_end (a record point) up to their own grid point,
-        # so that recording does not change the grids; only the run's final time caps them.
-        k_final = max(k_end, engine.k_final or k_end)
+        if run.local is None:
+            run.local = {name: engine.k for name in d.blocks}
+        local = run.local
+        origin = run.origin
+        # blocks may run ahead of a record point up to their own grid point, so that recording does
+        # not change the grids; only the run's final time caps them.
+        k_final = max(k_end, run.k_final or k_end)
         order = d.step_order
         pending = None
         while True:
@@ -176,7 +253,7 @@ class MultiRate(Master):
                 break
             k_ev, is_event = self._event_cap(engine, k, k_final)
             due = [name for name in order if local[name] == k]
-            t = to_seconds(k)
+            t = k * TICK
             for name in due:          # blocks at the same time see each other's values at t
                 engine.pull(name, t)
             for name in due:
@@ -187,21 +264,21 @@ class MultiRate(Master):
                 if on_event:
                     pending = k_ev
                 try:
-                    engine.step_block(name, t, to_seconds(k_next) - t, pull=False,
-                                      with_output=not on_event)
-                    engine.check_outputs(to_seconds(k_next))
+                    engine.step_block(name, t, (k_next - k) * TICK, pull=False, with_output=not on_event)
+                    engine.check_outputs(k_next * TICK)
                 except EarlyReturn as er:
                     raise StepRejectedError(f"multi-rate master cannot roll back block {er.block!r}, which "
                                             f"returned early at t={er.t_reached!r} s; use GaussSeidel",
                                             block=er.block, time=er.t_reached) from None
                 local[name] = k_next
-            if pending is not None and min(local.values()) >= pending:
-                engine.evaluate_outputs(to_seconds(pending))
+            k_min = min(local.values())
+            if pending is not None and k_min >= pending:
+                engine.evaluate_outputs(pending * TICK)
                 engine.mark_event()
                 pending = None
-        engine.local_ticks = local
-        engine.t = to_seconds(k_end)
-        return engine.t
+            while rec.next <= min(k_min, k_end):
+                rec.take(rec.next)
+        engine.k = k_end
 
 
 @dataclass
@@ -212,7 +289,8 @@ class VariableStep(Master):
 
     ``signals`` restricts the error estimate to some outputs (``"block.port"``); by default every
     float output counts. ``step`` is the initial step. Record points end steps, so record sparsely
-    (the simulator's default interval for this master is 1/1000 of the run).
+    (the simulator's default interval for this master is 1/1000 of the run). The counts of accepted
+    and rejected steps are in the run's ``stats`` (``Simulator.stats``, ``Result.meta["stats"]``).
     """
 
     rtol: float = 1e-4
@@ -223,38 +301,42 @@ class VariableStep(Master):
     signals: tuple = ()
     safety: float = 0.9
     name = "variable-step"
-    accepted: int = 0
-    rejected: int = 0
 
-    def advance(self, engine: Engine, t_end: float) -> float:
+    def _advance(self, run: MasterRun, k_end: int, rec) -> None:
         import numpy as np
-        self.configure(engine)
+        engine = run.engine
+        rec = rec or NO_RECORD
         d = engine.diagram
         macro = engine.gauss_seidel_step if self.base == "gauss-seidel" else engine.jacobi_step
         sig = [tuple(s.split(".", 1)) for s in self.signals] or [
             (b, p) for b, blk in d.blocks.items() for p, v in blk.outputs.items() if v.type == "float"]
+        stats = run.stats
+        stats.setdefault("accepted_steps", 0)
+        stats.setdefault("rejected_steps", 0)
 
         def observe():
             return [np.asarray(engine.contexts[b].__dict__[p], float) for b, p in sig]
 
-        k = to_ticks(engine.t)
-        k_end = to_ticks(t_end)
-        H = to_ticks(engine.vs_step or self.step or (t_end - engine.t) / 100)
+        k = engine.k
+        H = run.next_step or (to_ticks(self.step) if self.step else (k_end - k) // 100)
         H = max(H, 2)
-        hmin, hmax = max(2, to_ticks(self.min_step)), to_ticks(min(self.max_step, 1e6))
+        hmin = max(2, to_ticks(self.min_step))
+        hmax = to_ticks(min(self.max_step, 1e6))
         while k < k_end:
             H = min(H, hmax)
-            k_next, at_event = self._event_cap(engine, k, min(k + H, k_end))
+            k_next = min(k + H, k_end)
+            if rec.next < k_next:
+                k_next = rec.next
+            k_next, at_event = self._event_cap(engine, k, k_next)
             h_ticks = k_next - k
-            t, h = to_seconds(k), to_seconds(h_ticks)
             snap = engine.save()
             last = engine.jacobi_step if at_event else macro   # see GaussSeidel on events
-            last(t, h)
+            last(k, k_next)
             y_big = observe()
             engine.restore(snap)
-            half = h_ticks // 2
-            macro(t, to_seconds(half))
-            last(to_seconds(k + half), to_seconds(h_ticks - half))
+            half = k + h_ticks // 2
+            macro(k, half)
+            last(half, k_next)
             y_small = observe()
             err = 0.0
             for a, b in zip(y_big, y_small):
@@ -263,24 +345,24 @@ class VariableStep(Master):
                     err = max(err, float(np.max(np.abs(a - b) / sc)))
             if err <= 1.0:
                 k = k_next
-                self.accepted += 1
+                stats["accepted_steps"] += 1
                 engine.check_outputs(engine.t)
                 if at_event:
                     engine.mark_event()
                 fac = 2.0 if err == 0 else min(2.0, self.safety * err ** -0.5)
-                if h_ticks >= H:  # a step shortened by an event or the end says little about H
+                if h_ticks >= H:  # a step shortened by an event, a record point or the end says little
                     H = max(2, int(h_ticks * fac))
+                if k == rec.next:
+                    rec.take(k)
             else:
-                self.rejected += 1
+                stats["rejected_steps"] += 1
                 engine.restore(snap)
                 H = max(2, int(h_ticks * max(0.2, self.safety * err ** -0.5)))
                 if H < hmin:
                     raise StepRejectedError(
-                        f"variable-step master: step fell below min_step={self.min_step:g} s at t={t:.9g} s "
-                        f"(error estimate {err:.3g} × tolerance)", time=t)
-        engine.vs_step = to_seconds(H)
-        engine.t = to_seconds(k_end)
-        return engine.t
+                        f"variable-step master: step fell below min_step={self.min_step:g} s at "
+                        f"t={k * TICK:.9g} s (error estimate {err:.3g} × tolerance)", time=k * TICK)
+        run.next_step = H
 
 
 MASTERS = {"gauss-seidel": GaussSeidel, "jacobi": Jacobi, "multi-rate": MultiRate,

@@ -17,6 +17,7 @@ instance, value and time, and ``err.result`` (plus the stream file) holds everyt
 from __future__ import annotations
 
 import math
+import os
 import sys
 import time as _time
 from pathlib import Path
@@ -26,10 +27,10 @@ import numpy as np
 from .block import Block
 from .diagram import Diagram, DiagramBuilder
 from .engine import Engine
-from .errors import SimulationError
+from .errors import MicrocosimError, ParameterError, ResourceError, ResultWriteError, SimulationError
 from .masters import Master, VariableStep, make_master
-from .recording import Recorder, Result, SignalSpec
-from .timebase import to_seconds, to_ticks
+from .recording import RecordPoints, Recorder, Result, SignalSpec
+from .timebase import TICK, TimeRangeError, check_span, to_ticks
 
 
 def as_diagram(system: Block, values: dict | None = None) -> Diagram:
@@ -59,29 +60,67 @@ def _nest_values(values: dict | None) -> dict:
 
 
 class Simulator:
-    """Advance a diagram with a chosen master, recording chosen signals."""
+    """Advance a diagram with a chosen master, recording chosen signals.
+
+    Recording happens inside the master's loop (:class:`~cosim.recording.RecordPoints`): the master
+    is entered once per :meth:`advance_to`, not once per record point. ``meta`` is written into the
+    result file's schema (system, parameters, ...; master and version are added).
+    ``memory_limit`` (bytes; default: 80 % of the memory available now) bounds the estimated memory
+    of the batch's contexts plus the in-memory recording of a :meth:`run`; beyond it the run is
+    refused with :class:`~cosim.errors.ResourceError` before anything is allocated.
+    """
 
     def __init__(self, system: Block, *, master: Master | str = "gauss-seidel", step: float | None = None,
                  n: int = 1, values: dict | None = None, record: list[str] | str | None = None,
                  interval: float | None = None, decimation: int = 1, output_dir=None,
                  stream_name: str = "results", check_finite: bool = True, progress: bool | None = None,
-                 **master_options):
+                 meta: dict | None = None, memory_limit: float | None = None, **master_options):
         self.diagram = as_diagram(system, values)
         self.master = make_master(master, step, **master_options)
         self.n = int(n)
+        if self.n < 1:
+            raise ParameterError(f"batch size n must be >= 1, got {n!r}")
+        if interval is not None and not (math.isfinite(interval) and interval > 0):
+            raise ParameterError(f"record interval must be a positive number of seconds, got {interval!r}")
+        if self.master.step is not None and not (math.isfinite(self.master.step) and self.master.step > 0):
+            raise ParameterError(f"communication step must be a positive number of seconds, got "
+                                 f"{self.master.step!r}")
+        self.memory_limit = memory_limit if memory_limit is not None else 0.8 * available_memory()
+        self.context_bytes = estimate_context_bytes(self.diagram, self.n)
+        if self.context_bytes > self.memory_limit:
+            raise ResourceError(
+                f"a batch of n={self.n} needs about {_gib(self.context_bytes)} for the block contexts alone, "
+                f"more than the {_gib(self.memory_limit)} allowed (80 % of the memory available); use a "
+                f"smaller --n or split the batch")
         self.engine = Engine(self.diagram, n=self.n, values=_nest_values(values))
         self.check_finite = check_finite
         self.progress = progress
         self.output_dir = Path(output_dir) if output_dir else None
         self.stream_name = stream_name
+        self.meta = dict(meta or {})
         self._record_names = self._resolve_record(record)
         base = None if isinstance(self.master, VariableStep) else self.master.step
         if interval is None and base:
             interval = base * max(1, int(decimation))
         self.interval = interval
         self.recorder: Recorder | None = None
+        self.run_state = None           # the master's MasterRun, from initialize
+        self._points: RecordPoints | None = None
         self.engine.enable_finite_check(check_finite)
-        self._t0 = None
+        self._k0 = None
+
+    @property
+    def stream_path(self) -> Path | None:
+        return self.output_dir / f"{self.stream_name}.arrow" if self.output_dir else None
+
+    @property
+    def stats(self) -> dict:
+        """Counters of the run: block steps, loop iterations, and the master's (e.g. accepted and
+        rejected steps of a variable-step master)."""
+        out = dict(self.engine.stats)
+        if self.run_state is not None:
+            out.update(self.run_state.stats)
+        return out
 
     # ------------------------------------------------------------------ set-up
     def _resolve_record(self, record):
@@ -119,100 +158,198 @@ class Simulator:
         dd = ctx.__dict__
         return (lambda: dd[var_name]), block.variables[var_name]
 
+    def record_bytes(self, rows: int) -> int:
+        """Memory [bytes] of ``rows`` record points of the chosen signals, in memory."""
+        width = sum(max(1, int(np.prod(self._getter(nm)[1].shape, dtype=int))) for nm in self._record_names)
+        return int(rows) * (self.n * width * 8 + 8)
+
+    def check_run(self, t_end: float, t0: float = 0.0) -> dict:
+        """Check a run to ``t_end`` before starting it: the time span fits the time base, the
+        in-memory recording fits ``memory_limit``. Returns the planned numbers (steps, record points,
+        bytes); raises :class:`TimeRangeError` or :class:`ResourceError` naming the number."""
+        step = self.master.step
+        k0, k1 = check_span(t0, t_end, step if step else None, what="run")
+        if k1 <= k0:
+            raise TimeRangeError(f"run: end time {t_end!r} s must be after the start time {t0!r} s")
+        interval = self.interval or (t_end - t0) / 1000.0
+        k_rec = max(1, to_ticks(interval))
+        rows = (k1 - k0) // k_rec + 2
+        need = self.record_bytes(rows)
+        if need + self.context_bytes > self.memory_limit:
+            raise ResourceError(
+                f"recording {len(self._record_names)} signal(s) of n={self.n} instances at {rows} record "
+                f"points needs about {_gib(need)} in memory (plus {_gib(self.context_bytes)} of contexts), "
+                f"more than the {_gib(self.memory_limit)} allowed; record fewer signals, a longer "
+                f"interval or a smaller batch")
+        steps = (k1 - k0) // to_ticks(step) if step else None
+        return {"steps": steps, "record_points": rows, "record_bytes": need}
+
     # ------------------------------------------------------------------ running
     def initialize(self, t0: float = 0.0):
-        self._t0 = t0
-        self.engine.grid_origin = to_ticks(t0)
+        k0 = to_ticks(t0)
+        self._k0 = k0
         getters, specs = [], []
         for name in self._record_names:
             g, var = self._getter(name)
             getters.append(g)
             specs.append(SignalSpec(name, var.unit, var.shape))
-        path = self.output_dir / f"{self.stream_name}.mcr" if self.output_dir else None
-        self.recorder = Recorder(getters, specs, self.n, path,
-                                 meta={"diagram": self.diagram.name, "master": self.master.name})
-        self.master.configure(self.engine)
+        meta = {"diagram": self.diagram.name, "master": self.master.name, "master_options": repr(self.master),
+                "n": self.n, "version": _version(), **self.meta}
+        self.recorder = Recorder(getters, specs, self.n, self.stream_path, meta=meta)
         try:
+            self.master.configure(self.engine)       # loop options hold during initialization too
             with _fp_guard():
-                self.engine.initialize(t0)
-            self._check(t0)
-        except SimulationError as exc:
-            self.recorder.close()
-            exc.result = self.recorder.result()
-            raise
-        self.recorder.record(t0)
+                self.engine.initialize(k0=k0)
+                self.engine.check_outputs(self.engine.t)
+            self.run_state = self.master.start(self.engine, origin=k0)
+            self.recorder.record_tick(k0)
+        except Exception as exc:
+            self._stop(exc, k0)
+        interval = self.interval
+        self._interval_ticks = to_ticks(interval) if interval else None
         return self
 
-    def _check(self, t):
-        self.engine.check_outputs(t)
+    def _stop(self, exc: BaseException, k):
+        """Close the recording, attach the partial result to the error and raise it."""
+        write_err = None
+        try:
+            self.recorder.close()
+        except ResultWriteError as e:
+            write_err = e
+        res = self.recorder.result(meta=self._result_meta())
+        if isinstance(exc, KeyboardInterrupt):
+            if write_err is not None:
+                raise write_err
+            raise exc
+        if isinstance(exc, SimulationError):
+            exc.result = res
+            raise exc
+        if isinstance(exc, MicrocosimError):
+            exc.result = res
+            raise exc
+        t = None if k is None else k * TICK
+        raise SimulationError(f"run stopped at t={t!r} s: {type(exc).__name__}: {exc}",
+                              time=t, result=res) from exc
 
     def advance_to(self, t_end: float) -> "Simulator":
-        """Advance to ``t_end``, recording every ``interval`` seconds of simulated time."""
+        """Advance to ``t_end``, recording every ``interval`` seconds of simulated time (inside the
+        master's loop)."""
         if self.recorder is None:
             self.initialize(0.0)
-        eng, master = self.engine, self.master
-        eng.k_final = to_ticks(t_end)
-        t0 = eng.t
-        span = max(t_end - t0, 1e-300)
-        interval = self.interval or span / 1000.0
-        bar = _progress(self.progress, span)
-        last_bar = _time.monotonic()
-        k_rec = to_ticks(interval)
-        k0 = to_ticks(self._t0)
+        eng, run = self.engine, self.run_state
+        k_start = eng.k
+        check_span(self._k0 * TICK, t_end, self.master.step or None, what="run")
+        k_end = to_ticks(t_end)
+        if k_end <= k_start:
+            return self
+        k_rec = self._interval_ticks or max(1, (k_end - k_start) // 1000)
+        if self._points is None or self._points.every != k_rec:
+            self._points = RecordPoints(self.recorder, self._k0, k_rec)
+        pts = self._points
+        pts.on_take = None
+        bar = _progress(self.progress, (k_end - k_start) * TICK)
+        if bar is not None:
+            last = [_time.monotonic()]
+
+            def on_take(k):
+                now = _time.monotonic()
+                if now - last[0] > 0.2:
+                    bar.n = (k - k_start) * TICK
+                    bar.refresh()
+                    last[0] = now
+            pts.on_take = on_take
+        pts.until(k_end)
+        run.k_final = k_end
         try:
             with _fp_guard():
-                while eng.t < t_end and to_ticks(eng.t) < to_ticks(t_end):
-                    k = to_ticks(eng.t)
-                    k_next = min(to_ticks(t_end), k0 + ((k - k0) // k_rec + 1) * k_rec)
-                    master.advance(eng, to_seconds(k_next))
-                    self._check(eng.t)
-                    self.recorder.record(eng.t)
-                    if bar is not None and _time.monotonic() - last_bar > 0.2:
-                        bar.n = min(span, eng.t - t0)
-                        bar.refresh()
-                        last_bar = _time.monotonic()
-        except (SimulationError, KeyboardInterrupt, FloatingPointError, Exception) as exc:
-            self.recorder.close()
-            res = self.recorder.result()
-            if isinstance(exc, SimulationError):
-                exc.result = res
-                raise
-            if isinstance(exc, KeyboardInterrupt):
-                raise
-            raise SimulationError(f"run stopped at t={eng.t!r} s: {type(exc).__name__}: {exc}",
-                                  time=eng.t, result=res) from exc
+                run.advance(k_end, pts)
+                if self.recorder.last_tick < eng.k:      # e.g. a master that overshoots no point
+                    self.recorder.record_tick(eng.k)
+                self.recorder.flush()
+        except (Exception, KeyboardInterrupt) as exc:
+            self._stop(exc, eng.k)
         finally:
             if bar is not None:
                 bar.n = bar.total
                 bar.close()
-            if self.recorder.writer and not self.recorder.writer.closed:
-                self.recorder.writer.flush()
         return self
 
     def run(self, t_end: float, t0: float = 0.0) -> Result:
         """Initialize at ``t0`` (unless already initialized), run to ``t_end``, return the result."""
         if self.recorder is None:
+            self.check_run(t_end, t0)
             self.initialize(t0)
         self.advance_to(t_end)
         return self.result()
 
+    def _result_meta(self) -> dict:
+        return {"diagram": self.diagram.name, "master": self.master.name, "n": self.n,
+                "block_steps": self.engine.stats["block_steps"], "stats": self.stats, **self.meta}
+
     def result(self) -> Result:
-        if self.recorder.writer and not self.recorder.writer.closed:
-            self.recorder.writer.flush()
-        res = self.recorder.result(meta={"diagram": self.diagram.name, "master": self.master.name,
-                                         "n": self.n, "block_steps": self.engine.stats["block_steps"]})
-        return res
+        if self.recorder.writer is not None and not self.recorder.writer.closed:
+            try:
+                self.recorder.flush()
+            except ResultWriteError as e:
+                e.result = self.recorder.result(meta=self._result_meta())
+                raise
+        return self.recorder.result(meta=self._result_meta())
 
     def close(self):
-        if self.recorder:
-            self.recorder.close()
-        self.engine.terminate()
+        try:
+            if self.recorder:
+                self.recorder.close()
+        finally:
+            self.engine.terminate()
 
     def __enter__(self):
         return self
 
     def __exit__(self, *exc):
         self.close()
+
+
+def available_memory() -> float:
+    """Memory available to a new allocation [bytes] (Linux MemAvailable; else total RAM)."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return float(line.split()[1]) * 1024
+    except OSError:  # pragma: no cover - not Linux
+        pass
+    try:
+        return float(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
+    except (ValueError, OSError, AttributeError):  # pragma: no cover
+        return float("inf")
+
+
+def estimate_context_bytes(diagram: Diagram, n: int) -> int:
+    """Bytes of the per-instance arrays of every block of ``diagram`` (nested diagrams included) for
+    a batch of ``n``, times 3 for the copies a step makes (inputs, outputs, rollback snapshots)."""
+    total = 0
+    stack = [diagram]
+    while stack:
+        d = stack.pop()
+        for blk in d.blocks.values():
+            if isinstance(blk, Diagram):
+                stack.append(blk)
+                continue
+            for v in blk.variables.values():
+                total += max(1, int(np.prod(v.shape, dtype=np.int64))) * 8
+    return 3 * total * int(n)
+
+
+def _gib(b: float) -> str:
+    return f"{b / 2**30:.3g} GiB" if b >= 2**27 else f"{b / 2**20:.3g} MiB"
+
+
+def _version() -> str:
+    try:
+        from importlib.metadata import version
+        return version("microcosim")
+    except Exception:  # noqa: BLE001 - not installed
+        return "unknown"
 
 
 class _fp_guard:
@@ -241,7 +378,8 @@ def simulate(system: Block, t_end: float, *, step: float | None = None, master="
     """Run ``system`` (a block or diagram) from ``t0`` to ``t_end`` and return the :class:`Result`.
 
     ``values`` maps ``"block.variable"`` to a value (scalar, per-instance array of length ``n``).
-    With ``output_dir``, results stream to ``<output_dir>/results.mcr`` as they are computed.
+    With ``output_dir``, results stream to ``<output_dir>/results.arrow`` (an Arrow IPC stream, see
+    :mod:`cosim.recording`) as they are computed.
     """
     sim = Simulator(system, master=master, step=step, n=n, values=values, record=record,
                     interval=interval, output_dir=output_dir, progress=progress, **options)

@@ -189,7 +189,7 @@ def test_nan_stops_run_naming_block_port_value_and_keeps_data(tmp_path):
     assert err.result.time[-1] == pytest.approx(0.3)
     assert len(err.result) == 4
     from cosim import Result
-    on_disk = Result.load(tmp_path / "results.mcr")
+    on_disk = Result.load(tmp_path / "results.arrow")
     np.testing.assert_array_equal(on_disk["g.y"], err.result["g.y"])
 
 
@@ -218,7 +218,7 @@ def test_exception_in_block_keeps_recorded_data(tmp_path):
         simulate(Crashes(), 1.0, step=0.1, output_dir=tmp_path)
     assert e.value.result.time[-1] == pytest.approx(0.5)
     from cosim import Result
-    assert len(Result.load(tmp_path / "results.mcr")) == len(e.value.result)
+    assert len(Result.load(tmp_path / "results.arrow")) == len(e.value.result)
 
 
 def test_text_and_dot_rendering():

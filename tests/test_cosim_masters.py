@@ -111,6 +111,9 @@ def _pulse_run(master, interval=0.05):
     sim = Simulator(_pulse_system(), master=master, interval=interval)
     r = sim.run(10.0)
     err = np.max(np.abs(np.column_stack([r["a.y"], r["b.y"], r["c.y"]]) - _pulse_exact(r.time)))
+    if isinstance(master, VariableStep):    # counters live in the run, not on the master
+        assert r.meta["stats"]["accepted_steps"] == sim.stats["accepted_steps"] > 0
+        assert not hasattr(master, "accepted")
     return err, sim.engine.stats["block_steps"]
 
 
@@ -121,7 +124,6 @@ def test_variable_step_meets_tolerance_with_fewer_steps():
     for tol in (1e-3, 1e-4):
         vs = VariableStep(rtol=tol, atol=tol, step=1e-3)
         err_vs, steps_vs = _pulse_run(vs)
-        assert vs.accepted > 0
         errs.append(err_vs)
         for h in (0.01, 0.004, 0.002, 0.001, 0.0005, 0.00025):
             err_fixed, steps_fixed = _pulse_run(GaussSeidel(step=h))

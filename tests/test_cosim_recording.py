@@ -56,7 +56,7 @@ def test_stream_file_matches_memory_and_survives_torn_row(tmp_path):
     sim = Simulator(system(), step=0.001, output_dir=tmp_path, record=["f.y"])
     res = sim.run(1.0)
     sim.close()
-    path = tmp_path / "results.mcr"
+    path = tmp_path / "results.arrow"
     disk = Result.load(path)
     np.testing.assert_array_equal(disk["f.y"], res["f.y"])
     # a run killed mid-write leaves a partial last row: it is ignored, the rest stays readable
@@ -83,7 +83,7 @@ def test_keyboard_interrupt_keeps_stream(tmp_path):
     sim = Simulator(Interrupts(), step=0.01, output_dir=tmp_path)
     with pytest.raises(KeyboardInterrupt):
         sim.run(1.0)
-    disk = Result.load(tmp_path / "results.mcr")
+    disk = Result.load(tmp_path / "results.arrow")
     assert disk.time[-1] == pytest.approx(0.25)
     assert disk["interrupts.y"][-1] == pytest.approx(25.0)
 

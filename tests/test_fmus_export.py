@@ -160,7 +160,8 @@ def test_rollback_uses_fmu_state(fmus):
     d_fmu = d_ref.replace("ball", FmuBlock(fmus["native2"]))
     r1 = simulate(d_ref, 0.8, master=m1, interval=0.1, record=["ball.height"])
     r2 = simulate(d_fmu, 0.8, master=m2, interval=0.1, record=["ball.height"])
-    assert m1.rejected > 0 and (m1.accepted, m1.rejected) == (m2.accepted, m2.rejected)
+    c1, c2 = (tuple(r.meta["stats"][k] for k in ("accepted_steps", "rejected_steps")) for r in (r1, r2))
+    assert c1[1] > 0 and c1 == c2
     assert np.max(np.abs(r1["ball.height"] - r2["ball.height"])) < 1e-12
 
 
