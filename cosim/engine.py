@@ -338,6 +338,9 @@ class Engine:
             if name is None:
                 raise
             raise self._fail(exc, name, where, t if where == "step" else t1) from exc
+        except BaseException:               # KeyboardInterrupt, SystemExit: count, pass on
+            self.stats["block_steps"] += steps
+            raise
         self.stats["block_steps"] += steps
         return k
 
@@ -599,7 +602,7 @@ def check_assignment(path: str, var, value, connected: bool = False) -> None:
         raise ParameterError(f"{what} = {value!r}: not a bool (declared type bool)")
     if var.causality == "parameter" and kind in "iuf":
         lo, hi = var.min, var.max
-        rng = f"[{'-inf' if lo is None else lo!r}, {'inf' if hi is None else hi!r}] {var.unit}"
+        rng = f"[{'-inf' if lo is None else repr(lo)}, {'inf' if hi is None else repr(hi)}] {var.unit}"
         if kind == "f" and not np.all(np.isfinite(arr)):
             raise ParameterError(f"{what} = {value!r} is not finite (allowed range {rng})")
         if (lo is not None and np.any(arr < lo)) or (hi is not None and np.any(arr > hi)):

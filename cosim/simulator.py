@@ -219,7 +219,9 @@ class Simulator:
         res = self.recorder.result(meta=self._result_meta())
         if isinstance(exc, KeyboardInterrupt):
             if write_err is not None:
+                write_err.result = res
                 raise write_err
+            exc.result = res            # the CLI reports and keeps it
             raise exc
         if isinstance(exc, SimulationError):
             exc.result = res

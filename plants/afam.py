@@ -942,20 +942,38 @@ def _common(sp):
 
 def add_parser(subparsers):
     """Register ``afam`` and its subcommands on an argparse ``subparsers`` object."""
+    import argparse
+
+    def _levels(text):
+        """--levels L means L**4 runs; refuse what cannot fit in memory (>= 64 bytes per run)."""
+        try:
+            n = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+        if n < 1:
+            raise argparse.ArgumentTypeError(f"must be >= 1, got {n}")
+        from cosim.simulator import available_memory
+        need, avail = 64.0 * n ** 4, 0.8 * available_memory()
+        if need > avail:
+            raise argparse.ArgumentTypeError(
+                f"{n} levels are {n ** 4:.3g} runs needing about {need / 2**30:.3g} GiB, more than the "
+                f"{avail / 2**30:.3g} GiB available; use fewer levels")
+        return n
     ap = subparsers.add_parser("afam", help="AFAM arm kinematics (seed 3.1-3.2)",
                                description="AFAM arm kinematics: FK, IK, planner, workspace, Table I grid.")
     sub = ap.add_subparsers(dest="afam_cmd", required=True)
     s = sub.add_parser("fk", help="forward kinematics: tip of stage inputs x1 y1 x2 y2 (µm)")
-    s.add_argument("X", type=float, nargs=4, metavar=("x1", "y1", "x2", "y2"))
+    # positional nargs with a tuple metavar crashes argparse's help and error formatting
+    s.add_argument("X", type=float, nargs=4, metavar="X", help="stage inputs x1 y1 x2 y2 (µm)")
     s.add_argument("--backend", choices=("numba", "numpy", "casadi", "ipopt"), default="numba")
     _common(s)
     s = sub.add_parser("ik", help="inverse kinematics: stage inputs for a tip target x y z (µm)")
-    s.add_argument("target", type=float, nargs=3, metavar=("x", "y", "z"))
+    s.add_argument("target", type=float, nargs=3, metavar="XYZ", help="tip target x y z (µm)")
     s.add_argument("--x-ref", type=float, nargs=4, default=None, help="inputs to stay nearest to (default 0)")
     s.add_argument("--fix", default=None, help="hold one input instead, e.g. y2=0")
     _common(s)
     s = sub.add_parser("plan", help="linear planner (Alg. 3-2) from X0 to a tip target")
-    s.add_argument("target", type=float, nargs=3, metavar=("x", "y", "z"))
+    s.add_argument("target", type=float, nargs=3, metavar="XYZ", help="tip target x y z (µm)")
     s.add_argument("--from", dest="X0", type=float, nargs=4, default=None, metavar=("x1", "y1", "x2", "y2"))
     s.add_argument("--step", type=float, default=1.0, help="step length along the line, µm")
     s.add_argument("--plot", default=None, help="PNG of the robot and tip line (like Fig. 3-3)")
@@ -965,7 +983,7 @@ def add_parser(subparsers):
                            ("repeatability", "tip spread over the stage resolution (Fig. 3-7)", 0.01)):
         s = sub.add_parser(name, help=hlp)
         s.add_argument("--range", type=float, default=rng, help=f"input range 0..RANGE µm (default {rng})")
-        s.add_argument("--levels", type=int, default=10, help="levels per input (default 10 -> 10^4 runs)")
+        s.add_argument("--levels", type=_levels, default=10, help="levels per input (default 10 -> 10^4 runs)")
         s.add_argument("--plot", default=None, help="PNG path")
         _common(s)
     s = sub.add_parser("grid", help="Table I uncertainty grid, 4,084,101 runs (Fig. 3-5)")

@@ -60,6 +60,13 @@ def run(args) -> int:
         print(f"identify: need --poles >= 1 and 0 <= --zeros <= --poles "
               f"(got {args.poles}, {args.zeros})", file=sys.stderr)
         return 2
+    if not (0.0 < args.confidence < 1.0):
+        print(f"identify: --confidence must be strictly between 0 and 1, got {args.confidence!r}",
+              file=sys.stderr)
+        return 2
+    if args.max_delay is not None and not (args.max_delay >= 0.0):
+        print(f"identify: --max-delay must be >= 0 s, got {args.max_delay!r}", file=sys.stderr)
+        return 2
     delay = args.delay
     if delay is not None and delay != "estimate":
         try:
@@ -76,6 +83,17 @@ def run(args) -> int:
     except Exception as exc:  # pandas parser errors and the like
         print(f"identify: cannot read {path}: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 2
+    cols = exps[0].meta.get("columns", ()) if exps else ()
+    if len(set(cols)) < len(cols):
+        print(f"identify: {path}: the time, input and output columns must differ, got {cols}; name "
+              f"them with --time-col/--input-col/--output-col", file=sys.stderr)
+        return 2
+    span = min(float(e.t[-1] - e.t[0]) for e in exps) if exps else 0.0
+    for name, value in (("--delay", delay if isinstance(delay, float) else None), ("--max-delay", args.max_delay)):
+        if value is not None and not (0.0 <= value < span):
+            print(f"identify: {name} {value!r} s must be >= 0 and shorter than the data "
+                  f"({span:.6g} s)", file=sys.stderr)
+            return 2
     try:
         est = tfest(exps, args.poles, args.zeros, delay=delay, hold=args.hold,
                     max_delay=args.max_delay, confidence=args.confidence)
