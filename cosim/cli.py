@@ -33,7 +33,7 @@ import uuid
 from pathlib import Path
 
 from . import registry
-from .errors import MicrocosimError, ParameterError, ResourceError
+from .errors import MicrocosimError, ParameterError, ResourceError, SimulationError
 
 log = logging.getLogger("microcosim")
 
@@ -279,7 +279,7 @@ def cmd_run(args):
         sim = Simulator(system, master=master, step=step, n=n, values=values, record=record,
                         interval=interval, progress=None if not args.quiet else False, meta=meta)
         plan = sim.check_run(duration)
-    except (ParameterError, ResourceError) as e:   # values and settings the user gave: usage
+    except (ParameterError, ResourceError, SimulationError) as e:   # values, settings, record names
         raise UsageError(str(e)) from None
     out = _claim_folder(Path(args.out or f"results/{Path(args.target.split(':')[0]).stem}"), args.force,
                         explicit=args.out is not None)

@@ -441,7 +441,12 @@ class Recorder:
         self._new_chunk()
         self.last_tick = -math.inf
         self.write_error: OSError | None = None
-        self.writer = ArrowStreamWriter(stream_path, specs, n, meta) if stream_path else None
+        try:
+            self.writer = ArrowStreamWriter(stream_path, specs, n, meta) if stream_path else None
+        except OSError as e:
+            self.write_error = e
+            raise ResultWriteError(f"cannot write results to {stream_path}: {e.strerror or e}",
+                                   result=self.result()) from None
         self._last_flush = _time.monotonic()
 
     def _new_chunk(self):
