@@ -358,7 +358,7 @@ class VariableStep(Master):
                 stats["rejected_steps"] += 1
                 engine.restore(snap)
                 H = max(2, int(h_ticks * max(0.2, self.safety * err ** -0.5)))
-                if H < hmin:
+                if H < hmin or h_ticks <= hmin:     # rejected at the smallest step: give up
                     raise StepRejectedError(
                         f"variable-step master: step fell below min_step={self.min_step:g} s at "
                         f"t={k * TICK:.9g} s (error estimate {err:.3g} × tolerance)", time=k * TICK)

@@ -10,13 +10,9 @@ from cosim.cli import main
 
 
 def test_help_and_usage_exit_codes(capsys):
-    with pytest.raises(SystemExit) as e:
-        main(["--help"])
-    assert e.value.code == 0
+    assert main(["--help"]) == 0      # argparse's exit codes are returned, not raised
     assert main([]) == 2
-    with pytest.raises(SystemExit) as e:
-        main(["run"])            # missing target: argparse usage error
-    assert e.value.code == 2
+    assert main(["run"]) == 2        # missing target: argparse usage error
 
 
 def test_run_diagram_file_writes_results_and_plot(tmp_path, capsys):
@@ -31,11 +27,11 @@ def test_run_diagram_file_writes_results_and_plot(tmp_path, capsys):
     assert data.shape == (101, 3)
 
 
-def test_run_errors_exit_1_with_message(capsys):
-    assert main(["run", "no_such_system"]) == 1
+def test_run_usage_errors_exit_2_with_message(capsys):
+    assert main(["run", "no_such_system"]) == 2
     assert "no built-in system 'no_such_system'" in capsys.readouterr().err
     assert main(["run", "examples/two_lags.py", "--duration", "1", "--step", "0.01",
-                 "--set", "a.nope=1"]) == 1
+                 "--set", "a.nope=1"]) == 2
     assert "has no variable" in capsys.readouterr().err
 
 
