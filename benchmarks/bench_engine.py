@@ -3,7 +3,8 @@
 A chain of M trivial blocks (each copies its input into a state and outputs it) is stepped for K
 communication steps by
   (a) a plain Python loop calling the same ``step``/``output`` functions and passing values, and
-  (b) the microcosim Gauss-Seidel master (``Simulator.run``, recording only at the end),
+  (b) the microcosim Gauss-Seidel master (``Simulator.run``), recording once at the end and
+      recording at every step (what real runs do; both are printed),
 at batch 1 and batch 10,000. Overhead per block-step = (t_master - t_plain) / (M K).
 It also compares with FMPy stepping equivalent C FMUs: a chain of M native FMUs (a first-order
 lag exported from CasADi to C) stepped by FMPy's own Python loop — what an FMPy user writes, since
@@ -69,9 +70,10 @@ def plain_loop(M, K, n, h=1e-3):
     return time.perf_counter() - t0, ctxs[-1].y
 
 
-def master_run(M, K, n, h=1e-3, check_finite=True):
-    sim = Simulator(chain(M), step=h, n=n, record=[f"b{M - 1}.y"], interval=K * h, check_finite=check_finite,
-                    progress=False)
+def master_run(M, K, n, h=1e-3, check_finite=True, every=None):
+    """The master over K steps, recorded once at the end (``every=None``) or every ``every`` steps."""
+    sim = Simulator(chain(M), step=h, n=n, record=[f"b{M - 1}.y"], interval=(every or K) * h,
+                    check_finite=check_finite, progress=False)
     sim.initialize(0.0)
     t0 = time.perf_counter()
     sim.advance_to(K * h)
@@ -153,15 +155,22 @@ def main(argv=None):
         tp, yp = median(lambda: plain_loop(M, K, n), args.repeats)
         tm, ym = median(lambda: master_run(M, K, n), args.repeats)
         tm0, _ = median(lambda: master_run(M, K, n, check_finite=False), args.repeats)
-        assert np.allclose(yp, ym), "master and plain loop disagree"
+        tr, yr = median(lambda: master_run(M, K, n, every=1), args.repeats)
+        assert np.allclose(yp, ym) and np.allclose(yp, yr), "master and plain loop disagree"
         bs = M * K
-        rows.append((n, K, tp / bs, tm / bs, tm0 / bs))
+        rows.append((n, K, tp / bs, tm / bs, tm0 / bs, tr / K, tm / K))
     print(f"chain of {M} trivial blocks, Gauss-Seidel, medians of {args.repeats} repeats")
     print(f"{'batch':>7} {'steps':>7} {'plain µs/blk-step':>18} {'master µs/blk-step':>19} "
           f"{'overhead µs':>12} {'(no NaN check)':>15} {'per-instance ns':>16}")
-    for n, K, p, m, m0 in rows:
+    for n, K, p, m, m0, _, _ in rows:
         print(f"{n:>7} {K:>7} {p * 1e6:>18.3f} {m * 1e6:>19.3f} {(m - p) * 1e6:>12.3f} {(m0 - p) * 1e6:>15.3f} "
               f"{m / n * 1e9:>16.3f}")
+    print("recording one output every step vs once at the end (per macro step of the whole chain):")
+    for n, K, _, _, _, every, end in rows:
+        print(f"  batch {n:>6}: recorded every step {every * 1e6:.3f} µs/step, at the end {end * 1e6:.3f} µs/step, "
+              f"recording costs {(every - end) * 1e6:.3f} µs per recorded step")
+    print("note: these blocks do no per-instance arithmetic, so the batch-10,000 per-instance figure is "
+          "numpy's array overhead, not the master's")
     per1, per10k = rows[0][3], rows[1][3] / 10_000
     print(f"overhead at batch 1: {(rows[0][3] - rows[0][2]) * 1e6:.3f} µs per block-step (target <= 1 µs)")
     print(f"per-instance cost, batch 1 / batch 10,000: {per1 / per10k:.0f}x (target >= 100x)")
@@ -180,8 +189,8 @@ def main(argv=None):
         print(f"equivalent C FMUs (native first-order lag, {M} in a chain, {K} steps):")
         print(f"  FMPy Python loop over {M} FMU instances: {tf / bs * 1e6:.3f} µs per block-step")
         print(f"  the same FMUs as FmuBlocks in the master: {tm / bs * 1e6:.3f} µs per block-step")
-        print(f"  FMPy / microcosim master: {tf / tm:.2f}x; pure-Python blocks in the master are "
-              f"{tf / bs / rows[0][3]:.1f}x cheaper per block-step than FMPy's loop")
+        print(f"  FMPy / microcosim master: {tf / tm:.2f}x (same C FMUs on both sides; the trivial pure-Python "
+              f"blocks above are not comparable with FMU calls)")
     return 0
 
 
