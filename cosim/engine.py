@@ -25,17 +25,9 @@ import math
 import numpy as np
 
 from .block import Context
-from .errors import (BlockError, LoopConvergenceError, MicrocosimError, NonFiniteError, ParameterError,
-                     SimulationError)
+from .errors import (BlockError, EarlyReturn, LoopConvergenceError, MicrocosimError, NonFiniteError,
+                     ParameterError, SimulationError)
 from .timebase import HALF_TICK, TICK, to_ticks
-
-
-class EarlyReturn(Exception):
-    """Raised inside a macro step when a block's ``step`` stopped before the step's end."""
-
-    def __init__(self, block: str, t_reached: float):
-        super().__init__(block, t_reached)
-        self.block, self.t_reached = block, t_reached
 
 
 class Engine:

@@ -78,3 +78,12 @@ class ResultFileError(MicrocosimError, ValueError):
 class ResultWriteError(SimulationError):
     """Results could not be written (disk full, file system error); ``result`` holds every row
     computed, in memory."""
+
+
+class EarlyReturn(Exception):
+    """Control flow between engine and masters (not an error a user sees): a block's ``step``
+    stopped before the step's end, at ``t_reached``."""
+
+    def __init__(self, block: str, t_reached: float):
+        super().__init__(block, t_reached)
+        self.block, self.t_reached = block, t_reached

@@ -24,16 +24,11 @@ import math
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
-from .errors import DiagramError, StepRejectedError
+from .errors import DiagramError, EarlyReturn, StepRejectedError
 from .timebase import TICK, to_ticks
 
 if TYPE_CHECKING:  # the engine is handed in; masters never construct one (no import cycle)
     from .engine import Engine
-
-
-def _early_return_type():
-    from .engine import EarlyReturn
-    return EarlyReturn
 
 
 class MasterRun:
@@ -139,7 +134,7 @@ class Master:
             try:
                 engine.run_fixed_gauss_seidel(k, k_end, H, k_grid, None if rec is NO_RECORD else rec)
                 return
-            except _early_return_type() as er:
+            except EarlyReturn as er:
                 raise _undeclared_early_return(engine, er) from None
         while k < k_end:
             k_next = min(k_end, k_grid + ((k - k_grid) // H + 1) * H)
@@ -159,7 +154,7 @@ class Master:
                 if at_event:
                     engine.mark_event()
                 return k_next
-            except _early_return_type() as er:
+            except EarlyReturn as er:
                 if snap is None:
                     raise _undeclared_early_return(engine, er) from None
                 kr = to_ticks(er.t_reached)
@@ -223,7 +218,6 @@ class MultiRate(Master):
     def _advance(self, run: MasterRun, k_end: int, rec) -> None:
         engine = run.engine
         rec = rec or NO_RECORD
-        EarlyReturn = _early_return_type()
         d = engine.diagram
         if d.loops:
             raise DiagramError(f"multi-rate master cannot run diagram {d.name!r} with algebraic loops "

@@ -1,4 +1,5 @@
-"""Plots of results (matplotlib, headless Agg backend)."""
+"""Plots of results: a :class:`matplotlib.figure.Figure` built directly (no pyplot, the user's
+backend is never touched), saved to PNG when a path is given."""
 
 from __future__ import annotations
 
@@ -7,19 +8,12 @@ from pathlib import Path
 import numpy as np
 
 
-def _plt():
-    import matplotlib
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-    return plt
-
-
 def plot_result(result, names=None, path=None, title=None, instances=None, max_instances=20):
     """One axis per signal against time; batches draw up to ``max_instances`` instances."""
-    plt = _plt()
+    from matplotlib.figure import Figure
     names = list(names or result.names)
-    fig, axes = plt.subplots(len(names), 1, figsize=(8, 1.8 + 1.6 * len(names)), sharex=True,
-                             squeeze=False)
+    fig = Figure(figsize=(8, 1.8 + 1.6 * len(names)))
+    axes = fig.subplots(len(names), 1, sharex=True, squeeze=False)
     idx = list(range(min(result.n, max_instances))) if instances is None else list(instances)
     for ax, name in zip(axes[:, 0], names):
         a = result.batched(name)
@@ -40,6 +34,5 @@ def plot_result(result, names=None, path=None, title=None, instances=None, max_i
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         fig.savefig(path, dpi=110)
-        plt.close(fig)
         return path
     return fig
