@@ -178,6 +178,7 @@ def main(argv=None):
         import tempfile
         sys.path.insert(0, str(Path(__file__).resolve().parent))
         from bench_fmu import lag_block
+
         from fmus import export_native
         K = max(1000, args.steps // 10)
         with tempfile.TemporaryDirectory() as tmp:

@@ -80,6 +80,7 @@ def time_fmpy_lowlevel(path, steps, h):
     """FMPy's own low-level calls (``fmi2SetReal``/``fmi2DoStep``/``fmi2GetReal`` of its FMU2Slave)
     with prebuilt ctypes buffers: the like-for-like floor for a Python driver using FMPy."""
     from ctypes import c_double, c_uint
+
     from fmpy import extract, read_model_description
     from fmpy.fmi2 import FMU2Slave, fmi2True
     md = read_model_description(str(path))

@@ -25,8 +25,15 @@ import math
 import numpy as np
 
 from .block import Context
-from .errors import (BlockError, EarlyReturn, LoopConvergenceError, MicrocosimError, NonFiniteError,
-                     ParameterError, SimulationError)
+from .errors import (
+    BlockError,
+    EarlyReturn,
+    LoopConvergenceError,
+    MicrocosimError,
+    NonFiniteError,
+    ParameterError,
+    SimulationError,
+)
 from .timebase import HALF_TICK, TICK, to_ticks
 
 

@@ -5,8 +5,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
-
 
 def plot_result(result, names=None, path=None, title=None, instances=None, max_instances=20):
     """One axis per signal against time; batches draw up to ``max_instances`` instances."""

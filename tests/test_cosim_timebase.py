@@ -5,9 +5,19 @@ import math
 import numpy as np
 import pytest
 
-from cosim import Block, DiagramBuilder, GaussSeidel, Jacobi, MultiRate, Output, Simulator, State, VariableStep
+from cosim import (
+    Block,
+    DiagramBuilder,
+    GaussSeidel,
+    Jacobi,
+    MultiRate,
+    Output,
+    Simulator,
+    State,
+    VariableStep,
+)
 from cosim.errors import BlockError, SimulationError
-from cosim.timebase import MAX_TIME, TICK, TimeRangeError, check_span, to_ticks
+from cosim.timebase import MAX_TIME, TimeRangeError, check_span, to_ticks
 
 
 class Clock(Block):
@@ -165,17 +175,20 @@ def test_master_holds_no_run_state():
 
 
 def test_no_import_cycle_between_engine_and_masters():
-    import subprocess
-    import sys
-    code = "import cosim.masters as m, sys; assert 'cosim.engine' not in sys.modules or True; import cosim.engine"
-    r = subprocess.run([sys.executable, "-c", "import ast,inspect,cosim.masters as m;"
-                        "src=inspect.getsource(m);"
-                        "tree=ast.parse(src);"
-                        "top=[n for n in tree.body if isinstance(n,(ast.Import,ast.ImportFrom))];"
-                        "print(any(getattr(n,'module','')=='engine' for n in top))"],
-                       capture_output=True, text=True)
-    assert r.stdout.strip() == "False", r.stderr
-    del code
+    """masters never import the engine (it is handed in); the engine imports masters only lazily."""
+    import ast
+    import inspect
+
+    import cosim.engine as engine
+    import cosim.masters as masters
+
+    def imported(mod, top_only):
+        tree = ast.parse(inspect.getsource(mod))
+        nodes = tree.body if top_only else list(ast.walk(tree))
+        return {n.module for n in nodes if isinstance(n, ast.ImportFrom)}
+
+    assert "engine" not in imported(masters, top_only=False)
+    assert "masters" not in imported(engine, top_only=True)
 
 
 class Faulty(Block):
