@@ -184,6 +184,9 @@ def test_no_import_cycle_between_engine_and_masters():
 
     def imported(mod, top_only):
         tree = ast.parse(inspect.getsource(mod))
+        for node in list(ast.walk(tree)):        # annotations only: not a run-time import
+            if isinstance(node, ast.If) and getattr(node.test, "id", "") == "TYPE_CHECKING":
+                node.body = []
         nodes = tree.body if top_only else list(ast.walk(tree))
         return {n.module for n in nodes if isinstance(n, ast.ImportFrom)}
 
