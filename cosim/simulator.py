@@ -169,8 +169,8 @@ class Simulator:
         bytes); raises :class:`TimeRangeError` or :class:`ResourceError` naming the number."""
         step = self.master.step
         k0, k1 = check_span(t0, t_end, step if step else None, what="run")
-        if k1 <= k0:
-            raise TimeRangeError(f"run: end time {t_end!r} s must be after the start time {t0!r} s")
+        if k1 < k0:
+            raise TimeRangeError(f"run: end time {t_end!r} s is before the start time {t0!r} s")
         interval = self.interval or (t_end - t0) / 1000.0
         k_rec = max(1, to_ticks(interval))
         rows = (k1 - k0) // k_rec + 2
