@@ -127,7 +127,7 @@ def run_sigkill(wd, tmp):
         time.sleep(wd + 0.1)
         offs = [e for e in rig.events() if e["event"] == "laser_off" and e["t"] >= t_kill]
         try:
-            rows = len(Result.load(os.path.join(out_dir, "results.mcr")))
+            rows = len(Result.load(os.path.join(out_dir, "results.arrow")))
         except (OSError, ValueError):       # killed before the stream writer's first flush
             rows = None
     return t_kill, (offs[0]["t"] if offs else None), rows

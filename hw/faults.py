@@ -135,7 +135,7 @@ def run_fault(name, diagram, *, watchdog, events, injector=None, t_end=0.5, step
         out.last_row_t = float(res.time[-1]) if len(res) else None
     if output_dir is not None:
         import pathlib
-        p = pathlib.Path(output_dir) / "results.mcr"
+        p = pathlib.Path(output_dir) / "results.arrow"
         if p.exists():
             out.rows_on_disk = len(Result.load(p))
     ev = [e for e in events() if e["t"] >= t_start]

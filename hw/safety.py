@@ -139,30 +139,43 @@ class Interlock:
     def _on_signal(self, signum, frame):
         name = signal.Signals(signum).name
         devices = ", ".join(sorted({getattr(b, "path", "?") for b in self._users})) or "hardware"
-        self.trip_async(devices, f"host received {name}")
+        # The handler runs in the main thread, which may be inside a bus send holding the bus's
+        # lock: latch here, send the safe commands from another thread (it gets the lock as soon as
+        # the fault raised below unwinds the interrupted send), and raise at once.
+        self._latch(devices, f"host received {name}")
+        threading.Thread(target=self._make_safe, name="microcosim-hw-signal", daemon=True).start()
         raise self.fault()
 
     # ------------------------------------------------------------------ tripping
-    def trip_async(self, device: str, reason: str, port: str | None = None, value=None,
-                   time: float | None = None) -> bool:
-        """Make every device safe and latch (any thread). Returns True for the first trip."""
+    def _latch(self, device: str, reason: str, port: str | None = None, value=None,
+               time: float | None = None) -> bool:
         with self._lock:
             first = self.tripped is None
             if first:
                 self.tripped, self.trip_device, self.trip_port = reason, device, port
                 self.trip_value, self.trip_sim_time, self.trip_wall = value, time, _time.monotonic()
                 log.error("hardware interlock tripped by %s: %s", device, reason)
-            actions = list(self._safe_actions.items())
             for b in list(self._users):
                 wake = getattr(b, "wake", None)
                 if wake is not None:
                     wake()
+        return first
+
+    def _make_safe(self):
+        with self._lock:
+            actions = list(self._safe_actions.items())
         for key, act in actions:
             try:
                 act()
                 self.safe_wall.setdefault(key[0] if isinstance(key, tuple) else str(key), _time.monotonic())
             except Exception as exc:   # a safe action that fails must not stop the others
                 log.error("safe-state action for %s failed: %s: %s", key, type(exc).__name__, exc)
+
+    def trip_async(self, device: str, reason: str, port: str | None = None, value=None,
+                   time: float | None = None) -> bool:
+        """Make every device safe and latch (any thread). Returns True for the first trip."""
+        first = self._latch(device, reason, port, value, time)
+        self._make_safe()
         return first
 
     def fault(self, block: str | None = None) -> HardwareFault:

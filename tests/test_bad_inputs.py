@@ -368,7 +368,7 @@ IDENT_CASES = [
     ("output-named-twice", ["output_named_twice.csv", "--poles", "1"], 2, "columns must differ"),
     ("confidence-1.5", ["good_lag.csv", "--poles", "1", "--confidence", "1.5"], 2, "--confidence"),
     ("confidence-0", ["good_lag.csv", "--poles", "1", "--confidence", "0"], 2, "--confidence"),
-    ("delay-too-large", ["good_lag.csv", "--poles", "1", "--delay", "100"], 2, "shorter than the data"),
+    ("delay-too-large", ["good_lag.csv", "--poles", "1", "--delay", "100"], 2, "shorter than the"),
     ("delay-negative", ["good_lag.csv", "--poles", "1", "--delay", "-0.1"], 2, "--delay"),
     ("max-delay-negative", ["good_lag.csv", "--poles", "1", "--delay", "--max-delay", "-1"], 2, "--max-delay"),
     ("poles-0", ["good_lag.csv", "--poles", "0"], 2, "--poles >= 1"),

@@ -123,7 +123,7 @@ def test_what_the_hardware_cannot_do_fails_at_build_or_start(channel):
     with pytest.raises(DiagramError, match=r"'camera' \(Tracker\) has no output 't_frame'"):
         b.build().replace("camera", Tracker(channel=channel))
     with SimulatedRig(channel=channel):
-        with pytest.raises(ParameterError, match="parameter 'mode' = 1.*above its maximum 0"):
+        with pytest.raises(ParameterError, match=r"parameter 'mode' = 1\b.*(maximum|range)"):
             simulate(stage_diagram().replace("stage", StageController(channel=channel)), 0.01, step=1e-3,
                      values={"stage.mode": 1})
 

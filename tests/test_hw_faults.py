@@ -262,7 +262,7 @@ def test_shutdown_reaches_every_block_and_keeps_the_runs_error():
 
 def test_a_failing_terminate_after_a_good_run_names_the_block_and_keeps_the_result():
     d, flag = _shutdown_diagram(fail_at=None)
-    with pytest.raises(SimulationError, match="terminate of block 'stage' failed") as e:
+    with pytest.raises(SimulationError, match=r"block 'stage' .*terminate\(\).*bus already closed") as e:
         simulate(d, 0.005, step=1e-3)
     assert flag.terminated == 1 and e.value.block == "stage" and len(e.value.result) == 6
     assert isinstance(e.value.__cause__, RuntimeError)

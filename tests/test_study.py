@@ -318,9 +318,7 @@ def test_toml_study_through_the_cli(tmp_path, cli, capsys):
 
 
 def test_cli_errors(tmp_path, cli, capsys):
-    with pytest.raises(SystemExit) as e:
-        cli(["sweep", "x.toml", "--cluster", "local:2", "--scheduler", "tcp://127.0.0.1:1"])
-    assert e.value.code == 2
+    assert cli(["sweep", "x.toml", "--cluster", "local:2", "--scheduler", "tcp://127.0.0.1:1"]) == 2
     bad = tmp_path / "bad.toml"
     bad.write_text(STUDY_TOML.replace('final = "lag.y"', 'final = "lag.nope"'))
     assert cli(["sweep", str(bad), "--out", str(tmp_path / "o"), "--quiet"]) == 1
