@@ -8,20 +8,20 @@ state (:class:`Context`, :class:`Engine`) and from the algorithms that advance i
 from .block import Block, Context
 from .diagram import Connection, Diagram, DiagramBuilder, PortRef
 from .engine import Engine
-from .errors import (AlgebraicLoopError, DiagramError, LoopConvergenceError, MicrocosimError,
+from .errors import (AlgebraicLoopError, ContextError, ContractError, DeclarationError, DiagramError, LoopConvergenceError, MicrocosimError,
                      NonFiniteError, ParameterError, ShapeMismatchError, SimulationError,
                      StepRejectedError, UnconnectedInputError, UnitMismatchError)
 from .masters import GaussSeidel, Jacobi, Master, MultiRate, VariableStep, make_master
 from .recording import Result
 from .simulator import Simulator, as_diagram, simulate
 from .timebase import TICK
-from .variables import Input, Local, Output, Parameter, State, Variable
+from .variables import Input, Local, Output, Parameter, State, Variable, Work, per_instance
 
 __all__ = [
     "Block", "Context", "Connection", "Diagram", "DiagramBuilder", "PortRef", "Engine",
-    "AlgebraicLoopError", "DiagramError", "LoopConvergenceError", "MicrocosimError", "NonFiniteError",
+    "AlgebraicLoopError", "ContextError", "ContractError", "DeclarationError", "DiagramError", "LoopConvergenceError", "MicrocosimError", "NonFiniteError",
     "ParameterError", "ShapeMismatchError", "SimulationError", "StepRejectedError",
     "UnconnectedInputError", "UnitMismatchError", "GaussSeidel", "Jacobi", "Master", "MultiRate",
     "VariableStep", "make_master", "Result", "Simulator", "as_diagram", "simulate", "TICK",
-    "Input", "Local", "Output", "Parameter", "State", "Variable",
+    "Input", "Local", "Output", "Parameter", "State", "Variable", "Work", "per_instance",
 ]

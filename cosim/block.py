@@ -55,28 +55,58 @@ Rules of the contract (what the master relies on):
 from __future__ import annotations
 
 import copy
+import difflib
 from typing import Any, Iterable
 
 import numpy as np
 
-from .errors import ParameterError
-from .variables import Variable
+from .errors import ContextError, DeclarationError, ParameterError
+from .variables import Variable, Work, check_range, check_type
+
+
+def _close(name: str, known) -> str:
+    close = difflib.get_close_matches(name, list(known), n=3)
+    return (f"; did you mean {', '.join(map(repr, close))}?" if close else
+            f"; it declares {sorted(known)}")
 
 
 class Context:
     """Run-time values of one block for a batch of ``n`` instances.
 
-    Each declared variable is an attribute holding an array of shape ``(n,) + shape``; a block may
-    keep further private working values as attributes too (they are saved and restored with its
-    states). Attributes starting with ``_`` belong to the framework.
+    Each declared variable is an attribute holding an array of shape ``(n,) + shape``; each
+    declared :class:`~cosim.variables.Work` value is an attribute too (saved and restored with the
+    states). Any other name is refused (:class:`~cosim.errors.ContextError`, naming the block and
+    suggesting close matches), so a typo such as ``s.yy = ...`` fails at once instead of leaving
+    ``y`` at its start value. Attributes starting with ``_`` belong to the framework.
     """
 
     def __init__(self, block: "Block", n: int, path: str):
-        self._block = block
-        self._n = n
-        self._path = path
-        self._slopes: dict[str, np.ndarray] = {}
-        self._initialized = False     # set once init ran: fixed parameters are frozen from then on
+        d = self.__dict__
+        d["_block"] = block
+        d["_n"] = n
+        d["_path"] = path
+        d["_slopes"] = {}
+        d["_initialized"] = False     # set once init ran: fixed parameters are frozen from then on
+        d["_names"] = block._context_names()
+
+    def __setattr__(self, name, value):
+        if name in self._names or name[0] == "_":
+            self.__dict__[name] = value
+        else:
+            raise self._undeclared(name, "set")
+
+    def __getattr__(self, name):
+        # only called when normal lookup failed: an undeclared name (or a work value never set)
+        if name[0] == "_":
+            raise AttributeError(name)
+        raise self._undeclared(name, "read")
+
+    def _undeclared(self, name, what) -> ContextError:
+        block = self.__dict__["_block"]
+        return ContextError(
+            f"block {self.__dict__['_path']!r} ({block.type_name}) {what}s {name!r} on its context, "
+            f"but declares no variable {name!r}{_close(name, self.__dict__['_names'])} (declare "
+            f"working values as State, Local or Work)")
 
     @property
     def n(self) -> int:
@@ -88,9 +118,14 @@ class Context:
         return self._slopes.get(name, 0.0)
 
     def __getitem__(self, name: str):
-        return self.__dict__[name]
+        try:
+            return self.__dict__[name]
+        except KeyError:
+            raise self._undeclared(name, "read") from None
 
     def __setitem__(self, name: str, value):
+        if name not in self._names:
+            raise self._undeclared(name, "set")
         self.__dict__[name] = value
 
     def values(self) -> dict[str, Any]:
@@ -100,6 +135,12 @@ class Context:
     def __repr__(self):
         return f"<Context of {self._path!r} n={self._n}>"
 
+    def __getstate__(self):
+        return self.__dict__
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+
 
 def _collect_declarations(cls) -> dict[str, Variable]:
     decl: dict[str, Variable] = {}
@@ -107,7 +148,18 @@ def _collect_declarations(cls) -> dict[str, Variable]:
         for name, value in vars(klass).items():
             if isinstance(value, Variable):
                 decl[name] = value.named(name)
+            elif name in decl and not name.startswith("__"):
+                del decl[name]          # a subclass overrode the declaration with something else
     return decl
+
+
+def _collect_work(cls) -> tuple[str, ...]:
+    names: dict[str, None] = {}
+    for klass in reversed(cls.__mro__):
+        for name, value in vars(klass).items():
+            if isinstance(value, Work):
+                names[name] = None
+    return tuple(names)
 
 
 class Block:
@@ -128,6 +180,14 @@ class Block:
     #: preferred communication step in seconds (used by multi-rate masters when not given), or None.
     preferred_step: float | None = None
 
+    def __init_subclass__(cls, **kw):
+        super().__init_subclass__(**kw)
+        outs = [n for n, v in _collect_declarations(cls).items() if v.causality == "output"]
+        if outs and cls.output is Block.output:
+            raise DeclarationError(
+                f"block {cls.__name__} declares output(s) {outs} but defines no output() method "
+                f"to compute them")
+
     # ----------------------------------------------------------------------------- structure
     @property
     def variables(self) -> dict[str, Variable]:
@@ -137,19 +197,62 @@ class Block:
         except KeyError:
             v = {name: copy.copy(var) for name, var in _collect_declarations(type(self)).items()}
             for var in v.values():
-                var.check_name()
                 var._owner = self
             self.__dict__["_variables"] = v
             return v
 
+    @property
+    def work(self) -> tuple[str, ...]:
+        """Names of the declared :class:`~cosim.variables.Work` values (class attributes plus
+        :meth:`declare_work`)."""
+        try:
+            return self.__dict__["_work"]
+        except KeyError:
+            w = _collect_work(type(self))
+            self.__dict__["_work"] = w
+            return w
+
     def declare(self, name: str, var: Variable) -> Variable:
-        """Add (or redefine) a variable on this instance; returns the named declaration."""
+        """Add (or redefine) a variable on this instance; returns the named declaration. The
+        declaration is checked like a class attribute (start value, type, range, name)."""
+        if not isinstance(var, Variable):
+            raise DeclarationError(f"block {self.type_name}: declare({name!r}, ...) needs a Parameter, "
+                                   f"Input, Output, State or Local, got {var!r}")
         var = var.named(name)
-        var.check_name()
+        var.check_name(self)
+        var.check_declaration(self)
         var._owner = self
         self.variables[name] = var
         self.__dict__.pop("_cache", None)
         return var
+
+    def declare_work(self, *names: str) -> None:
+        """Declare per-run working values on this instance (see :class:`~cosim.variables.Work`)."""
+        for name in names:
+            Work().__set_name__(type(self), name)
+        self.__dict__["_work"] = tuple(dict.fromkeys(self.work + names))
+        self.__dict__.pop("_cache", None)
+
+    def check_structure(self, where: str | None = None) -> None:
+        """Checks of the whole declaration (run when the block is added to a diagram): outputs
+        without an ``output()`` method, ``depends_on`` naming inputs that do not exist."""
+        where = where or self.type_name
+        outs = list(self.outputs)
+        if outs and type(self).output is Block.output:
+            raise DeclarationError(f"block {where!r} ({self.type_name}) declares output(s) {outs} but "
+                                   f"defines no output() method to compute them")
+        for name, var in self.outputs.items():
+            missing = [i for i in (var.depends_on or ()) if i not in self.inputs]
+            if missing:
+                raise DeclarationError(f"block {where!r} ({self.type_name}): Output {name!r} "
+                                       f"depends_on {missing}, which are not inputs of the block "
+                                       f"(inputs: {sorted(self.inputs)})")
+
+    def _context_names(self) -> frozenset:
+        cache = self.__dict__.setdefault("_cache", {})
+        if "_names" not in cache:
+            cache["_names"] = frozenset(self.variables) | frozenset(self.work)
+        return cache["_names"]
 
     def _by(self, causality: str) -> dict[str, Variable]:
         cache = self.__dict__.setdefault("_cache", {})
@@ -190,41 +293,60 @@ class Block:
     # ----------------------------------------------------------------------------- lifecycle
     def create_context(self, n: int = 1, path: str | None = None, **values) -> Context:
         """Instantiate ``n`` instances; ``values`` override start values (parameters, states,
-        inputs) with a scalar, an array of the variable's shape, or one value per instance."""
+        inputs): a scalar or an array of the variable's shape (shared by all instances), an array
+        of shape ``(n,) + shape`` or :func:`~cosim.variables.per_instance` (one per instance).
+        Every value is type- and range-checked, then :meth:`check_parameters` runs."""
         path = path or getattr(self, "name", None) or self.type_name
         if int(n) < 1:
             raise ValueError(f"{path}: batch size must be >= 1, got {n}")
         ctx = Context(self, int(n), path)
-        unknown = set(values) - set(self.variables)
+        unknown = [k for k in values if k not in self.variables]
         if unknown:
-            raise ParameterError(f"block {path!r} ({self.type_name}) has no variable(s) "
-                                 f"{sorted(unknown)}; it has {sorted(self.variables)}")
+            raise ParameterError(f"block {path!r} ({self.type_name}) has no variable "
+                                 f"{unknown[0]!r}{_close(unknown[0], self.variables)}")
+        d = ctx.__dict__
         for name, var in self.variables.items():
-            try:
-                ctx.__dict__[name] = var.initial(ctx._n, values.get(name))
-            except ValueError as e:
-                raise ParameterError(f"block {path!r}: {e}") from None
-        for name in self.parameters:
-            check_value(path, self.variables[name], ctx.__dict__[name])
+            d[name] = _checked_initial(path, self, var, ctx._n, values.get(name), values.get(name) is not None)
+        for name in self.work:
+            d[name] = None
+        self._run_parameter_checks(ctx)
         return ctx
 
+    def check_parameters(self, s: Context) -> None:
+        """Relations between parameters (``mu_d <= mu_s``, ``x_min < x_max``) that a range per
+        variable cannot state. Called after :meth:`create_context` and after every
+        :meth:`set`; raise :class:`~cosim.errors.ParameterError` (:func:`require` does it with a
+        message naming block, variables, values and the failing instance). Default: no relations."""
+
+    def _run_parameter_checks(self, ctx: Context) -> None:
+        try:
+            self.check_parameters(ctx)
+        except ParameterError as e:
+            msg = str(e)
+            if ctx._path not in msg:
+                raise ParameterError(f"block {ctx._path!r} ({self.type_name}): {msg}") from None
+            raise
+
     def set(self, ctx: Context, name: str, value) -> None:
-        """Set a variable of a created context (parameters are range-checked)."""
+        """Set a variable of a created context (type-, shape- and range-checked; parameters also
+        through :meth:`check_parameters`)."""
         var = self.variables.get(name)
         if var is None:
-            raise ParameterError(f"block {ctx._path!r} ({self.type_name}) has no variable {name!r}; "
-                                 f"it has {sorted(self.variables)}")
+            raise ParameterError(f"block {ctx._path!r} ({self.type_name}) has no variable "
+                                 f"{name!r}{_close(name, self.variables)}")
         if var.causality == "parameter" and var.variability in ("constant", "fixed") and \
                 ctx._initialized:
             raise ParameterError(f"block {ctx._path!r}: parameter {name!r} is {var.variability} and "
                                  f"cannot change after initialization")
-        try:
-            arr = var.initial(ctx._n, value)
-        except ValueError as e:
-            raise ParameterError(f"block {ctx._path!r}: {e}") from None
-        if var.causality == "parameter":
-            check_value(ctx._path, var, arr)
+        arr = _checked_initial(ctx._path, self, var, ctx._n, value, True)
+        old = ctx.__dict__.get(name)
         ctx.__dict__[name] = arr
+        if var.causality == "parameter":
+            try:
+                self._run_parameter_checks(ctx)
+            except ParameterError:
+                ctx.__dict__[name] = old
+                raise
 
     def init(self, s: Context, t0: float) -> None:
         """Initialize derived values at the start time (states already hold their start values)."""
@@ -299,14 +421,40 @@ class Block:
         return f"<{self.type_name} block {getattr(self, 'name', '')!s}>".replace(" >", ">")
 
 
+def _checked_initial(path: str, block, var: Variable, n: int, value, given: bool) -> np.ndarray:
+    """``var.initial(n, value)`` with every failure a :class:`ParameterError` naming the block."""
+    try:
+        arr = var.initial(n, value)
+        if given or var.causality == "parameter":
+            check_range(var, arr)
+    except ValueError as e:
+        raise ParameterError(f"block {path!r} ({block.type_name}): {e}") from None
+    return arr
+
+
 def check_value(path: str, var: Variable, arr: np.ndarray) -> None:
-    """Range and finiteness check of a parameter value; raises naming block, variable and value."""
-    if var.type == "float" and not np.all(np.isfinite(arr)):
-        bad = arr[~np.isfinite(arr)].ravel()[0].item()
-        raise ParameterError(f"block {path!r}: parameter {var.name!r} = {bad!r} is not finite")
-    if var.min is not None and np.any(arr < var.min):
-        raise ParameterError(f"block {path!r}: parameter {var.name!r} = {arr[arr < var.min].ravel()[0].item()!r}"
-                             f" [{var.unit}] is below its minimum {var.min!r}")
-    if var.max is not None and np.any(arr > var.max):
-        raise ParameterError(f"block {path!r}: parameter {var.name!r} = {arr[arr > var.max].ravel()[0].item()!r}"
-                             f" [{var.unit}] is above its maximum {var.max!r}")
+    """Type, finiteness (parameters) and range check of a value; raises :class:`ParameterError`
+    naming block, variable, value and the allowed range."""
+    try:
+        check_type(var, arr)
+        check_range(var, arr)
+    except ValueError as e:
+        raise ParameterError(f"block {path!r}: {e}") from None
+
+
+def require(s: Context, ok, message: str, **values) -> None:
+    """In :meth:`Block.check_parameters`: raise :class:`ParameterError` unless ``ok`` holds for
+    every instance. ``message`` states the relation (``"mu_d <= mu_s"``); ``values`` are the
+    arrays it involves, shown for the first failing instance::
+
+        require(s, s.mu_d <= s.mu_s, "mu_d <= mu_s", mu_d=s.mu_d, mu_s=s.mu_s)
+    """
+    ok = np.asarray(ok, bool)
+    if np.all(ok):
+        return
+    bad = np.argwhere(~ok)[0]
+    i = int(bad[0]) if bad.size else 0
+    shown = ", ".join(f"{k} = {np.asarray(v).reshape(-1)[i] if np.asarray(v).size > 1 else np.asarray(v).item()!r}"
+                      for k, v in values.items())
+    raise ParameterError(f"block {s._path!r} ({s._block.type_name}): parameters must satisfy "
+                         f"{message}, but {shown} (instance {i})")

@@ -36,7 +36,7 @@ from . import units as _units
 from .block import Block, Context
 from .errors import (AlgebraicLoopError, DiagramError, ParameterError, ShapeMismatchError,
                      UnconnectedInputError, UnitMismatchError)
-from .variables import Variable
+from .variables import Input, Output, Parameter, Variable
 
 # --------------------------------------------------------------------------------- port references
 _REF = re.compile(r"^\s*([A-Za-z_][A-Za-z0-9_]*)\.([A-Za-z_][A-Za-z0-9_.]*?)\s*(\[(.*)\])?\s*$")
@@ -248,9 +248,10 @@ class DiagramBuilder:
         if not refs:
             raise DiagramError(f"exported input {name!r} needs at least one target port")
         v0 = self._port(refs[0], "input")
-        var = Variable(v0.start if start is None else start, unit or v0.unit, v0.min, v0.max,
-                       description or v0.description, refs[0].selected_shape(v0), v0.type, "input",
-                       v0.variability, None, name, required=v0.required and start is None)
+        var = Input(v0.start if start is None else start, unit=unit or v0.unit, min=v0.min,
+                    max=v0.max, description=description or v0.description,
+                    shape=refs[0].selected_shape(v0), type=v0.type, variability=v0.variability,
+                    name=name, required=v0.required and start is None)
         self._inputs[name] = ExportedInput(name, refs, var)
 
     def export_output(self, name: str, src, description: str = "") -> None:
@@ -259,8 +260,9 @@ class DiagramBuilder:
             raise DiagramError(f"duplicate exported port name {name!r} in diagram {self.name!r}")
         ref = PortRef.parse(src)
         v0 = self._port(ref, "output")
-        var = Variable(v0.start, v0.unit, v0.min, v0.max, description or v0.description,
-                       ref.selected_shape(v0), v0.type, "output", v0.variability, None, name)
+        var = Output(unit=v0.unit, start=v0.start, min=v0.min, max=v0.max,
+                     description=description or v0.description, shape=ref.selected_shape(v0),
+                     type=v0.type, variability=v0.variability, name=name)
         self._outputs[name] = ExportedOutput(name, ref, var)
 
     # ---- lookups with clear errors
@@ -436,18 +438,23 @@ class Diagram(Block):
         for ex in self.exported_inputs.values():
             self.declare(ex.name, ex.var)
         for ex in self.exported_outputs.values():
-            out = Variable(ex.var.start, ex.var.unit, ex.var.min, ex.var.max, ex.var.description,
-                           ex.var.shape, ex.var.type, "output", ex.var.variability,
-                           self._exported_dependencies(ex), ex.name)
+            out = ex.var.replace(depends_on=self._exported_dependencies(ex), name=ex.name)
             self.declare(ex.name, out)
         for bname, block in self.blocks.items():
             for pname, var in block.parameters.items():
-                v = Variable(self.values[bname].get(pname, var.start), var.unit, var.min, var.max,
-                             var.description, var.shape, var.type, "parameter", var.variability,
-                             None, source=var.source)
-                self.declare(f"{bname}.{pname}", v)
+                v = Parameter(self.values[bname].get(pname, var.start), unit=var.unit, min=var.min,
+                              max=var.max, description=var.description, shape=var.shape,
+                              type=var.type, variability=var.variability, source=var.source)
+                self._declare_nested(f"{bname}.{pname}", v)
         self.can_save_state = all(b.can_save_state for b in self.blocks.values())
         self.can_return_early = any(b.can_return_early for b in self.blocks.values())
+
+    def _declare_nested(self, name: str, var: Variable) -> None:
+        """A nested block's parameter as ``"blk.param"`` (its value was checked by that block)."""
+        var = var.named(name)
+        var._owner = self
+        self.variables[name] = var
+        self.__dict__.pop("_cache", None)
 
     # ---- analysis
     def _analyse(self):

@@ -11,6 +11,11 @@ class ParameterError(MicrocosimError, ValueError):
     """A parameter or start value that is unknown, of the wrong shape, out of range or not finite."""
 
 
+class DeclarationError(MicrocosimError, TypeError):
+    """A variable or block declaration that cannot be right (raised when the block class is created
+    or a variable is declared), naming the block class and the variable."""
+
+
 class DiagramError(MicrocosimError, ValueError):
     """A diagram that cannot be built: unknown or duplicate names, unconnected inputs, unit or shape
     mismatches, algebraic loops."""
@@ -36,6 +41,11 @@ class AlgebraicLoopError(DiagramError):
         self.cycle = list(cycle)
 
 
+class ContextError(MicrocosimError, AttributeError):
+    """A block read or wrote a name on its context that it did not declare (a typo, or a working
+    value that must be declared as ``State``/``Local``/``Work``)."""
+
+
 class SimulationError(MicrocosimError, RuntimeError):
     """A run that stopped early. ``result`` holds everything recorded up to the failure;
     ``block``, ``port``, ``time`` say where it happened."""
@@ -55,3 +65,8 @@ class LoopConvergenceError(SimulationError):
 
 class StepRejectedError(SimulationError):
     """A step could not be completed (error control gave up, or rollback is impossible)."""
+
+
+class ContractError(SimulationError):
+    """Check mode (``simulate(..., check=True)``): a block broke the block contract — an output not
+    written by ``output()``, an input or output array mutated in place instead of rebound."""

@@ -13,7 +13,7 @@ from scipy.linalg import expm
 
 from .block import Block
 from .timebase import HALF_TICK
-from .variables import Input, Output, Parameter, State
+from .variables import Input, Output, Parameter, State, Work
 
 
 class Constant(Block):
@@ -25,8 +25,8 @@ class Constant(Block):
     def __init__(self, value=None, unit: str = "1", shape=()):
         if value is not None or unit != "1" or shape != ():
             start = 0.0 if value is None else value
-            self.declare("value", Parameter(start, unit, shape=shape, variability="tunable"))
-            self.declare("y", Output(unit, shape=shape, depends_on=()))
+            self.declare("value", Parameter(start, unit=unit, shape=shape, variability="tunable"))
+            self.declare("y", Output(unit=unit, shape=shape, depends_on=()))
 
     def output(self, s, t):
         s.y = s.value
@@ -35,16 +35,16 @@ class Constant(Block):
 class Step(Block):
     """y = initial before t_step, final after (a time event at t_step)."""
 
-    t_step = Parameter(0.0, "s")
+    t_step = Parameter(0.0, unit="s")
     initial = Parameter(0.0)
     final = Parameter(1.0)
     y = Output(depends_on=())
 
     def __init__(self, unit: str = "1"):
         if unit != "1":
-            self.declare("initial", Parameter(0.0, unit))
-            self.declare("final", Parameter(1.0, unit))
-            self.declare("y", Output(unit, depends_on=()))
+            self.declare("initial", Parameter(0.0, unit=unit))
+            self.declare("final", Parameter(1.0, unit=unit))
+            self.declare("y", Output(unit=unit, depends_on=()))
 
     def output(self, s, t):
         s.y = np.where(t + HALF_TICK >= s.t_step, s.final, s.initial)
@@ -58,8 +58,8 @@ class Sine(Block):
     """y = offset + amplitude * sin(2 pi f t + phase)."""
 
     amplitude = Parameter(1.0)
-    frequency = Parameter(1.0, "Hz", min=0.0)
-    phase = Parameter(0.0, "rad")
+    frequency = Parameter(1.0, unit="Hz", min=0.0)
+    phase = Parameter(0.0, unit="rad")
     offset = Parameter(0.0)
     y = Output(depends_on=())
 
@@ -78,8 +78,8 @@ class Gain(Block):
         if k is not None:
             self.declare("k", Parameter(k, variability="tunable"))
         if unit_in != "1" or unit_out is not None:
-            self.declare("u", Input(None, unit_in))
-            self.declare("y", Output(unit_out or unit_in, depends_on=("u",)))
+            self.declare("u", Input(None, unit=unit_in))
+            self.declare("y", Output(unit=unit_out or unit_in, depends_on=("u",)))
 
     def output(self, s, t):
         s.y = s.k * s.u
@@ -92,9 +92,9 @@ class Sum(Block):
         self.signs = tuple(float(x) for x in signs)
         names = []
         for i, _ in enumerate(self.signs):
-            self.declare(f"u{i}", Input(None, unit, shape=shape))
+            self.declare(f"u{i}", Input(None, unit=unit, shape=shape))
             names.append(f"u{i}")
-        self.declare("y", Output(unit, shape=shape, depends_on=tuple(names)))
+        self.declare("y", Output(unit=unit, shape=shape, depends_on=tuple(names)))
         self._names = names
 
     def output(self, s, t):
@@ -111,8 +111,8 @@ class Mux(Block):
     def __init__(self, n: int = 2, unit: str = "1"):
         self._names = [f"u{i}" for i in range(int(n))]
         for name in self._names:
-            self.declare(name, Input(None, unit))
-        self.declare("y", Output(unit, shape=(int(n),), depends_on=tuple(self._names)))
+            self.declare(name, Input(None, unit=unit))
+        self.declare("y", Output(unit=unit, shape=(int(n),), depends_on=tuple(self._names)))
 
     def output(self, s, t):
         d = s.__dict__
@@ -137,17 +137,17 @@ class FirstOrder(Block):
     """y' = (K u - y) / tau with per-instance K and tau; exact for held or ramping inputs."""
 
     K = Parameter(1.0, description="static gain")
-    tau = Parameter(1.0, "s", min=0.0, description="time constant")
+    tau = Parameter(1.0, unit="s", min=0.0, description="time constant")
     u = Input()
     x = State(0.0)
     y = Output(depends_on=())
 
     def __init__(self, unit_in: str = "1", unit_out: str = "1"):
         if unit_in != "1" or unit_out != "1":
-            self.declare("K", Parameter(1.0, f"{unit_out}/{unit_in}" if unit_in != "1" else unit_out))
-            self.declare("u", Input(None, unit_in))
-            self.declare("x", State(0.0, unit_out))
-            self.declare("y", Output(unit_out, depends_on=()))
+            self.declare("K", Parameter(1.0, unit=f"{unit_out}/{unit_in}" if unit_in != "1" else unit_out))
+            self.declare("u", Input(None, unit=unit_in))
+            self.declare("x", State(0.0, unit=unit_out))
+            self.declare("y", Output(unit=unit_out, depends_on=()))
 
     def output(self, s, t):
         s.y = s.x
@@ -174,9 +174,9 @@ class StateSpace(Block):
             raise ValueError(f"StateSpace: inconsistent shapes A{self.A.shape} B{self.B.shape} "
                              f"C{self.C.shape} D{self.D.shape}")
         feed = tuple(["u"]) if np.any(self.D) else ()
-        self.declare("u", Input(None, unit_in, shape=(m,)))
+        self.declare("u", Input(None, unit=unit_in, shape=(m,)))
         self.declare("x", State(np.zeros(nx) if x0 is None else np.asarray(x0, float), shape=(nx,)))
-        self.declare("y", Output(unit_out, shape=(p,), depends_on=feed))
+        self.declare("y", Output(unit=unit_out, shape=(p,), depends_on=feed))
         self._disc: dict[float, tuple] = {}
 
     def discretize(self, h: float):
@@ -225,9 +225,9 @@ class TransferFunction(StateSpace):
             self.tf = control.ss2tf(ss)
         super().__init__(ss.A, ss.B, ss.C, ss.D, unit_in=unit_in, unit_out=unit_out)
         # scalar ports instead of 1-vectors: wrap the vector block
-        self.declare("u", Input(None, unit_in))
+        self.declare("u", Input(None, unit=unit_in))
         feed = ("u",) if np.any(self.D) else ()
-        self.declare("y", Output(unit_out, depends_on=feed))
+        self.declare("y", Output(unit=unit_out, depends_on=feed))
         if delay:
             raise ValueError("TransferFunction: pure input delays are modelled by a Delay block "
                              "in front of the transfer function")
@@ -250,15 +250,18 @@ class Delay(Block):
     start value). The input is sampled in ``output`` — where it is the value *at* that time under
     every master — so the delay is exact on the grid for ``delay`` >= one communication step."""
 
-    delay = Parameter(0.0, "s", min=0.0)
+    delay = Parameter(0.0, unit="s", min=0.0)
     u = Input(0.0)
     y = Output(depends_on=())
+    hist_t = Work(description="times of the past input samples, (capacity,)")
+    hist_u = Work(description="past input samples, (capacity, n)")
+    u_start = Work(description="the input's value at the start, (n,)")
 
     def __init__(self, unit: str = "1", capacity: int = 4096):
         self.capacity = int(capacity)
         if unit != "1":
-            self.declare("u", Input(0.0, unit))
-            self.declare("y", Output(unit, depends_on=()))
+            self.declare("u", Input(0.0, unit=unit))
+            self.declare("y", Output(unit=unit, depends_on=()))
 
     def init(self, s, t0):
         s.hist_t = np.full(self.capacity, -np.inf)

@@ -279,17 +279,17 @@ class FmuBlock(Block):
             vmax = float(v.max) if v.max is not None and kind != "bool" else None
             desc = v.description or ""
             if role == "parameter":
-                var = Parameter(start if start is not None else 0, unit, min=vmin, max=vmax, description=desc,
+                var = Parameter(start if start is not None else 0, unit=unit, min=vmin, max=vmax, description=desc,
                                 type=kind, variability="tunable" if v.variability == "tunable" else "fixed",
                                 source=f"FMU {md.modelName}")
             elif role == "input":
-                var = Input(start if start is not None else 0, unit, min=vmin, max=vmax, description=desc,
+                var = Input(start if start is not None else 0, unit=unit, min=vmin, max=vmax, description=desc,
                             type=kind, variability="discrete" if v.variability == "discrete" else "continuous")
             elif role == "output":
-                var = Output(unit, start=start if start is not None else 0, min=vmin, max=vmax, description=desc,
+                var = Output(unit=unit, start=start if start is not None else 0, min=vmin, max=vmax, description=desc,
                              type=kind, variability="discrete" if v.variability == "discrete" else "continuous")
             else:
-                var = Local(start if start is not None else 0, unit, description=desc, type=kind)
+                var = Local(start if start is not None else 0, unit=unit, description=desc, type=kind)
             self.declare(pname, var)
             self._fmitype[pname] = v.type
             fast = v.type in ("Real", "Float64")

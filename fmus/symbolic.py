@@ -116,14 +116,14 @@ class SymbolicBlock(Block):
         return sym
 
     def state(self, name, start=0.0, unit="1", description="", **kw):
-        return self._new("x", name, State(float(start), unit, description=description, **kw))
+        return self._new("x", name, State(float(start), unit=unit, description=description, **kw))
 
     def input(self, name, start=0.0, unit="1", description="", **kw):
-        return self._new("u", name, Input(float(start), unit, description=description, **kw))
+        return self._new("u", name, Input(float(start), unit=unit, description=description, **kw))
 
     def parameter(self, name, start=0.0, unit="1", description="", *, min=None, max=None,
                   variability="fixed", source=""):
-        return self._new("p", name, Parameter(float(start), unit, min=min, max=max,
+        return self._new("p", name, Parameter(float(start), unit=unit, min=min, max=max,
                                               description=description, variability=variability,
                                               source=source))
 
@@ -135,7 +135,7 @@ class SymbolicBlock(Block):
         """Declare output ``name = expr`` (x, u, p expressions; feed-through derived from it)."""
         self._outs.append((name, self._ca.SX(expr)))
         # provisional declaration; depends_on fixed at build
-        self.declare(name, Output(unit, description=description, depends_on=()))
+        self.declare(name, Output(unit=unit, description=description, depends_on=()))
         self._out_meta[name] = (unit, description)
 
     def event(self, indicator, reset: dict, direction: int = -1):
@@ -179,7 +179,7 @@ class SymbolicBlock(Block):
             for name, expr in self._outs:
                 deps = tuple(n for n, s in self._syms["u"] if ca.depends_on(expr, s))
                 unit, desc = self._out_meta[name]
-                self.declare(name, Output(unit, description=desc, depends_on=deps))
+                self.declare(name, Output(unit=unit, description=desc, depends_on=deps))
             self._funcs = {"f": F, "g": G, "z": Zf, "r": R, "X": X, "U": U, "P": P, "unames": unames}
             self._maps = {}
         return self._funcs

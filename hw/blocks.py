@@ -138,11 +138,11 @@ class StageController(CanBlock):
     """The XY stage controller: velocity commands out, encoder positions back (STAGE_CMD/STATUS)."""
 
     receives = ("STAGE_STATUS",)
-    resolution = Parameter(1e-8, "m", min=1e-12, description="position resolution of STAGE_STATUS")
-    v_cmd = Input((0.0, 0.0), "m/s", shape=(2,), description="velocity command")
-    pos = Output("m", shape=(2,), depends_on=(), description="measured position")
-    vel = Output("m/s", shape=(2,), depends_on=(), description="velocity from successive positions")
-    encoder = Output("1", shape=(2,), depends_on=(), description="floor(pos / resolution)")
+    resolution = Parameter(1e-8, unit="m", min=1e-12, description="position resolution of STAGE_STATUS")
+    v_cmd = Input((0.0, 0.0), unit="m/s", shape=(2,), description="velocity command")
+    pos = Output(unit="m", shape=(2,), depends_on=(), description="measured position")
+    vel = Output(unit="m/s", shape=(2,), depends_on=(), description="velocity from successive positions")
+    encoder = Output(unit="1", shape=(2,), depends_on=(), description="floor(pos / resolution)")
 
     def init(self, s, t0):
         super().init(s, t0)
@@ -188,11 +188,11 @@ class LaserController(CanBlock):
     """The laser's diode/shutter controller (LASER_CMD/STATUS)."""
 
     receives = ("LASER_STATUS",)
-    power_cmd = Input(0.0, "W", description="commanded average power")
-    rate_cmd = Input(5e3, "Hz", description="commanded repetition rate")
-    shutter = Input(0.0, "1", description="shutter open (> 0.5)")
-    power_meas = Output("W", depends_on=(), description="power reported by the controller")
-    interlock_state = Output("1", depends_on=(), description="1 when the controller reports its interlock open")
+    power_cmd = Input(0.0, unit="W", description="commanded average power")
+    rate_cmd = Input(5e3, unit="Hz", description="commanded repetition rate")
+    shutter = Input(0.0, unit="1", description="shutter open (> 0.5)")
+    power_meas = Output(unit="W", depends_on=(), description="power reported by the controller")
+    interlock_state = Output(unit="1", depends_on=(), description="1 when the controller reports its interlock open")
 
     def init(self, s, t0):
         super().init(s, t0)
@@ -230,9 +230,9 @@ class Tracker(CanBlock):
     """The image tracker: the latest TRACKER_POSE in pixels (and its heading)."""
 
     receives = ("TRACKER_POSE",)
-    px = Output("px", shape=(2,), depends_on=(), description="robot position in the image")
-    heading_meas = Output("rad", depends_on=(), description="robot heading")
-    in_view = Output("1", depends_on=(), description="1 once a pose has been received")
+    px = Output(unit="px", shape=(2,), depends_on=(), description="robot position in the image")
+    heading_meas = Output(unit="rad", depends_on=(), description="robot heading")
+    in_view = Output(unit="1", depends_on=(), description="1 once a pose has been received")
 
     def init(self, s, t0):
         super().init(s, t0)

@@ -859,23 +859,23 @@ def _make_block_class():
         solution; no states.
         """
 
-        a0 = Parameter(1610e-6, "m", min=0.0, source=src)
-        b0 = Parameter(805e-6, "m", min=0.0, source="NOTES item 11: a0/2")
-        c0 = Parameter(315e-6, "m", source=src)
-        d0 = Parameter(346.830e-6, "m", min=0.0, source=src)
-        h0 = Parameter(1252e-6, "m", min=0.0, source=src)
-        l0 = Parameter(7580e-6, "m", min=0.0, source=src)
-        xc1 = Parameter(-6538.861e-6, "m", source=src)
-        yc1 = Parameter(-214.721e-6, "m", source=src)
-        xc2 = Parameter(0.0, "m", source=src)
-        yc2 = Parameter(0.0, "m", source=src)
-        tip_side = Parameter(-1.0, "1", description="-1: tip offset toward the substrate, +1: away",
+        a0 = Parameter(1610e-6, unit="m", min=0.0, source=src)
+        b0 = Parameter(805e-6, unit="m", min=0.0, source="NOTES item 11: a0/2")
+        c0 = Parameter(315e-6, unit="m", source=src)
+        d0 = Parameter(346.830e-6, unit="m", min=0.0, source=src)
+        h0 = Parameter(1252e-6, unit="m", min=0.0, source=src)
+        l0 = Parameter(7580e-6, unit="m", min=0.0, source=src)
+        xc1 = Parameter(-6538.861e-6, unit="m", source=src)
+        yc1 = Parameter(-214.721e-6, unit="m", source=src)
+        xc2 = Parameter(0.0, unit="m", source=src)
+        yc2 = Parameter(0.0, unit="m", source=src)
+        tip_side = Parameter(-1.0, unit="1", description="-1: tip offset toward the substrate, +1: away",
                              source="NOTES item 12")
-        x1 = Input(0.0, "m")
-        y1 = Input(0.0, "m")
-        x2 = Input(0.0, "m")
-        y2 = Input(0.0, "m")
-        tip = Output("m", shape=(3,), depends_on=("x1", "y1", "x2", "y2"))
+        x1 = Input(0.0, unit="m")
+        y1 = Input(0.0, unit="m")
+        x2 = Input(0.0, unit="m")
+        y2 = Input(0.0, unit="m")
+        tip = Output(unit="m", shape=(3,), depends_on=("x1", "y1", "x2", "y2"))
 
         def init(self, s, t0):
             s.afam_w = None

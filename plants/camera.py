@@ -73,7 +73,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from cosim import Block, Input, Output, Parameter
+from cosim import Block, Input, Output, Parameter, Work
 from cosim.errors import ParameterError
 from cosim.timebase import HALF_TICK
 
@@ -143,35 +143,41 @@ class Camera(Block):
     pattern matching), 5.3.3 and 6.4.1 (rig); see the module docstring for the model.
     """
 
-    fps = Parameter(30.0, "Hz", min=1e-9, description="frame rate (assumed)")
-    phase = Parameter(0.0, "s", min=0.0, description="first trigger time after t0")
-    exposure = Parameter(5e-3, "s", min=0.0, description="exposure time (assumed); < 1/fps")
-    latency = Parameter(20e-3, "s", min=0.0,
+    period = Work(description="frame period per instance, (n,)")
+    t_first = Work(description="time of the first frame per instance, (n,)")
+    A = Work(description="arena-to-image matrices, (n, 2, 2)")
+    Adir = Work(description="direction matrices (no scaling), (n, 2, 2)")
+    cam = Work(description="frame pipeline memory")
+    tent = Work(description="tentative frame pipeline memory of the step in progress")
+    fps = Parameter(30.0, unit="Hz", min=1e-9, description="frame rate (assumed)")
+    phase = Parameter(0.0, unit="s", min=0.0, description="first trigger time after t0")
+    exposure = Parameter(5e-3, unit="s", min=0.0, description="exposure time (assumed); < 1/fps")
+    latency = Parameter(20e-3, unit="s", min=0.0,
                         description="processing latency after the exposure ends (assumed)")
-    width = Parameter(640.0, "px", min=1.0, description="sensor width", source="4.4.3")
-    height = Parameter(480.0, "px", min=1.0, description="sensor height", source="4.4.3")
-    scale = Parameter(1.25e-6, "m/px", min=0.0, description="object-space pixel size (assumed)")
-    principal = Parameter((320.0, 240.0), "px", shape=(2,),
+    width = Parameter(640.0, unit="px", min=1.0, description="sensor width", source="4.4.3")
+    height = Parameter(480.0, unit="px", min=1.0, description="sensor height", source="4.4.3")
+    scale = Parameter(1.25e-6, unit="m/px", min=0.0, description="object-space pixel size (assumed)")
+    principal = Parameter((320.0, 240.0), unit="px", shape=(2,),
                           description="pixel where the optical axis (laser spot) is imaged")
-    axis = Parameter((0.0, 0.0), "m", shape=(2,), description="lab point on the optical axis")
-    rotation = Parameter(0.0, "rad", description="camera rotation about the optical axis")
+    axis = Parameter((0.0, 0.0), unit="m", shape=(2,), description="lab point on the optical axis")
+    rotation = Parameter(0.0, unit="rad", description="camera rotation about the optical axis")
     flip_y = Parameter(True, type="bool", description="raster v axis opposite to lab y")
-    noise = Parameter(0.0, "px", min=0.0, description="Gaussian pixel noise (std, per axis)")
-    noise_heading = Parameter(0.0, "rad", min=0.0, description="Gaussian heading noise (std)")
-    quantum = Parameter(1.0, "px", min=0.0, description="pixel grid (1 = whole pixels, 0 = none)")
+    noise = Parameter(0.0, unit="px", min=0.0, description="Gaussian pixel noise (std, per axis)")
+    noise_heading = Parameter(0.0, unit="rad", min=0.0, description="Gaussian heading noise (std)")
+    quantum = Parameter(1.0, unit="px", min=0.0, description="pixel grid (1 = whole pixels, 0 = none)")
     seed = Parameter(0, type="int", description="noise seed (per instance)")
 
-    pos = Input(None, "m", shape=(2,), description="robot position on the arena")
-    heading = Input(0.0, "rad", description="robot heading in the lab frame")
-    stage = Input((0.0, 0.0), "m", shape=(2,), description="stage (arena) position")
+    pos = Input(None, unit="m", shape=(2,), description="robot position on the arena")
+    heading = Input(0.0, unit="rad", description="robot heading in the lab frame")
+    stage = Input((0.0, 0.0), unit="m", shape=(2,), description="stage (arena) position")
 
     _deps = ("pos", "heading", "stage")
-    px = Output("px", shape=(2,), depends_on=_deps, description="robot position in pixels")
-    heading_meas = Output("rad", depends_on=_deps, description="heading on the raster")
-    in_view = Output("1", depends_on=_deps, description="1 when the robot is in the field of view")
-    frame = Output("1", depends_on=_deps, description="number of frames published")
-    q_frame = Output("m", shape=(2,), depends_on=_deps, description="stage position at the frame")
-    t_frame = Output("s", depends_on=_deps, description="trigger time of the published frame")
+    px = Output(unit="px", shape=(2,), depends_on=_deps, description="robot position in pixels")
+    heading_meas = Output(unit="rad", depends_on=_deps, description="heading on the raster")
+    in_view = Output(unit="1", depends_on=_deps, description="1 when the robot is in the field of view")
+    frame = Output(unit="1", depends_on=_deps, description="number of frames published")
+    q_frame = Output(unit="m", shape=(2,), depends_on=_deps, description="stage position at the frame")
+    t_frame = Output(unit="s", depends_on=_deps, description="trigger time of the published frame")
 
     # ------------------------------------------------------------------ set-up
     def init(self, s, t0):

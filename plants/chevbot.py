@@ -57,7 +57,7 @@ import math
 import numpy as np
 from numba import njit
 
-from cosim import Block, Input, Output, Parameter, State
+from cosim import Block, Input, Output, Parameter, State, Work
 
 from .contact import (GRAVITY, clamp_normal, clamp_normal_np, point_contact, slip_update,
                       slip_update_np, stribeck_mu, stribeck_mu_np, two_contact_body)
@@ -283,42 +283,46 @@ class ChevBot1D(Block):
     ``t0``: the unloaded body, F = 0). NOTES items 5, 6, 8: see the module docstring.
     """
 
-    m1 = Parameter(TABLE_III_1D["m1"], "kg", min=0.0, description="mass of CTA and feet", source="Table III (1.095 ug)")
-    m2 = Parameter(TABLE_III_1D["m2"], "kg", min=0.0, description="mass of frame and dimple (1D lumping)",
+    k_normal = Work(description="contact normal forces of the last kernel step, (n, 2)")
+    k_lift = Work(description="lift-off flags of the last kernel step, (n, 2)")
+    k_fric = Work(description="friction forces of the last kernel step, (n, 2)")
+    k_stuck = Work(description="stick flags of the last kernel step, (n, 2)")
+    m1 = Parameter(TABLE_III_1D["m1"], unit="kg", min=0.0, description="mass of CTA and feet", source="Table III (1.095 ug)")
+    m2 = Parameter(TABLE_III_1D["m2"], unit="kg", min=0.0, description="mass of frame and dimple (1D lumping)",
                    source="Table III, 1D row (3.3054 ug)")
-    k = Parameter(TABLE_III_1D["k"], "N/m", min=0.0, description="CTA spring constant k_b", source="Table III")
-    b = Parameter(TABLE_III_1D["b"], "kg/s", min=0.0, description="CTA damping", source="Table III")
-    h_d = Parameter(TABLE_III_1D["h_d"], "m", min=0.0, description="dimple height", source="Table III (20 um)")
-    l0 = Parameter(TABLE_III_1D["l0"], "m", min=0.0, description="CTA rest length", source="Table III (170 um)")
+    k = Parameter(TABLE_III_1D["k"], unit="N/m", min=0.0, description="CTA spring constant k_b", source="Table III")
+    b = Parameter(TABLE_III_1D["b"], unit="kg/s", min=0.0, description="CTA damping", source="Table III")
+    h_d = Parameter(TABLE_III_1D["h_d"], unit="m", min=0.0, description="dimple height", source="Table III (20 um)")
+    l0 = Parameter(TABLE_III_1D["l0"], unit="m", min=0.0, description="CTA rest length", source="Table III (170 um)")
     mu_s = Parameter(TABLE_III_1D["mu_s"], shape=(2,), min=0.0, description="static friction [feet, dimple]",
                      source="Table III")
     mu_d = Parameter(TABLE_III_1D["mu_d"], shape=(2,), min=0.0, description="dynamic friction [feet, dimple]",
                      source="Table III")
-    k_v = Parameter(TABLE_III_1D["k_v"], "N*s/m", shape=(2,), min=0.0, description="viscous friction [feet, dimple]",
+    k_v = Parameter(TABLE_III_1D["k_v"], unit="N*s/m", shape=(2,), min=0.0, description="viscous friction [feet, dimple]",
                     source="Table III")
-    v_stribeck = Parameter(0.0, "m/s", shape=(2,), min=0.0,
+    v_stribeck = Parameter(0.0, unit="m/s", shape=(2,), min=0.0,
                            description="Stribeck velocity (0: Coulomb, as printed)")
-    eps_v = Parameter(0.0, "m/s", shape=(2,), min=0.0, description="Algorithm 4-1 stick threshold epsilon")
-    g = Parameter(GRAVITY, "m/s^2", description="gravity")
-    dt_internal = Parameter(5e-9, "s", min=1e-15, description="internal sub-step")
+    eps_v = Parameter(0.0, unit="m/s", shape=(2,), min=0.0, description="Algorithm 4-1 stick threshold epsilon")
+    g = Parameter(GRAVITY, unit="m/s^2", description="gravity")
+    dt_internal = Parameter(5e-9, unit="s", min=1e-15, description="internal sub-step")
 
-    F = Input(None, "N", description="CTA actuator force (push along the CTA line)")
+    F = Input(None, unit="N", description="CTA actuator force (push along the CTA line)")
 
-    u1 = State(0.0, "m", description="feet displacement from rest")
-    u2 = State(0.0, "m", description="frame displacement from rest")
-    v1 = State(0.0, "m/s")
-    v2 = State(0.0, "m/s")
+    u1 = State(0.0, unit="m", description="feet displacement from rest")
+    u2 = State(0.0, unit="m", description="frame displacement from rest")
+    v1 = State(0.0, unit="m/s")
+    v2 = State(0.0, unit="m/s")
 
-    x1 = Output("m", depends_on=(), description="feet position")
-    x2 = Output("m", depends_on=(), description="frame position")
-    x1_dot = Output("m/s", depends_on=())
-    x2_dot = Output("m/s", depends_on=())
-    x = Output("m", depends_on=(), description="robot position: centre-of-mass displacement")
-    v = Output("m/s", depends_on=(), description="robot velocity: centre-of-mass velocity")
-    beta = Output("rad", depends_on=(), description="tilt angle (eq. 4-10)")
-    length = Output("m", depends_on=(), description="CTA line length L")
-    normal = Output("N", shape=(2,), depends_on=(), description="normal force [feet, dimple]")
-    friction = Output("N", shape=(2,), depends_on=(), description="friction force [feet, dimple]")
+    x1 = Output(unit="m", depends_on=(), description="feet position")
+    x2 = Output(unit="m", depends_on=(), description="frame position")
+    x1_dot = Output(unit="m/s", depends_on=())
+    x2_dot = Output(unit="m/s", depends_on=())
+    x = Output(unit="m", depends_on=(), description="robot position: centre-of-mass displacement")
+    v = Output(unit="m/s", depends_on=(), description="robot velocity: centre-of-mass velocity")
+    beta = Output(unit="rad", depends_on=(), description="tilt angle (eq. 4-10)")
+    length = Output(unit="m", depends_on=(), description="CTA line length L")
+    normal = Output(unit="N", shape=(2,), depends_on=(), description="normal force [feet, dimple]")
+    friction = Output(unit="N", shape=(2,), depends_on=(), description="friction force [feet, dimple]")
     stuck = Output(shape=(2,), depends_on=(), description="1 = stuck, 0 = slipping [feet, dimple]")
     liftoff = Output(shape=(2,), depends_on=(), description="1 = normal force clamped at 0 in the last step")
 
@@ -330,9 +334,9 @@ class ChevBot1D(Block):
         if self.flight:
             self.declare("restitution", Parameter(0.0, min=0.0, max=1.0,
                                                   description="vertical restitution at landing (0: plastic)"))
-            self.declare("z", State((0.0, 0.0), "m", shape=(2,), description="height of [feet, dimple]"))
-            self.declare("vz", State((0.0, 0.0), "m/s", shape=(2,), description="vertical velocity"))
-            self.declare("height", Output("m", shape=(2,), depends_on=(),
+            self.declare("z", State((0.0, 0.0), unit="m", shape=(2,), description="height of [feet, dimple]"))
+            self.declare("vz", State((0.0, 0.0), unit="m/s", shape=(2,), description="vertical velocity"))
+            self.declare("height", Output(unit="m", shape=(2,), depends_on=(),
                                           description="height of [feet, dimple] above the substrate"))
             self.declare("liftoff", Output(shape=(2,), depends_on=(),
                                            description="1 = contact airborne during the last step"))
@@ -634,48 +638,50 @@ class ChevBot2D(Block):
     describe the last sub-step (at ``t0``: weights only).
     """
 
-    m11 = Parameter(TABLE_III_2D["m11"], "kg", min=0.0, source="Table III (1.1324 ug)")
-    m12 = Parameter(TABLE_III_2D["m12"], "kg", min=0.0, source="Table III (1.1324 ug)")
-    m2 = Parameter(TABLE_III_2D["m2"], "kg", min=0.0, description="frame mass (2D lumping)",
+    k_normal = Work(description="contact normal forces of the last kernel step, (n, 3)")
+    k_lift = Work(description="lift-off flags of the last kernel step, (n, 3)")
+    m11 = Parameter(TABLE_III_2D["m11"], unit="kg", min=0.0, source="Table III (1.1324 ug)")
+    m12 = Parameter(TABLE_III_2D["m12"], unit="kg", min=0.0, source="Table III (1.1324 ug)")
+    m2 = Parameter(TABLE_III_2D["m2"], unit="kg", min=0.0, description="frame mass (2D lumping)",
                    source="Table III, 2D row (1.5098 ug)")
-    k = Parameter(TABLE_III_2D["k"], "N/m", min=0.0, source="Table III")
-    b = Parameter(TABLE_III_2D["b"], "kg/s", min=0.0, source="Table III")
-    h_d = Parameter(TABLE_III_2D["h_d"], "m", min=0.0, source="Table III")
-    l0 = Parameter(TABLE_III_2D["l0"], "m", min=0.0, source="Table III")
-    I = Parameter(TABLE_III_2D["I"], "kg*m^2", min=0.0, source="Table III (5.0957e-2 ug um^2)")
-    r = Parameter([TABLE_III_2D["r11"], TABLE_III_2D["r12"]], "m", shape=(2,), min=0.0,
+    k = Parameter(TABLE_III_2D["k"], unit="N/m", min=0.0, source="Table III")
+    b = Parameter(TABLE_III_2D["b"], unit="kg/s", min=0.0, source="Table III")
+    h_d = Parameter(TABLE_III_2D["h_d"], unit="m", min=0.0, source="Table III")
+    l0 = Parameter(TABLE_III_2D["l0"], unit="m", min=0.0, source="Table III")
+    I = Parameter(TABLE_III_2D["I"], unit="kg*m^2", min=0.0, source="Table III (5.0957e-2 ug um^2)")
+    r = Parameter([TABLE_III_2D["r11"], TABLE_III_2D["r12"]], unit="m", shape=(2,), min=0.0,
                   description="feet distance to centre [11, 12]", source="Table III")
-    th_feet = Parameter([TABLE_III_2D["th11"], TABLE_III_2D["th12"]], "rad", shape=(2,),
+    th_feet = Parameter([TABLE_III_2D["th11"], TABLE_III_2D["th12"]], unit="rad", shape=(2,),
                         description="feet configuration angles [11, 12]", source="Table III")
     mu_s = Parameter(TABLE_III_2D["mu_s"], shape=(3,), min=0.0, source="Table III",
                      description="static friction [foot 11, foot 12, dimple]")
     mu_d = Parameter(TABLE_III_2D["mu_d"], shape=(3,), min=0.0, source="Table III",
                      description="dynamic friction [foot 11, foot 12, dimple]")
-    k_v = Parameter(TABLE_III_2D["k_v"], "N*s/m", shape=(3,), min=0.0, source="Table III")
-    v_stribeck = Parameter(0.0, "m/s", shape=(3,), min=0.0)
-    g = Parameter(GRAVITY, "m/s^2")
-    dt_internal = Parameter(5e-9, "s", min=1e-15)
+    k_v = Parameter(TABLE_III_2D["k_v"], unit="N*s/m", shape=(3,), min=0.0, source="Table III")
+    v_stribeck = Parameter(0.0, unit="m/s", shape=(3,), min=0.0)
+    g = Parameter(GRAVITY, unit="m/s^2")
+    dt_internal = Parameter(5e-9, unit="s", min=1e-15)
 
-    F = Input(None, "N", description="CTA force along the body axis")
-    F_lat = Input(0.0, "N", description="lateral actuator force component (body frame)")
+    F = Input(None, unit="N", description="CTA force along the body axis")
+    F_lat = Input(0.0, unit="N", description="lateral actuator force component (body frame)")
 
-    pos = State(0.0, "m", shape=(2,), description="frame position x2")
-    vel = State(0.0, "m/s", shape=(2,))
-    q = State(0.0, "m", shape=(2,), description="spring deflection x2 - x1 - R l0")
-    v_feet_s = State(0.0, "m/s", shape=(2,))
-    theta_s = State(0.0, "rad")
-    omega_s = State(0.0, "rad/s")
+    pos = State(0.0, unit="m", shape=(2,), description="frame position x2")
+    vel = State(0.0, unit="m/s", shape=(2,))
+    q = State(0.0, unit="m", shape=(2,), description="spring deflection x2 - x1 - R l0")
+    v_feet_s = State(0.0, unit="m/s", shape=(2,))
+    theta_s = State(0.0, unit="rad")
+    omega_s = State(0.0, unit="rad/s")
     stuck_s = State(1.0, shape=(3,))
 
-    x = Output("m", depends_on=())
-    y = Output("m", depends_on=())
-    theta = Output("rad", depends_on=(), description="heading (body axis feet -> frame)")
-    vx = Output("m/s", depends_on=())
-    vy = Output("m/s", depends_on=())
-    omega = Output("rad/s", depends_on=())
-    x_feet = Output("m", shape=(2,), depends_on=(), description="feet body position x1")
-    v_feet = Output("m/s", shape=(2,), depends_on=())
-    normal = Output("N", shape=(3,), depends_on=())
+    x = Output(unit="m", depends_on=())
+    y = Output(unit="m", depends_on=())
+    theta = Output(unit="rad", depends_on=(), description="heading (body axis feet -> frame)")
+    vx = Output(unit="m/s", depends_on=())
+    vy = Output(unit="m/s", depends_on=())
+    omega = Output(unit="rad/s", depends_on=())
+    x_feet = Output(unit="m", shape=(2,), depends_on=(), description="feet body position x1")
+    v_feet = Output(unit="m/s", shape=(2,), depends_on=())
+    normal = Output(unit="N", shape=(3,), depends_on=())
     stuck = Output(shape=(3,), depends_on=())
     liftoff = Output(shape=(3,), depends_on=())
 

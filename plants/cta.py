@@ -89,29 +89,29 @@ class CTA(Block):
     against a spring k; bodies downstream take it as their actuator force input ``F``.
     """
 
-    alpha = Parameter(TABLE_II["alpha_Si"].value, "1/K", min=0.0, description="thermal expansion coefficient",
+    alpha = Parameter(TABLE_II["alpha_Si"].value, unit="1/K", min=0.0, description="thermal expansion coefficient",
                       source="Table II alpha_Si")
-    L = Parameter(TABLE_II["l_b"].value, "m", min=0.0, description="beam length", source="Table II l_b")
-    theta = Parameter(TABLE_II["alpha_b"].value, "rad", min=0.0, max=np.pi / 2,
+    L = Parameter(TABLE_II["l_b"].value, unit="m", min=0.0, description="beam length", source="Table II l_b")
+    theta = Parameter(TABLE_II["alpha_b"].value, unit="rad", min=0.0, max=np.pi / 2,
                       description="beam angle", source="Table II alpha_b")
-    dT = Input(None, "K", description="actuator temperature rise above ambient")
-    d = Output("m", depends_on=("dT",), description="shuttle displacement d_T (eq. 4-4 corrected)")
-    F = Output("N", depends_on=("dT",), description="actuator force F = k d_T")
-    dL = Output("m", depends_on=("dT",), description="beam elongation (eq. 4-3)")
+    dT = Input(None, unit="K", description="actuator temperature rise above ambient")
+    d = Output(unit="m", depends_on=("dT",), description="shuttle displacement d_T (eq. 4-4 corrected)")
+    F = Output(unit="N", depends_on=("dT",), description="actuator force F = k d_T")
+    dL = Output(unit="m", depends_on=("dT",), description="beam elongation (eq. 4-3)")
 
     def __init__(self, stiffness: str = "table"):
         if stiffness not in ("table", "eq4-5"):
             raise ValueError(f"CTA: stiffness must be 'table' or 'eq4-5', got {stiffness!r}")
         self.stiffness = stiffness
         if stiffness == "table":
-            self.declare("k", Parameter(TABLE_III_CTA["k_b"].value, "N/m", min=0.0,
+            self.declare("k", Parameter(TABLE_III_CTA["k_b"].value, unit="N/m", min=0.0,
                                         description="actuator stiffness", source="Table III k_b"))
         else:
-            self.declare("N", Parameter(_G["N"], "1", min=0.0, description="number of beams",
+            self.declare("N", Parameter(_G["N"], unit="1", min=0.0, description="number of beams",
                                         source="Table II N"))
-            self.declare("A", Parameter(_G["A"], "m^2", min=0.0, description="beam cross section W_b*tau_b",
+            self.declare("A", Parameter(_G["A"], unit="m^2", min=0.0, description="beam cross section W_b*tau_b",
                                         source="Table II W_b, tau_b"))
-            self.declare("E", Parameter(_G["E"], "Pa", min=0.0, description="Young's modulus",
+            self.declare("E", Parameter(_G["E"], unit="Pa", min=0.0, description="Young's modulus",
                                         source="Table II E_Si"))
 
     def stiffness_of(self, s):

@@ -81,7 +81,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from cosim import Block, Input, Output, Parameter, State
+from cosim import Block, Input, Local, Output, Parameter, State
 
 __all__ = ["beam_inertia", "serpentine_kx", "serpentine_ky", "lever_ratio", "thermal_expansion",
            "leg_displacement", "resonance_frequency", "eta_poles", "TABLE_V", "TABLE_VII",
@@ -223,31 +223,33 @@ class ETA(Block):
     Defaults: left leg of Tables V/VII (:data:`PRESET_LEFT`).
     """
 
-    E = Parameter(PRESET_LEFT["E"], "Pa", min=0.0, source="Table V")
-    l_o = Parameter(PRESET_LEFT["l_o"], "m", min=0.0, description="vertical beam length", source="Table V")
-    l_p = Parameter(PRESET_LEFT["l_p"], "m", min=0.0, description="horizontal beam length", source="Table V")
-    t_b = Parameter(PRESET_LEFT["t_b"], "m", min=0.0, description="in-plane beam width", source="Table V")
-    h = Parameter(PRESET_LEFT["h"], "m", min=0.0, description="device layer thickness", source="Table V")
-    N = Parameter(PRESET_LEFT["N"], "1", min=0.0, description="serpentine pattern repeats", source="Table V")
-    N_s = Parameter(PRESET_LEFT["N_s"], "1", min=0.0, description="serpentine springs", source="Table V")
-    m = Parameter(PRESET_LEFT["m"], "kg", min=0.0, description="actuator mass", source="Table V (ug)")
-    beta = Parameter(PRESET_LEFT["beta"], "1", min=0.0, description="lever ratio 5-2", source="Table VII")
-    alpha = Parameter(ALPHA_SI, "1/K", description="thermal expansion", source="Table II")
-    L0 = Parameter(PRESET_LEFT["L0"], "m", min=0.0, description="equivalent serpentine length",
+    E = Parameter(PRESET_LEFT["E"], unit="Pa", min=0.0, source="Table V")
+    l_o = Parameter(PRESET_LEFT["l_o"], unit="m", min=0.0, description="vertical beam length", source="Table V")
+    l_p = Parameter(PRESET_LEFT["l_p"], unit="m", min=0.0, description="horizontal beam length", source="Table V")
+    t_b = Parameter(PRESET_LEFT["t_b"], unit="m", min=0.0, description="in-plane beam width", source="Table V")
+    h = Parameter(PRESET_LEFT["h"], unit="m", min=0.0, description="device layer thickness", source="Table V")
+    N = Parameter(PRESET_LEFT["N"], unit="1", min=0.0, description="serpentine pattern repeats", source="Table V")
+    N_s = Parameter(PRESET_LEFT["N_s"], unit="1", min=0.0, description="serpentine springs", source="Table V")
+    m = Parameter(PRESET_LEFT["m"], unit="kg", min=0.0, description="actuator mass", source="Table V (ug)")
+    beta = Parameter(PRESET_LEFT["beta"], unit="1", min=0.0, description="lever ratio 5-2", source="Table VII")
+    alpha = Parameter(ALPHA_SI, unit="1/K", description="thermal expansion", source="Table II")
+    L0 = Parameter(PRESET_LEFT["L0"], unit="m", min=0.0, description="equivalent serpentine length",
                    source="Table VII dL / (alpha * 475 K)")
-    zeta = Parameter(0.05, "1", min=0.0, description="damping ratio (not in Table V)",
+    zeta = Parameter(0.05, unit="1", min=0.0, description="damping ratio (not in Table V)",
                      source="NOTES item 5 (Table III)")
     lever_in_mass = Parameter(False, type="bool", description="effective mass beta*m (5-6) "
                               "instead of m (5-7)")
 
-    dT = Input(None, "K", description="temperature rise of the actuator")
-    x = State(0.0, "m", description="serpentine expansion L - L0")
-    v = State(0.0, "m/s", description="expansion rate")
-    d = Output("m", depends_on=(), description="leg displacement (5-3)")
-    F = Output("N", depends_on=("dT",), description="thermal driving force at the leg")
-    k = Output("N/m", depends_on=(), description="N_s k_y")
-    k_leg = Output("N/m", depends_on=(), description="stiffness referred to the leg N_s k_y / beta^2")
-    f_n = Output("Hz", depends_on=(), description="resonance (5-7, with lever_in_mass)")
+    dT = Input(None, unit="K", description="temperature rise of the actuator")
+    x = State(0.0, unit="m", description="serpentine expansion L - L0")
+    v = State(0.0, unit="m/s", description="expansion rate")
+    d = Output(unit="m", depends_on=(), description="leg displacement (5-3)")
+    F = Output(unit="N", depends_on=("dT",), description="thermal driving force at the leg")
+    k = Output(unit="N/m", depends_on=(), description="N_s k_y")
+    k_leg = Output(unit="N/m", depends_on=(), description="stiffness referred to the leg N_s k_y / beta^2")
+    f_n = Output(unit="Hz", depends_on=(), description="resonance (5-7, with lever_in_mass)")
+    ktot = Local(0.0, unit="N/m", description="total serpentine stiffness N_s k_y")
+    wn = Local(0.0, unit="rad/s", description="natural angular frequency sqrt(ktot / m_eff)")
 
     def _mech(self, s):
         I = beam_inertia(s.t_b, s.h)

@@ -149,26 +149,26 @@ class LaserSource(Block):
     ``duty == 0``, a ``width`` outside 10-40 ns (pulsed and burst instances).
     """
 
-    rate = Parameter(5e3, "Hz", min=0.0, description="repetition rate", source="section 4.4.1 (0.5-60 kHz)")
-    width = Parameter(20e-9, "s", min=0.0, description="pulse width (used when duty == 0)",
+    rate = Parameter(5e3, unit="Hz", min=0.0, description="repetition rate", source="section 4.4.1 (0.5-60 kHz)")
+    width = Parameter(20e-9, unit="s", min=0.0, description="pulse width (used when duty == 0)",
                       source="section 4.4.1 (10-40 ns)")
-    duty = Parameter(0.0, "1", min=0.0, max=1.0, description="on-fraction of the period; > 0 overrides width",
+    duty = Parameter(0.0, unit="1", min=0.0, max=1.0, description="on-fraction of the period; > 0 overrides width",
                      source="NOTES.md item 10")
-    pulses_per_burst = Parameter(50, "1", min=1, type="int", description="pulses per burst",
+    pulses_per_burst = Parameter(50, unit="1", min=1, type="int", description="pulses per burst",
                                  source="section 6.5.2 (50 pulses per burst)")
-    burst_delay = Parameter(0.3, "s", min=0.0, description="silence between bursts",
+    burst_delay = Parameter(0.3, unit="s", min=0.0, description="silence between bursts",
                             source="section 6.5.2 (300 ms)")
-    t_start = Parameter(0.0, "s", description="first pulse rising edge / emission start")
-    P_max = Parameter(LASER_RIG["power_max"].value, "W", min=0.0, description="maximum average power",
+    t_start = Parameter(0.0, unit="s", description="first pulse rising edge / emission start")
+    P_max = Parameter(LASER_RIG["power_max"].value, unit="W", min=0.0, description="maximum average power",
                       source="section 4.4.1 (2 W)")
-    spot_dx = Parameter(LASER_RIG["spot_dx"].value, "m", min=0.0, description="spot 1/e^2 diameter along x")
-    spot_dy = Parameter(LASER_RIG["spot_dy"].value, "m", min=0.0, description="spot 1/e^2 diameter along y")
-    shutter = Input(1.0, "1", description="shutter open (> 0.5) or closed")
-    offset = Input(np.zeros(2), "m", shape=(2,), description="spot centre in the lab frame")
-    robot_pos = Input(np.zeros(2), "m", shape=(2,), description="robot centre in the lab frame")
-    robot_phi = Input(0.0, "rad", description="robot heading in the lab frame")
-    energy_acc = State(0.0, "J", description="emitted energy since the start")
-    pulse_acc = State(0.0, "1", description="pulses emitted since the start")
+    spot_dx = Parameter(LASER_RIG["spot_dx"].value, unit="m", min=0.0, description="spot 1/e^2 diameter along x")
+    spot_dy = Parameter(LASER_RIG["spot_dy"].value, unit="m", min=0.0, description="spot 1/e^2 diameter along y")
+    shutter = Input(1.0, unit="1", description="shutter open (> 0.5) or closed")
+    offset = Input(np.zeros(2), unit="m", shape=(2,), description="spot centre in the lab frame")
+    robot_pos = Input(np.zeros(2), unit="m", shape=(2,), description="robot centre in the lab frame")
+    robot_phi = Input(0.0, unit="rad", description="robot heading in the lab frame")
+    energy_acc = State(0.0, unit="J", description="emitted energy since the start")
+    pulse_acc = State(0.0, unit="1", description="pulses emitted since the start")
 
     def __init__(self, regions: dict | None = None, shape=(1.0,), mode: str = "pulsed",
                  power_from: str = "power", check_rig_limits: bool = True):
@@ -189,26 +189,26 @@ class LaserSource(Block):
             raise ValueError(f"LaserSource: power_from must be 'power' or 'current', got {power_from!r}")
         self.power_from = power_from
         self.check_rig_limits = bool(check_rig_limits)
-        self.declare("mode", Parameter(MODES[mode], "1", min=0, max=2, type="int",
+        self.declare("mode", Parameter(MODES[mode], unit="1", min=0, max=2, type="int",
                                        description="0 = CW, 1 = pulsed, 2 = burst"))
         if power_from == "power":
-            self.declare("P_avg", Input(None, "W", description="average power setting"))
+            self.declare("P_avg", Input(None, unit="W", description="average power setting"))
             src = ("P_avg", "shutter")
         else:
-            self.declare("current", Input(None, "A", description="diode current"))
-            self.declare("I_th", Parameter(np.nan, "A", description="diode threshold current (must be set)"))
-            self.declare("slope_eff", Parameter(np.nan, "W/A", min=0.0,
+            self.declare("current", Input(None, unit="A", description="diode current"))
+            self.declare("I_th", Parameter(np.nan, unit="A", description="diode threshold current (must be set)"))
+            self.declare("slope_eff", Parameter(np.nan, unit="W/A", min=0.0,
                                                 description="average power per ampere above threshold (must be set)"))
             src = ("current", "shutter")
         R = len(self.region_names)
         allin = src + ("offset", "robot_pos", "robot_phi")
-        self.declare("power", Output("W", depends_on=src, description="emitted optical power"))
-        self.declare("irradiance", Output("W/m^2", depends_on=src, description="peak irradiance at spot centre"))
-        self.declare("P_regions", Output("W", shape=(R,), depends_on=allin, description="power on each region"))
-        self.declare("E_regions", Output("W/m^2", shape=(R,), depends_on=allin,
+        self.declare("power", Output(unit="W", depends_on=src, description="emitted optical power"))
+        self.declare("irradiance", Output(unit="W/m^2", depends_on=src, description="peak irradiance at spot centre"))
+        self.declare("P_regions", Output(unit="W", shape=(R,), depends_on=allin, description="power on each region"))
+        self.declare("E_regions", Output(unit="W/m^2", shape=(R,), depends_on=allin,
                                          description="mean irradiance on each region"))
-        self.declare("energy", Output("J", depends_on=(), description="emitted energy since the start"))
-        self.declare("pulses", Output("1", depends_on=(), description="pulses emitted since the start"))
+        self.declare("energy", Output(unit="J", depends_on=(), description="emitted energy since the start"))
+        self.declare("pulses", Output(unit="1", depends_on=(), description="pulses emitted since the start"))
 
     # ------------------------------------------------------------------ timing on the tick grid
     def init(self, s, t0):

@@ -207,44 +207,44 @@ class SerpenBotDynamics(Block):
     sub-steps per communication step comes from the smallest ``dt_max`` in the batch.
     """
 
-    m1 = Parameter(_M1, "kg", min=0.0, description="body mass", source="5.2.2: 11.8 x legs (Table V)")
-    I = Parameter(_I1, "kg*m^2", min=0.0, description="body moment of inertia",
+    m1 = Parameter(_M1, unit="kg", min=0.0, description="body mass", source="5.2.2: 11.8 x legs (Table V)")
+    I = Parameter(_I1, unit="kg*m^2", min=0.0, description="body moment of inertia",
                   source="plate 647x445 um (6.1)")
-    m2 = Parameter(np.array([_ML, _MR]), "kg", min=0.0, shape=(2,),
+    m2 = Parameter(np.array([_ML, _MR]), unit="kg", min=0.0, shape=(2,),
                    description="leg masses m21, m22 (referred to leg tip)", source="Table V, VII")
-    k = Parameter(np.array([_KL, _KR]), "N/m", min=0.0, shape=(2,),
+    k = Parameter(np.array([_KL, _KR]), unit="N/m", min=0.0, shape=(2,),
                   description="leg stiffness k1, k2 along X_R", source="eq. 5-5, Table V, VII")
-    k_lat = Parameter(np.array([_KL, _KR]), "N/m", min=0.0, shape=(2,),
+    k_lat = Parameter(np.array([_KL, _KR]), unit="N/m", min=0.0, shape=(2,),
                       description="leg stiffness across X_R (printed: isotropic)")
-    b = Parameter(np.array([_BL, _BR]), "kg/s", min=0.0, shape=(2,), description="leg damping b1, b2",
+    b = Parameter(np.array([_BL, _BR]), unit="kg/s", min=0.0, shape=(2,), description="leg damping b1, b2",
                   source="zeta = 0.05 (NOTES item 5)")
-    l0 = Parameter(_L0, "m", shape=(2, 2), description="leg attachment/rest offsets in body axes",
+    l0 = Parameter(_L0, unit="m", shape=(2, 2), description="leg attachment/rest offsets in body axes",
                    source="6.1 body 647x445 um (Fig. 6-3 missing)")
-    mu_s = Parameter(0.4, "1", min=0.0, source="Table III")
-    mu_d = Parameter(0.33, "1", min=0.0, source="Table III")
-    load_share = Parameter(np.array([0.5, 0.25, 0.25]), "1", min=0.0, shape=(3,),
+    mu_s = Parameter(0.4, unit="1", min=0.0, source="Table III")
+    mu_d = Parameter(0.33, unit="1", min=0.0, source="Table III")
+    load_share = Parameter(np.array([0.5, 0.25, 0.25]), unit="1", min=0.0, shape=(3,),
                            description="weight share dimple / left leg / right leg")
-    adhesion = Parameter(np.zeros(3), "N", min=0.0, shape=(3,),
+    adhesion = Parameter(np.zeros(3), unit="N", min=0.0, shape=(3,),
                          description="extra normal load (surface forces) dimple / left / right")
-    dt_max = Parameter(2e-8, "s", min=0.0, description="largest internal sub-step")
+    dt_max = Parameter(2e-8, unit="s", min=0.0, description="largest internal sub-step")
 
-    F_L = Input(None, "N", description="ETA force on the left leg along X_R")
-    F_R = Input(None, "N", description="ETA force on the right leg along X_R")
+    F_L = Input(None, unit="N", description="ETA force on the left leg along X_R")
+    F_R = Input(None, unit="N", description="ETA force on the right leg along X_R")
 
-    pos = State(np.zeros(2), "m", shape=(2,))
-    vel = State(np.zeros(2), "m/s", shape=(2,))
-    heading = State(0.0, "rad")
-    rate = State(0.0, "rad/s")
-    leg_pos = State(_L0, "m", shape=(2, 2), description="leg positions (world)")
-    leg_vel = State(np.zeros((2, 2)), "m/s", shape=(2, 2))
+    pos = State(np.zeros(2), unit="m", shape=(2,))
+    vel = State(np.zeros(2), unit="m/s", shape=(2,))
+    heading = State(0.0, unit="rad")
+    rate = State(0.0, unit="rad/s")
+    leg_pos = State(_L0, unit="m", shape=(2, 2), description="leg positions (world)")
+    leg_vel = State(np.zeros((2, 2)), unit="m/s", shape=(2, 2))
 
-    x = Output("m", depends_on=())
-    y = Output("m", depends_on=())
-    phi = Output("rad", depends_on=())
-    v = Output("m/s", shape=(2,), depends_on=())
-    omega = Output("rad/s", depends_on=())
-    q = Output("m", shape=(2,), depends_on=(), description="leg stretch along X_R")
-    q_lat = Output("m", shape=(2,), depends_on=(), description="leg stretch across X_R")
+    x = Output(unit="m", depends_on=())
+    y = Output(unit="m", depends_on=())
+    phi = Output(unit="rad", depends_on=())
+    v = Output(unit="m/s", shape=(2,), depends_on=())
+    omega = Output(unit="rad/s", depends_on=())
+    q = Output(unit="m", shape=(2,), depends_on=(), description="leg stretch along X_R")
+    q_lat = Output(unit="m", shape=(2,), depends_on=(), description="leg stretch across X_R")
 
     def init(self, s, t0):
         # legs start at rest at their attachment points of the initial body pose
@@ -319,16 +319,16 @@ class LegSpeeds(Block):
     1e-4 m/(s*A), only sets the scale, and its sign is the design's travel direction.
     """
 
-    K_l = Parameter(np.array([1e-4, 1e-4]), "m/(s*A)", shape=(2,), variability="tunable",
+    K_l = Parameter(np.array([1e-4, 1e-4]), unit="m/(s*A)", shape=(2,), variability="tunable",
                     description="laser gain (empirical)")
-    f_n = Parameter(np.array(TABLE_VIII[28]["f_n"]), "Hz", min=0.0, shape=(2,),
+    f_n = Parameter(np.array(TABLE_VIII[28]["f_n"]), unit="Hz", min=0.0, shape=(2,),
                     description="leg resonances", source="Table VIII (design 28), our reading")
-    zeta = Parameter(np.array([0.05, 0.05]), "1", min=0.0, shape=(2,), source="NOTES item 5")
-    I_L = Input(None, "A")
-    I_R = Input(None, "A")
-    f = Input(None, "Hz")
-    v_L = Output("m/s", depends_on=("I_L", "f"))
-    v_R = Output("m/s", depends_on=("I_R", "f"))
+    zeta = Parameter(np.array([0.05, 0.05]), unit="1", min=0.0, shape=(2,), source="NOTES item 5")
+    I_L = Input(None, unit="A")
+    I_R = Input(None, unit="A")
+    f = Input(None, unit="Hz")
+    v_L = Output(unit="m/s", depends_on=("I_L", "f"))
+    v_R = Output(unit="m/s", depends_on=("I_R", "f"))
 
     def output(self, s, t):
         s.v_L = leg_speed(s.K_l[:, 0], s.I_L, s.f, s.f_n[:, 0], s.zeta[:, 0])
@@ -348,17 +348,17 @@ class DifferentialDrive(Block):
     6.1).
     """
 
-    l = Parameter(445e-6, "m", min=0.0, description="distance between the legs", source="6.1")
-    v_L = Input(None, "m/s")
-    v_R = Input(None, "m/s")
-    px = State(0.0, "m")
-    py = State(0.0, "m")
-    th = State(0.0, "rad")
-    x = Output("m", depends_on=())
-    y = Output("m", depends_on=())
-    theta = Output("rad", depends_on=())
-    v = Output("m/s", depends_on=("v_L", "v_R"))
-    omega = Output("rad/s", depends_on=("v_L", "v_R"))
+    l = Parameter(445e-6, unit="m", min=0.0, description="distance between the legs", source="6.1")
+    v_L = Input(None, unit="m/s")
+    v_R = Input(None, unit="m/s")
+    px = State(0.0, unit="m")
+    py = State(0.0, unit="m")
+    th = State(0.0, unit="rad")
+    x = Output(unit="m", depends_on=())
+    y = Output(unit="m", depends_on=())
+    theta = Output(unit="rad", depends_on=())
+    v = Output(unit="m/s", depends_on=("v_L", "v_R"))
+    omega = Output(unit="rad/s", depends_on=("v_L", "v_R"))
 
     def output(self, s, t):
         s.x, s.y, s.theta = s.px.copy(), s.py.copy(), s.th.copy()

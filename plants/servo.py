@@ -60,7 +60,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from cosim import Block, Input, Output, Parameter
+from cosim import Block, Input, Output, Parameter, Work
 
 from .camera import camera_matrix, hash_uniform
 
@@ -133,34 +133,36 @@ class VisualServo(Block):
     Equations and decisions: module docstring.
     """
 
+    sv = Work(description="servo memory (last sample, Jacobian estimate, previous error)")
+    tent = Work(description="tentative servo memory of the step in progress (committed in output)")
     gain = Parameter(0.5, min=0.0, description="K_img, fraction of the error removed per frame",
                      source="eq. 6-22")
-    J0 = Parameter(tuple(map(tuple, camera_matrix(1.25e-6)[()])), "px/m", shape=(2, 2),
+    J0 = Parameter(tuple(map(tuple, camera_matrix(1.25e-6)[()])), unit="px/m", shape=(2, 2),
                    description="initial image Jacobian guess", source="eq. 6-20")
     broyden_step = Parameter(1.0, min=0.0, description="alpha in 6-21 (1 = as printed, 0 = off)",
                              source="eq. 6-21")
-    min_dq = Parameter(1e-6, "m", min=0.0, description="smallest stage move used by 6-21")
+    min_dq = Parameter(1e-6, unit="m", min=0.0, description="smallest stage move used by 6-21")
     online = Parameter(False, type="bool", description="keep updating J while servoing")
     ident_frames = Parameter(0, type="int", min=0, description="random-probe frames at start")
-    probe = Parameter(1e-5, "m", min=0.0, description="probe displacement per identification frame")
+    probe = Parameter(1e-5, unit="m", min=0.0, description="probe displacement per identification frame")
     seed = Parameter(0, type="int", description="seed of the probe directions")
-    spot = Parameter((320.0, 240.0), "px", shape=(2,), description="laser spot pixel s_c")
-    max_offset = Parameter(80.0, "px", min=0.0, description="largest offset", source="6.4.2")
-    period = Parameter(1.0 / 30.0, "s", min=1e-12, description="frame period (camera 1/fps)")
+    spot = Parameter((320.0, 240.0), unit="px", shape=(2,), description="laser spot pixel s_c")
+    max_offset = Parameter(80.0, unit="px", min=0.0, description="largest offset", source="6.4.2")
+    period = Parameter(1.0 / 30.0, unit="s", min=1e-12, description="frame period (camera 1/fps)")
 
-    px = Input(None, "px", shape=(2,), description="measured robot pixel position s_r")
-    heading = Input(0.0, "rad", description="measured heading (camera heading_meas)")
-    in_view = Input(1.0, "1", description="1 when the measurement is valid")
-    frame = Input(None, "1", description="frame counter")
-    q = Input(None, "m", shape=(2,), description="stage position at the frame")
-    offset = Input((0.0, 0.0), "px", shape=(2,), description="laser-spot offset, robot frame")
+    px = Input(None, unit="px", shape=(2,), description="measured robot pixel position s_r")
+    heading = Input(0.0, unit="rad", description="measured heading (camera heading_meas)")
+    in_view = Input(1.0, unit="1", description="1 when the measurement is valid")
+    frame = Input(None, unit="1", description="frame counter")
+    q = Input(None, unit="m", shape=(2,), description="stage position at the frame")
+    offset = Input((0.0, 0.0), unit="px", shape=(2,), description="laser-spot offset, robot frame")
 
-    v_cmd = Output("m/s", shape=(2,), depends_on=_DEPS, description="stage velocity command")
-    q_cmd = Output("m", shape=(2,), depends_on=_DEPS, description="stage position target")
-    J = Output("px/m", shape=(2, 2), depends_on=_DEPS, description="image Jacobian estimate")
-    err = Output("px", shape=(2,), depends_on=_DEPS, description="s_c - s_o")
-    desired = Output("px", shape=(2,), depends_on=_DEPS, description="robot-centre pixel target")
-    s_o = Output("px", shape=(2,), depends_on=_DEPS, description="camera-space laser target point")
+    v_cmd = Output(unit="m/s", shape=(2,), depends_on=_DEPS, description="stage velocity command")
+    q_cmd = Output(unit="m", shape=(2,), depends_on=_DEPS, description="stage position target")
+    J = Output(unit="px/m", shape=(2, 2), depends_on=_DEPS, description="image Jacobian estimate")
+    err = Output(unit="px", shape=(2,), depends_on=_DEPS, description="s_c - s_o")
+    desired = Output(unit="px", shape=(2,), depends_on=_DEPS, description="robot-centre pixel target")
+    s_o = Output(unit="px", shape=(2,), depends_on=_DEPS, description="camera-space laser target point")
 
     def init(self, s, t0):
         n = s.n

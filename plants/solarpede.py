@@ -201,51 +201,51 @@ class SolarPede(Block):
     the batch sets the count.
     """
 
-    N = Parameter(6.0, "1", min=0.0, description="chevron beams", source="3.4")
-    theta = Parameter(np.deg2rad(3.4), "rad", description="beam angle", source="3.4")
-    E = Parameter(165e9, "Pa", min=0.0, source="Table II")
-    A = Parameter(5e-6 * 20e-6, "m^2", min=0.0, description="beam cross-section", source="Table II")
-    L = Parameter(200.25e-6, "m", min=0.0, description="beam length", source="Table II")
-    lam = Parameter(4e-8, "m/V^2", min=0.0, description="stroke per V^2 (empirical)")
-    f_BW = Parameter(556.8 / (2 * np.pi), "Hz", min=0.0, source="NOTES item 1 (eq. 4-19)")
-    duty = Parameter(0.5, "1", min=0.0, max=1.0, description="heated (stance) fraction")
-    phase = Parameter(np.array(GAITS["wave"]), "1", shape=(4,), description="leg phases [cycles]")
-    leg_scale = Parameter(np.ones(4), "1", min=0.0, shape=(4,), variability="tunable",
+    N = Parameter(6.0, unit="1", min=0.0, description="chevron beams", source="3.4")
+    theta = Parameter(np.deg2rad(3.4), unit="rad", description="beam angle", source="3.4")
+    E = Parameter(165e9, unit="Pa", min=0.0, source="Table II")
+    A = Parameter(5e-6 * 20e-6, unit="m^2", min=0.0, description="beam cross-section", source="Table II")
+    L = Parameter(200.25e-6, unit="m", min=0.0, description="beam length", source="Table II")
+    lam = Parameter(4e-8, unit="m/V^2", min=0.0, description="stroke per V^2 (empirical)")
+    f_BW = Parameter(556.8 / (2 * np.pi), unit="Hz", min=0.0, source="NOTES item 1 (eq. 4-19)")
+    duty = Parameter(0.5, unit="1", min=0.0, max=1.0, description="heated (stance) fraction")
+    phase = Parameter(np.array(GAITS["wave"]), unit="1", shape=(4,), description="leg phases [cycles]")
+    leg_scale = Parameter(np.ones(4), unit="1", min=0.0, shape=(4,), variability="tunable",
                           description="per-leg drive factor")
-    leg_x = Parameter(_LEG_X, "m", shape=(4,), description="lateral leg offsets (FL, FR, RL, RR)")
-    swing_contact = Parameter(0.05, "1", min=0.0, description="contact weight of a swing foot")
-    mu_s = Parameter(0.4, "1", min=0.0, source="Table III")
-    mu_d = Parameter(0.33, "1", min=0.0, source="Table III")
-    M = Parameter(10e-9, "kg", min=0.0, description="body (load) mass")
-    m_f = Parameter(1.095e-9, "kg", min=0.0, description="foot mass", source="Table III m_1")
-    c = Parameter(6.8e-5, "kg/s", min=0.0, description="leg damping", source="Table III b")
-    I_M = Parameter(10e-9 * (600e-6 ** 2 + 600e-6 ** 2) / 12, "kg*m^2", min=0.0,
+    leg_x = Parameter(_LEG_X, unit="m", shape=(4,), description="lateral leg offsets (FL, FR, RL, RR)")
+    swing_contact = Parameter(0.05, unit="1", min=0.0, description="contact weight of a swing foot")
+    mu_s = Parameter(0.4, unit="1", min=0.0, source="Table III")
+    mu_d = Parameter(0.33, unit="1", min=0.0, source="Table III")
+    M = Parameter(10e-9, unit="kg", min=0.0, description="body (load) mass")
+    m_f = Parameter(1.095e-9, unit="kg", min=0.0, description="foot mass", source="Table III m_1")
+    c = Parameter(6.8e-5, unit="kg/s", min=0.0, description="leg damping", source="Table III b")
+    I_M = Parameter(10e-9 * (600e-6 ** 2 + 600e-6 ** 2) / 12, unit="kg*m^2", min=0.0,
                     description="body inertia (600 um plate)")
-    M_p = Parameter(10e-9, "kg", min=0.0, description="payload mass (conveyor)")
-    dt_max = Parameter(1e-7, "s", min=0.0, description="largest internal sub-step")
+    M_p = Parameter(10e-9, unit="kg", min=0.0, description="payload mass (conveyor)")
+    dt_max = Parameter(1e-7, unit="s", min=0.0, description="largest internal sub-step")
 
-    V = Input(None, "V", description="drive voltage")
-    f = Input(None, "Hz", description="gait frequency")
+    V = Input(None, unit="V", description="drive voltage")
+    f = Input(None, unit="Hz", description="gait frequency")
 
-    body = State(np.zeros(7), "1", shape=(7,), description="X, Y, phi, v, omega, p, v_p")
-    ext = State(np.zeros(4), "m", shape=(4,), description="leg extensions")
-    foot_v = State(np.zeros(4), "m/s", shape=(4,))
-    stroke = State(np.zeros(4), "m", shape=(4,))
-    cycle = State(0.0, "1", description="gait phase [cycles]")
-    leg_F = State(np.zeros(4), "N", shape=(4,))
-    stick = State(np.ones(4), "1", shape=(4,), description="1 where a foot contact sticks")
+    body = State(np.zeros(7), unit="1", shape=(7,), description="X, Y, phi, v, omega, p, v_p")
+    ext = State(np.zeros(4), unit="m", shape=(4,), description="leg extensions")
+    foot_v = State(np.zeros(4), unit="m/s", shape=(4,))
+    stroke = State(np.zeros(4), unit="m", shape=(4,))
+    cycle = State(0.0, unit="1", description="gait phase [cycles]")
+    leg_F = State(np.zeros(4), unit="N", shape=(4,))
+    stick = State(np.ones(4), unit="1", shape=(4,), description="1 where a foot contact sticks")
 
-    x = Output("m", depends_on=())
-    y = Output("m", depends_on=())
-    phi = Output("rad", depends_on=())
-    v = Output("m/s", depends_on=())
-    omega = Output("rad/s", depends_on=())
-    p = Output("m", depends_on=())
-    v_p = Output("m/s", depends_on=())
-    F = Output("N", shape=(4,), depends_on=())
-    F_sum = Output("N", depends_on=())
-    M_z = Output("N*m", depends_on=())
-    delta = Output("m", shape=(4,), depends_on=())
+    x = Output(unit="m", depends_on=())
+    y = Output(unit="m", depends_on=())
+    phi = Output(unit="rad", depends_on=())
+    v = Output(unit="m/s", depends_on=())
+    omega = Output(unit="rad/s", depends_on=())
+    p = Output(unit="m", depends_on=())
+    v_p = Output(unit="m/s", depends_on=())
+    F = Output(unit="N", shape=(4,), depends_on=())
+    F_sum = Output(unit="N", depends_on=())
+    M_z = Output(unit="N*m", depends_on=())
+    delta = Output(unit="m", shape=(4,), depends_on=())
 
     def __init__(self, mode: str = "crawler", gait: str = "wave"):
         if mode not in MODES:
@@ -253,7 +253,7 @@ class SolarPede(Block):
         if gait not in GAITS:
             raise ValueError(f"SolarPede gait must be one of {sorted(GAITS)}, got {gait!r}")
         self.mode, self.gait = mode, gait
-        self.declare("phase", Parameter(np.array(GAITS[gait]), "1", shape=(4,),
+        self.declare("phase", Parameter(np.array(GAITS[gait]), unit="1", shape=(4,),
                                         description=f"leg phases [cycles] ({gait})"))
 
     def output(self, s, t):

@@ -87,20 +87,20 @@ class Stage(Block):
     """
 
     mode = Parameter(0, type="int", min=0, max=1, description="0: velocity command, 1: position")
-    v_max = Parameter((4e-4, 4e-4), "m/s", shape=(2,), min=0.0, description="speed limit (assumed)")
-    a_max = Parameter((2e-2, 2e-2), "m/s^2", shape=(2,), min=1e-300,
+    v_max = Parameter((4e-4, 4e-4), unit="m/s", shape=(2,), min=0.0, description="speed limit (assumed)")
+    a_max = Parameter((2e-2, 2e-2), unit="m/s^2", shape=(2,), min=1e-300,
                       description="acceleration limit (assumed)")
-    resolution = Parameter(1e-7, "m", min=1e-300, description="encoder resolution (assumed)")
+    resolution = Parameter(1e-7, unit="m", min=1e-300, description="encoder resolution (assumed)")
 
-    v_cmd = Input((0.0, 0.0), "m/s", shape=(2,), description="velocity command (mode 0)")
-    p_cmd = Input((0.0, 0.0), "m", shape=(2,), description="position command (mode 1)")
+    v_cmd = Input((0.0, 0.0), unit="m/s", shape=(2,), description="velocity command (mode 0)")
+    p_cmd = Input((0.0, 0.0), unit="m", shape=(2,), description="position command (mode 1)")
 
-    x = State((0.0, 0.0), "m", shape=(2,), description="position")
-    v = State((0.0, 0.0), "m/s", shape=(2,), description="velocity")
+    x = State((0.0, 0.0), unit="m", shape=(2,), description="position")
+    v = State((0.0, 0.0), unit="m/s", shape=(2,), description="velocity")
 
-    pos = Output("m", shape=(2,), depends_on=(), description="position")
-    vel = Output("m/s", shape=(2,), depends_on=(), description="velocity")
-    encoder = Output("1", shape=(2,), depends_on=(), description="encoder counts floor(pos/res)")
+    pos = Output(unit="m", shape=(2,), depends_on=(), description="position")
+    vel = Output(unit="m/s", shape=(2,), depends_on=(), description="velocity")
+    encoder = Output(unit="1", shape=(2,), depends_on=(), description="encoder counts floor(pos/res)")
 
     def output(self, s, t):
         s.pos = s.x.copy()

@@ -75,32 +75,32 @@ class OptoThermalLumped(Block):
     displacement; use :class:`OptoThermalFirstOrder` for the identified gain, or identify h / A_l.
     """
 
-    R = Parameter(_LUMPED["R"], "1", min=0.0, max=1.0, description="surface reflectance",
+    R = Parameter(_LUMPED["R"], unit="1", min=0.0, max=1.0, description="surface reflectance",
                   source="not in seed: Fresnel, Si at 532 nm")
-    A_r = Parameter(_LUMPED["A_r"], "m^2", min=0.0, description="actuator (heat-loss) area",
+    A_r = Parameter(_LUMPED["A_r"], unit="m^2", min=0.0, description="actuator (heat-loss) area",
                     source="Table II: N l_b W_b")
-    h = Parameter(_LUMPED["h"], "W/(m^2*K)", min=0.0, description="heat transfer coefficient",
+    h = Parameter(_LUMPED["h"], unit="W/(m^2*K)", min=0.0, description="heat transfer coefficient",
                   source="Table II: k_air / tau_air")
-    rho = Parameter(_LUMPED["rho"], "kg/m^3", min=0.0, description="density", source="Table II rho_Si")
-    V = Parameter(_LUMPED["V"], "m^3", min=0.0, description="actuator volume",
+    rho = Parameter(_LUMPED["rho"], unit="kg/m^3", min=0.0, description="density", source="Table II rho_Si")
+    V = Parameter(_LUMPED["V"], unit="m^3", min=0.0, description="actuator volume",
                   source="Table II: N l_b W_b tau_b")
-    c = Parameter(_LUMPED["c"], "J/(kg*K)", min=0.0, description="specific heat", source="Table II C_v-Si")
-    T_inf = Parameter(_LUMPED["T_inf"], "K", min=0.0, description="ambient temperature",
+    c = Parameter(_LUMPED["c"], unit="J/(kg*K)", min=0.0, description="specific heat", source="Table II C_v-Si")
+    T_inf = Parameter(_LUMPED["T_inf"], unit="K", min=0.0, description="ambient temperature",
                       source="not in seed: room temperature")
-    x = State(0.0, "K", description="temperature rise T - T_inf")
-    T = Output("K", depends_on=(), description="actuator temperature")
-    dT = Output("K", depends_on=(), description="temperature rise T - T_inf")
+    x = State(0.0, unit="K", description="temperature rise T - T_inf")
+    T = Output(unit="K", depends_on=(), description="actuator temperature")
+    dT = Output(unit="K", depends_on=(), description="temperature rise T - T_inf")
 
     def __init__(self, input: str = "E"):
         if input not in ("E", "P"):
             raise ValueError(f"OptoThermalLumped: input must be 'E' (W/m^2) or 'P' (W), got {input!r}")
         self.input = input
         if input == "E":
-            self.declare("E", Input(None, "W/m^2", description="irradiance on the heated area"))
-            self.declare("A_l", Parameter(_LUMPED["A_l"], "m^2", min=0.0, description="laser-heated area",
+            self.declare("E", Input(None, unit="W/m^2", description="irradiance on the heated area"))
+            self.declare("A_l", Parameter(_LUMPED["A_l"], unit="m^2", min=0.0, description="laser-heated area",
                                           source="Table II: = A_r (spot covers the CTA)"))
         else:
-            self.declare("P", Input(None, "W", description="optical power incident on the heated area"))
+            self.declare("P", Input(None, unit="W", description="optical power incident on the heated area"))
 
     # closed-form characteristics (also used by tests and identification)
     def gain(self, s):
@@ -149,22 +149,22 @@ class OptoThermalFirstOrder(Block):
     gain with the measured pole (the text's "corrected" 2 ms is the "corrected" preset).
     """
 
-    tau = Parameter(FIRST_ORDER["untethered"].tau, "s", min=0.0, description="time constant")
-    k = Parameter(TABLE_III_CTA["k_b"].value, "N/m", min=0.0, description="actuator stiffness for F = k d",
+    tau = Parameter(FIRST_ORDER["untethered"].tau, unit="s", min=0.0, description="time constant")
+    k = Parameter(TABLE_III_CTA["k_b"].value, unit="N/m", min=0.0, description="actuator stiffness for F = k d",
                   source="Table III k_b")
-    E = Input(None, "W/m^2", description="irradiance on the actuator")
-    x = State(0.0, "m", description="displacement state")
-    d = Output("m", depends_on=(), description="actuator displacement")
-    F = Output("N", depends_on=(), description="actuator force k d")
+    E = Input(None, unit="W/m^2", description="irradiance on the actuator")
+    x = State(0.0, unit="m", description="displacement state")
+    d = Output(unit="m", depends_on=(), description="actuator displacement")
+    F = Output(unit="N", depends_on=(), description="actuator force k d")
 
     def __init__(self, preset: str = "untethered"):
         if preset not in FIRST_ORDER:
             raise ValueError(f"OptoThermalFirstOrder: unknown preset {preset!r}; choose from {sorted(FIRST_ORDER)}")
         p = FIRST_ORDER[preset]
         self.preset = preset
-        self.declare("K", Parameter(p.K, "m^3/W", min=0.0, description="steady-state displacement per irradiance",
+        self.declare("K", Parameter(p.K, unit="m^3/W", min=0.0, description="steady-state displacement per irradiance",
                                     source=p.source))
-        self.declare("tau", Parameter(p.tau, "s", min=0.0, description="time constant", source=p.source))
+        self.declare("tau", Parameter(p.tau, unit="s", min=0.0, description="time constant", source=p.source))
 
     def output(self, s, t):
         s.d = s.x

@@ -75,7 +75,7 @@ def test_linear_extrapolation_never_crosses_an_event():
     from test_cosim_masters import Pulses
 
     class ShiftedPulses(Pulses):
-        shift = Parameter(0.0, "s")
+        shift = Parameter(0.0, unit="s")
 
         def output(self, s, t):
             phase = (t - s.shift + 0.5e-12) % self.period

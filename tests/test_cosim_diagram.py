@@ -12,11 +12,11 @@ from cosim.library import Constant, FirstOrder, Gain, StateSpace
 class Heater(Block):
     """dT/dt = (P/C - T/(R C)), output T in K."""
 
-    R = Parameter(10.0, "K/W", min=0.0)
-    C = Parameter(1e-3, "J/K", min=0.0)
-    P = Input(None, "W")
-    T = State(0.0, "K")
-    T_out = Output("K", depends_on=())
+    R = Parameter(10.0, unit="K/W", min=0.0)
+    C = Parameter(1e-3, unit="J/K", min=0.0)
+    P = Input(None, unit="W")
+    T = State(0.0, unit="K")
+    T_out = Output(unit="K", depends_on=())
 
     def output(self, s, t):
         s.T_out = s.T
@@ -28,8 +28,8 @@ class Heater(Block):
 
 
 class Source(Block):
-    P = Output("mW", depends_on=())
-    level = Parameter(5.0, "mW")
+    P = Output(unit="mW", depends_on=())
+    level = Parameter(5.0, unit="mW")
 
     def output(self, s, t):
         s.P = s.level
@@ -148,13 +148,13 @@ def test_slices_of_vector_ports():
 
 
 def test_parameter_errors_name_block_variable_and_value():
-    with pytest.raises(ParameterError, match=r"block 'heat': parameter 'R' = -1.0 \[K/W\] is below its minimum 0.0"):
+    with pytest.raises(ParameterError, match=r"block 'heat' \(Heater\): parameter 'R' = -1.0 \[K/W\] is below its minimum 0.0"):
         Heater().create_context(1, path="heat", R=-1.0)
-    with pytest.raises(ParameterError, match=r"block 'heater': parameter 'R' = -2.0"):
+    with pytest.raises(ParameterError, match=r"block 'heater' \(Heater\): parameter 'R' = -2.0"):
         simulate(Heater(), 1.0, step=0.1, values={"heater.R": [1.0, -2.0], "heater.P": 1.0}, n=2)
     with pytest.raises(ParameterError, match=r"parameter 'C' = nan is not finite"):
         Heater().create_context(1, path="heat", C=np.nan)
-    with pytest.raises(ParameterError, match=r"has no variable\(s\) \['RR'\]"):
+    with pytest.raises(ParameterError, match=r"block 'heat' \(Heater\) has no variable 'RR'; did you mean 'R'"):
         Heater().create_context(1, path="heat", RR=1.0)
     b = DiagramBuilder("d")
     b.add("heat", Heater())
@@ -167,7 +167,7 @@ def test_parameter_errors_name_block_variable_and_value():
 class Blowup(Block):
     """y = 1/(t0 - t): becomes infinite at t0."""
 
-    t0 = Parameter(0.35, "s")
+    t0 = Parameter(0.35, unit="s")
     y = Output(depends_on=())
 
     def output(self, s, t):

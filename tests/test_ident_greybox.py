@@ -15,14 +15,14 @@ class SlidingBody(Block):
     m v' = K u - b v - Fc tanh(v / vs). The test's reference: numpy RK4 with 20 sub-steps per
     communication step (a different integrator from the estimator's CasADi RK4)."""
 
-    m = Parameter(4.4e-9, "kg", min=0.0)
-    K = Parameter(1e-6, "N/W")
-    b = Parameter(6.8e-5, "kg/s", min=0.0)
-    Fc = Parameter(3e-7, "N", min=0.0)
-    vs = Parameter(1e-3, "m/s", min=0.0)
-    u = Input(None, "W")
-    v = State(0.0, "m/s")
-    y = Output("m/s", depends_on=())
+    m = Parameter(4.4e-9, unit="kg", min=0.0)
+    K = Parameter(1e-6, unit="N/W")
+    b = Parameter(6.8e-5, unit="kg/s", min=0.0)
+    Fc = Parameter(3e-7, unit="N", min=0.0)
+    vs = Parameter(1e-3, unit="m/s", min=0.0)
+    u = Input(None, unit="W")
+    v = State(0.0, unit="m/s")
+    y = Output(unit="m/s", depends_on=())
 
     def output(self, s, t):
         s.y = s.v

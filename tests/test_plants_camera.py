@@ -13,13 +13,13 @@ SCALE = 1.25e-6
 class Jump(Block):
     """pos = p0 before t_s, p1 from t_s on (a time event); heading likewise."""
 
-    p0 = Parameter((0.0, 0.0), "m", shape=(2,))
-    p1 = Parameter((0.0, 0.0), "m", shape=(2,))
-    h0 = Parameter(0.0, "rad")
-    h1 = Parameter(0.0, "rad")
-    t_s = Parameter(0.0, "s")
-    pos = Output("m", shape=(2,), depends_on=())
-    heading = Output("rad", depends_on=())
+    p0 = Parameter((0.0, 0.0), unit="m", shape=(2,))
+    p1 = Parameter((0.0, 0.0), unit="m", shape=(2,))
+    h0 = Parameter(0.0, unit="rad")
+    h1 = Parameter(0.0, unit="rad")
+    t_s = Parameter(0.0, unit="s")
+    pos = Output(unit="m", shape=(2,), depends_on=())
+    heading = Output(unit="rad", depends_on=())
 
     def output(self, s, t):
         after = t + HALF_TICK >= s.t_s
@@ -32,9 +32,9 @@ class Jump(Block):
 
 
 class Ramp(Block):
-    p0 = Parameter((0.0, 0.0), "m", shape=(2,))
-    vel = Parameter((0.0, 0.0), "m/s", shape=(2,))
-    pos = Output("m", shape=(2,), depends_on=())
+    p0 = Parameter((0.0, 0.0), unit="m", shape=(2,))
+    vel = Parameter((0.0, 0.0), unit="m/s", shape=(2,))
+    pos = Output(unit="m", shape=(2,), depends_on=())
 
     def output(self, s, t):
         s.pos = s.p0 + s.vel * t

@@ -18,11 +18,11 @@ SPOT = np.array([320.0, 240.0])
 class Robot(Block):
     """Robot on the arena at constant velocity and fixed heading."""
 
-    p0 = Parameter((0.0, 0.0), "m", shape=(2,))
-    vel = Parameter((0.0, 0.0), "m/s", shape=(2,))
-    theta = Parameter(0.0, "rad")
-    pos = Output("m", shape=(2,), depends_on=())
-    heading = Output("rad", depends_on=())
+    p0 = Parameter((0.0, 0.0), unit="m", shape=(2,))
+    vel = Parameter((0.0, 0.0), unit="m/s", shape=(2,))
+    theta = Parameter(0.0, unit="rad")
+    pos = Output(unit="m", shape=(2,), depends_on=())
+    heading = Output(unit="rad", depends_on=())
 
     def output(self, s, t):
         s.pos = s.p0 + s.vel * t

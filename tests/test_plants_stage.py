@@ -42,7 +42,7 @@ class Steps(Block):
 
     def __init__(self, values, dt=0.01, unit="m/s"):
         self.values, self.dt = np.asarray(values, float), dt
-        self.declare("y", Output(unit, shape=(2,), depends_on=()))
+        self.declare("y", Output(unit=unit, shape=(2,), depends_on=()))
 
     def output(self, s, t):
         k = min(int(np.floor((t + HALF_TICK) / self.dt)), len(self.values) - 1)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from cosim import Block, Output, Parameter
+from cosim import Block, Output, Parameter, Work
 from cosim.timebase import HALF_TICK
 
 
@@ -25,7 +25,7 @@ class Playback(Block):
         if np.any(np.diff(self.times) <= 0):
             raise ValueError("Playback: times must increase strictly")
         self.before = float(before)
-        self.declare("y", Output(unit, depends_on=()))
+        self.declare("y", Output(unit=unit, depends_on=()))
 
     def _value(self, t):
         k = np.searchsorted(self.times, t + HALF_TICK, side="right") - 1
@@ -50,6 +50,8 @@ class DelayedTransferFunction(Block):
     (shared by the batch). With a delay the output has no direct feed-through.
     """
 
+    hist = Work(description="input history [(t_start, u (n,), du (n,))], increasing t_start")
+
     def __init__(self, sys, delay: float, unit_in: str = "1", unit_out: str = "1"):
         from cosim.library import TransferFunction
         if delay < 0:
@@ -60,10 +62,10 @@ class DelayedTransferFunction(Block):
         self.A, self.B, self.C, self.D = self._tf.A, self._tf.B, self._tf.C, self._tf.D
         from cosim import Input, State
         nx = self.A.shape[0]
-        self.declare("u", Input(None, unit_in))
+        self.declare("u", Input(None, unit=unit_in))
         self.declare("x", State(np.zeros(nx), shape=(nx,)))
         feed = ("u",) if (self.delay == 0 and np.any(self.D)) else ()
-        self.declare("y", Output(unit_out, depends_on=feed))
+        self.declare("y", Output(unit=unit_out, depends_on=feed))
 
     def init(self, s, t0):
         s.hist = []          # [(t_start, u (n,), du (n,))], increasing t_start

@@ -55,7 +55,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cosim import Block, Input, Output, Parameter, State
+from cosim import Block, Input, Output, Parameter, State, Work
 from cosim.timebase import HALF_TICK
 
 __all__ = ["InverseNet", "PIDNRFL", "wrap_angle", "train_inverse", "ACTIONS"]
@@ -187,34 +187,36 @@ class PIDNRFL(Block):
     ``distance`` (to the goal at the last sample), ``heading_error``.
     """
 
-    goal = Parameter(np.zeros(2), "m", shape=(2,), description="goal position (x_d, y_d)")
-    goal_heading = Parameter(0.0, "rad", description="goal heading theta_d^G (not used by 6-25 ... 6-27)")
-    K_v = Parameter(1.0, "1/s", description="linear-velocity gain", source="6.5.3")
-    K_P = Parameter(10.0, "1/s", description="K_omega,P", source="6.5.3")
-    K_I = Parameter(0.001, "1/s^2", description="K_omega,I", source="6.5.3")
-    K_D = Parameter(0.1, "1", description="K_omega,D", source="6.5.3")
-    period = Parameter(1.0 / 30.0, "s", min=1e-9, description="sample period (camera frame)")
-    max_offset = Parameter(MAX_OFFSET, "m", min=0.0, description="largest spot offset (80 px)", source="6.4.2")
-    tolerance = Parameter(0.0, "m", min=0.0, description="close the shutter within this distance (0: never)")
+    t0 = Work(description="start time of the sampling grid")
+    tent = Work(description="tentative controller memory of the step in progress")
+    goal = Parameter(np.zeros(2), unit="m", shape=(2,), description="goal position (x_d, y_d)")
+    goal_heading = Parameter(0.0, unit="rad", description="goal heading theta_d^G (not used by 6-25 ... 6-27)")
+    K_v = Parameter(1.0, unit="1/s", description="linear-velocity gain", source="6.5.3")
+    K_P = Parameter(10.0, unit="1/s", description="K_omega,P", source="6.5.3")
+    K_I = Parameter(0.001, unit="1/s^2", description="K_omega,I", source="6.5.3")
+    K_D = Parameter(0.1, unit="1", description="K_omega,D", source="6.5.3")
+    period = Parameter(1.0 / 30.0, unit="s", min=1e-9, description="sample period (camera frame)")
+    max_offset = Parameter(MAX_OFFSET, unit="m", min=0.0, description="largest spot offset (80 px)", source="6.4.2")
+    tolerance = Parameter(0.0, unit="m", min=0.0, description="close the shutter within this distance (0: never)")
 
-    x = Input(None, "m", description="measured robot x")
-    y = Input(None, "m", description="measured robot y")
-    theta = Input(None, "rad", description="measured robot heading")
+    x = Input(None, unit="m", description="measured robot x")
+    y = Input(None, unit="m", description="measured robot y")
+    theta = Input(None, unit="rad", description="measured robot heading")
 
-    integral = State(0.0, "rad*s")
-    e_prev = State(0.0, "rad")
+    integral = State(0.0, unit="rad*s")
+    e_prev = State(0.0, unit="rad")
     k = State(0, type="int", description="samples taken")
-    arrived = State(0.0, "1")
+    arrived = State(0.0, unit="1")
     held = State(0.0, shape=(7,), description="held outputs: action, gain, v, omega, distance, e_theta, laser_on")
 
-    offset = Output("m", shape=(2,), depends_on=("x", "y", "theta"))
-    laser_on = Output("1", depends_on=("x", "y", "theta"))
-    action = Output("1", depends_on=("x", "y", "theta"))
-    gain = Output("1", depends_on=("x", "y", "theta"))
-    v_cmd = Output("m/s", depends_on=("x", "y", "theta"))
-    omega_cmd = Output("rad/s", depends_on=("x", "y", "theta"))
-    distance = Output("m", depends_on=("x", "y", "theta"))
-    heading_error = Output("rad", depends_on=("x", "y", "theta"))
+    offset = Output(unit="m", shape=(2,), depends_on=("x", "y", "theta"))
+    laser_on = Output(unit="1", depends_on=("x", "y", "theta"))
+    action = Output(unit="1", depends_on=("x", "y", "theta"))
+    gain = Output(unit="1", depends_on=("x", "y", "theta"))
+    v_cmd = Output(unit="m/s", depends_on=("x", "y", "theta"))
+    omega_cmd = Output(unit="rad/s", depends_on=("x", "y", "theta"))
+    distance = Output(unit="m", depends_on=("x", "y", "theta"))
+    heading_error = Output(unit="rad", depends_on=("x", "y", "theta"))
 
     def __init__(self, net: InverseNet):
         if not isinstance(net, InverseNet):

@@ -159,10 +159,10 @@ class SpotTracker(Block):
     ``offset = pos + R(phi) s_Ro`` (R the CCW rotation of the robot heading, lab frame with y up;
     the printed 6-24 matrix acts in image coordinates, see :mod:`plants.servo`). Direct feed-through."""
 
-    s_Ro = Input(np.zeros(2), "m", shape=(2,), description="spot offset in the robot frame")
-    pos = Input(np.zeros(2), "m", shape=(2,), description="robot centre, lab frame")
-    phi = Input(0.0, "rad", description="robot heading, CCW")
-    offset = Output("m", shape=(2,), depends_on=("s_Ro", "pos", "phi"), description="spot centre, lab")
+    s_Ro = Input(np.zeros(2), unit="m", shape=(2,), description="spot offset in the robot frame")
+    pos = Input(np.zeros(2), unit="m", shape=(2,), description="robot centre, lab frame")
+    phi = Input(0.0, unit="rad", description="robot heading, CCW")
+    offset = Output(unit="m", shape=(2,), depends_on=("s_Ro", "pos", "phi"), description="spot centre, lab")
 
     def output(self, s, t):
         c, sn = np.cos(s.phi), np.sin(s.phi)
@@ -180,9 +180,9 @@ class Schedule(Block):
         if times.ndim != 1 or times.shape != values.shape or np.any(np.diff(times) <= 0):
             raise ValueError("Schedule: times and values must be 1-D of equal length, times increasing")
         K = times.size
-        self.declare("times", Parameter(times, "s", shape=(K,), description="switch times"))
-        self.declare("values", Parameter(values, unit, shape=(K,), description="value from each switch on"))
-        self.declare("y", Output(unit, depends_on=()))
+        self.declare("times", Parameter(times, unit="s", shape=(K,), description="switch times"))
+        self.declare("values", Parameter(values, unit=unit, shape=(K,), description="value from each switch on"))
+        self.declare("y", Output(unit=unit, depends_on=()))
 
     def output(self, s, t):
         j = np.sum(s.times <= t + HALF_TICK, axis=1) - 1
