@@ -454,7 +454,11 @@ def require(s: Context, ok, message: str, **values) -> None:
         return
     bad = np.argwhere(~ok)[0]
     i = int(bad[0]) if bad.size else 0
-    shown = ", ".join(f"{k} = {np.asarray(v).reshape(-1)[i] if np.asarray(v).size > 1 else np.asarray(v).item()!r}"
-                      for k, v in values.items())
+    def one(v):
+        a = np.asarray(v)
+        if a.ndim >= 1 and a.shape[0] == s.n:
+            a = a[i]
+        return repr(a.tolist() if a.ndim else a.item())
+    shown = ", ".join(f"{k} = {one(v)}" for k, v in values.items())
     raise ParameterError(f"block {s._path!r} ({s._block.type_name}): parameters must satisfy "
                          f"{message}, but {shown} (instance {i})")

@@ -86,7 +86,7 @@ class Engine:
                 c = sources[0][1]
                 sd = self.contexts[c.src.block].__dict__
                 sp = c.src.port
-                whole = c.src.index is None and c.dst.index is None
+                whole = c.src.index is None and c.dst.index is None and not c.broadcast
                 if whole and c.extrapolation == "hold" and c.scale == 1.0 and c.offset == 0.0:
                     pulls.append(_pull_ref(dd, port, sd, sp))
                     continue
@@ -110,23 +110,30 @@ class Engine:
                 hist = None
                 if c.extrapolation == "linear":
                     hist = self._hist.setdefault((c.src.block, c.src.port), [None, None, None, None])
-                parts.append((sd, c.src.port, sidx, didx, c.scale, c.offset, hist))
+                bdims = len(c.dst.selected_shape(var)) if c.broadcast else 0
+                parts.append((sd, c.src.port, sidx, didx, c.scale, c.offset, hist, bdims))
             else:
                 _, ename, t = src
-                parts.append((self._exported_in, ename, full, full + (t.index or ()), 1.0, 0.0, None))
+                parts.append((self._exported_in, ename, full, full + (t.index or ()), 1.0, 0.0, None, 0))
         has_slope = any(p[6] is not None for p in parts)
         slopes = ctx._slopes
 
         def pull(t):
             val = base.copy()
             slope = np.zeros_like(base) if has_slope else None
-            for sd, sp, sidx, didx, scale, offset, hist in parts:
+            for sd, sp, sidx, didx, scale, offset, hist, bdims in parts:
                 y = sd[sp]
                 if hist is not None and hist[0] is not None and hist[2] != hist[0]:
                     dy = (hist[3] - hist[1]) / (hist[2] - hist[0])
                     yv = hist[3] + dy * (t - hist[2])
-                    val[didx] = scale * yv[sidx] + offset
-                    slope[didx] = scale * dy[sidx]
+                    if bdims:   # scalar source broadcast over the destination's element axes
+                        val[didx] = (scale * yv[sidx] + offset).reshape((-1,) + (1,) * bdims)
+                        slope[didx] = (scale * dy[sidx]).reshape((-1,) + (1,) * bdims)
+                    else:
+                        val[didx] = scale * yv[sidx] + offset
+                        slope[didx] = scale * dy[sidx]
+                elif bdims:
+                    val[didx] = (scale * np.asarray(y)[sidx] + offset).reshape((-1,) + (1,) * bdims)
                 else:
                     val[didx] = scale * np.asarray(y)[sidx] + offset
             dd[port] = val

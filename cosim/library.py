@@ -282,3 +282,123 @@ class Delay(Block):
         y = hu[j - 1, idx] + np.clip(w, 0.0, 1.0) * (hu[j, idx] - hu[j - 1, idx])
         first = ht[np.argmax(np.isfinite(ht))]
         s.y = np.where(target < first, s.u_start, np.where(target >= ht[-1], hu[-1], y))
+
+
+class Demux(Block):
+    """Split a vector input ``u`` into outputs ``y0, y1, ...`` (direct feed-through).
+
+    ``Demux(3)``: a (3,) input into three scalars. ``Demux(sizes=(2, 1))``: a (3,) input into a
+    (2,) output ``y0`` and a (1,) output ``y1`` (consecutive slices). For one element or an arbitrary
+    selection, index the connection instead (``b.connect("a.y[1]", ...)``) or use :class:`Select`.
+    """
+
+    def __init__(self, n: int | None = None, unit: str = "1", sizes=None):
+        if (n is None) == (sizes is None):
+            raise ValueError("Demux: give either n (scalar outputs) or sizes (slices), not both")
+        if sizes is None:
+            if int(n) < 1:
+                raise ValueError(f"Demux: n must be >= 1, got {n!r}")
+            self._slices = [i for i in range(int(n))]
+            width = int(n)
+        else:
+            sizes = [int(k) for k in sizes]
+            if not sizes or min(sizes) < 1:
+                raise ValueError(f"Demux: sizes must be positive, got {sizes!r}")
+            edges = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
+            self._slices = [slice(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:])]
+            width = int(edges[-1])
+        self.declare("u", Input(None, unit=unit, shape=(width,)))
+        for i, sl in enumerate(self._slices):
+            shape = () if isinstance(sl, int) else (sl.stop - sl.start,)
+            self.declare(f"y{i}", Output(unit=unit, shape=shape, depends_on=("u",)))
+        self._names = [f"y{i}" for i in range(len(self._slices))]
+
+    def output(self, s, t):
+        d, u = s.__dict__, s.u
+        for name, sl in zip(self._names, self._slices):
+            d[name] = u[:, sl].copy()
+
+
+class Select(Block):
+    """``y = u[indices]``: chosen elements of a vector input, in the given order (direct
+    feed-through). ``Select((2, 0), size=3)`` turns a (3,) input into a (2,) output."""
+
+    def __init__(self, indices, size: int, unit: str = "1"):
+        self.indices = np.asarray(indices, dtype=int).reshape(-1)
+        if not self.indices.size or np.any(self.indices < -size) or np.any(self.indices >= size):
+            raise ValueError(f"Select: indices {self.indices.tolist()} do not fit an input of size {size}")
+        self.declare("u", Input(None, unit=unit, shape=(int(size),)))
+        self.declare("y", Output(unit=unit, shape=(self.indices.size,), depends_on=("u",)))
+
+    def output(self, s, t):
+        s.y = s.u[:, self.indices]
+
+
+class Function(Block):
+    """``y = f(t)``: a source from a Python function of time, evaluated at every output time.
+    ``f`` returns a scalar or an array of ``shape`` (shared) or ``(n,) + shape`` (per instance)."""
+
+    def __init__(self, f, unit: str = "1", shape=()):
+        if not callable(f):
+            raise TypeError(f"Function: f must be callable, got {f!r}")
+        self.f = f
+        self.declare("y", Output(unit=unit, shape=shape, depends_on=()))
+
+    def output(self, s, t):
+        v = self.variables["y"]
+        try:
+            s.y = v.initial(s.n, self.f(t))
+        except ValueError as e:
+            raise ValueError(f"block {s._path!r} (Function): f({t!r}) returned a value that does not "
+                             f"fit: {e}") from None
+
+
+class Signal(Block):
+    """``y(t)``: samples ``values`` at ``times`` (increasing), linearly interpolated
+    (``interp="linear"``) or held (``interp="hold"``); before the first sample the first value,
+    after the last the last. ``values`` has shape ``(T,) + shape`` (shared by all instances) or
+    ``(T, n) + shape`` with ``per_instance=True``. With ``interp="hold"`` each sample time is a time
+    event, so the step lands on it."""
+
+    def __init__(self, times, values, unit: str = "1", shape=(), interp: str = "linear",
+                 per_instance: bool = False):
+        self.times = np.asarray(times, float).reshape(-1)
+        self.values = np.asarray(values, float)
+        if interp not in ("linear", "hold"):
+            raise ValueError(f"Signal: interp must be 'linear' or 'hold', got {interp!r}")
+        if self.values.shape[0] != self.times.size or self.times.size < 1:
+            raise ValueError(f"Signal: {self.times.size} times but values of shape {self.values.shape}")
+        if np.any(np.diff(self.times) <= 0):
+            raise ValueError("Signal: times must increase strictly")
+        shape = tuple(shape) if not isinstance(shape, int) else (shape,)
+        want = self.values.shape[2:] if per_instance else self.values.shape[1:]
+        if want != shape:
+            raise ValueError(f"Signal: values of shape {self.values.shape} do not give samples of shape "
+                             f"{shape}{' per instance' if per_instance else ''}")
+        self.interp, self.per_instance = interp, bool(per_instance)
+        self.declare("y", Output(unit=unit, shape=shape, depends_on=()))
+
+    def _at(self, t):
+        ts, vs = self.times, self.values
+        if self.interp == "hold" or ts.size == 1:
+            k = max(int(np.searchsorted(ts, t + HALF_TICK, side="right")) - 1, 0)
+            return vs[k]
+        k = int(np.clip(np.searchsorted(ts, t, side="right"), 1, ts.size - 1))
+        w = float(np.clip((t - ts[k - 1]) / (ts[k] - ts[k - 1]), 0.0, 1.0))
+        return vs[k - 1] + w * (vs[k] - vs[k - 1])
+
+    def output(self, s, t):
+        v = self._at(t)
+        if self.per_instance:
+            if v.shape[0] != s.n:
+                raise ValueError(f"block {s._path!r} (Signal): per-instance values for {v.shape[0]} "
+                                 f"instances but the batch has {s.n}")
+            s.y = v.copy()
+        else:
+            s.y = np.broadcast_to(v, (s.n,) + v.shape).copy()
+
+    def next_event(self, s, t):
+        if self.interp != "hold":
+            return None
+        later = self.times[self.times > t + HALF_TICK]
+        return float(later[0]) if later.size else None

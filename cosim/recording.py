@@ -16,6 +16,14 @@ from pathlib import Path
 import numpy as np
 
 MAGIC = b"MCR1"
+_TRACE = os.environ.get("MCR_TRACE")  # TEMP-TRACE
+
+
+def _trace(kind, key):  # TEMP-TRACE
+    import sys  # TEMP-TRACE
+    f = sys._getframe(2)  # TEMP-TRACE
+    with open(_TRACE, "a") as fh:  # TEMP-TRACE
+        fh.write(f"{f.f_code.co_filename}\t{f.f_lineno}\t{kind}\t{key}\n")  # TEMP-TRACE
 
 
 @dataclass
@@ -33,8 +41,9 @@ class SignalSpec:
 class Result:
     """Recorded signals: ``time`` (T,), and per signal an array (T, n, *shape).
 
-    ``result["body.x"]`` drops the batch axis when ``n == 1`` (like python-control's ``squeeze``);
-    :meth:`batched` always keeps it. ``units`` maps each signal to its unit.
+    One shape convention: ``result["body.x"]`` and :meth:`batched` are always ``(T, n, *shape)``,
+    whatever the batch size. For one instance, ``result.single("body.x", i=0)`` — or
+    ``result["body.x", i]`` — gives ``(T, *shape)``. ``units`` maps each signal to its unit.
     """
 
     def __init__(self, time, signals: dict, units: dict, n: int, meta: dict | None = None):
@@ -44,15 +53,35 @@ class Result:
         self.n = n
         self.meta = meta or {}
 
-    def __getitem__(self, name):
-        a = self.batched(name)
-        return a[:, 0] if self.n == 1 else a
+    def __getitem__(self, key):
+        if isinstance(key, tuple):
+            name, i = key
+            return self.single(name, i)
+        if _TRACE and self.n == 1:  # TEMP-TRACE
+            _trace("get", key)  # TEMP-TRACE
+            return self.batched(key)[:, 0]  # TEMP-TRACE
+        return self.batched(key)
 
     def batched(self, name) -> np.ndarray:
+        """Signal ``name`` as recorded: ``(T, n, *shape)``."""
         try:
             return self.signals[name]
         except KeyError:
-            raise KeyError(f"no recorded signal {name!r}; recorded: {sorted(self.signals)}") from None
+            blk = self.meta.get("block")
+            if blk and isinstance(name, str) and name.startswith(blk + ".") and \
+                    name[len(blk) + 1:] in self.signals:
+                return self.signals[name[len(blk) + 1:]]
+            import difflib
+            close = difflib.get_close_matches(str(name), list(self.signals), n=3)
+            hint = f"; did you mean {', '.join(map(repr, close))}?" if close else ""
+            raise KeyError(f"no recorded signal {name!r}{hint} (recorded: {sorted(self.signals)})") from None
+
+    def single(self, name, i: int = 0) -> np.ndarray:
+        """Signal ``name`` of instance ``i``: ``(T, *shape)``."""
+        a = self.batched(name)
+        if not -self.n <= int(i) < self.n:
+            raise IndexError(f"instance {i} of signal {name!r} does not exist (batch of {self.n})")
+        return a[:, int(i)]
 
     def __contains__(self, name):
         return name in self.signals
@@ -68,8 +97,12 @@ class Result:
         """The recording of instance ``i`` of the batch, as a result with n = 1."""
         return Result(self.time, {k: v[:, i:i + 1] for k, v in self.signals.items()}, self.units, 1, self.meta)
 
-    def final(self, name):
-        return self[name][-1]
+    def final(self, name) -> np.ndarray:
+        """The last recorded value of ``name`` for every instance: ``(n, *shape)``."""
+        if _TRACE and self.n == 1:  # TEMP-TRACE
+            _trace("final", name)  # TEMP-TRACE
+            return self.batched(name)[-1][0]  # TEMP-TRACE
+        return self.batched(name)[-1]
 
     def to_numpy(self) -> tuple[np.ndarray, dict]:
         return self.time, {k: self[k] for k in self.signals}

@@ -17,6 +17,7 @@ instance, value and time, and ``err.result`` (plus the stream file) holds everyt
 from __future__ import annotations
 
 import math
+import os
 import sys
 import time as _time
 from pathlib import Path
@@ -32,17 +33,68 @@ from .recording import Recorder, Result, SignalSpec
 from .timebase import to_seconds, to_ticks
 
 
-def as_diagram(system: Block, values: dict | None = None) -> Diagram:
-    """A diagram as is; a single block wrapped in a one-block diagram (named after the block, with
-    ``values`` for that block applied, so its required inputs can be given as values)."""
-    if isinstance(system, Diagram):
-        return system
+def _auto_name(system: Block) -> str:
+    return getattr(system, "name", None) or system.type_name.lower()
+
+
+def as_diagram(system: Block, values: dict | None = None, inputs: dict | None = None) -> Diagram:
+    """A diagram as is; a single block wrapped in a one-block diagram (named after the block).
+
+    For a single block, ``values`` may name its variables directly (``{"K": 2.0}``) and ``inputs``
+    drives its inputs (see :func:`simulate`)."""
     if isinstance(system, DiagramBuilder):
-        return system.build()
-    name = getattr(system, "name", None) or system.type_name.lower()
+        system = system.build()
+    if isinstance(system, Diagram) and not inputs:
+        return system
+    if not isinstance(system, Block):
+        raise SimulationError(f"cannot simulate {system!r}: not a cosim Block or Diagram")
+    name = _auto_name(system)
     b = DiagramBuilder(name)
-    b.add(name, system, **_nest_values(values).get(name, {}))
+    own = _nest_values(_own_values(system, values)).get(name, {})
+    b.add(name, system, **own)
+    for port, source in (inputs or {}).items():
+        if port not in system.inputs:
+            from .diagram import _unknown_msg
+            raise SimulationError(_unknown_msg(f"inputs=: block {name!r} ({system.type_name}) has no "
+                                               f"input", str(port), system.inputs))
+        var = system.inputs[port]
+        src = _input_source(name, port, var, source)
+        if src is None:
+            b.set(f"{name}.{port}", source)
+            continue
+        sname = f"{name}_{port}_source"
+        b.add(sname, src)
+        b.connect(f"{sname}.y", f"{name}.{port}")
     return b.build()
+
+
+def _input_source(name, port, var, source):
+    """The source block that drives input ``port`` from ``source``, or None for a constant."""
+    from .library import Function, Signal
+    if isinstance(source, Block):
+        return source
+    if callable(source):
+        return Function(source, unit=var.unit, shape=var.shape)
+    if isinstance(source, tuple) and len(source) == 2:
+        times, vals = source
+        vals = np.asarray(vals, float)
+        per = vals.ndim == len(var.shape) + 2
+        return Signal(times, vals, unit=var.unit, shape=var.shape, per_instance=per)
+    return None
+
+
+def _own_values(system: Block, values: dict | None) -> dict:
+    """For a single block: bare variable names (``"K"``) stand for ``"<block>.K"``."""
+    if not values or isinstance(system, Diagram):
+        return values or {}
+    name = _auto_name(system)
+    out = {}
+    for k, v in values.items():
+        if isinstance(v, dict) or "." in str(k):
+            out[k] = v
+        else:
+            out[f"{name}.{k}"] = v
+    return out
 
 
 def _nest_values(values: dict | None) -> dict:
@@ -65,11 +117,21 @@ class Simulator:
                  n: int = 1, values: dict | None = None, record: list[str] | str | None = None,
                  interval: float | None = None, decimation: int = 1, output_dir=None,
                  stream_name: str = "results", check_finite: bool = True, progress: bool | None = None,
-                 **master_options):
-        self.diagram = as_diagram(system, values)
+                 inputs: dict | None = None, check: bool | None = None, **master_options):
+        #: a single block (not a diagram): its variables are addressed by their own names
+        self._single = None if isinstance(system, (Diagram, DiagramBuilder)) and not inputs else \
+            _auto_name(system)
+        values = _own_values(system, values) if self._single else values
+        self.diagram = as_diagram(system, values, inputs)
         self.master = make_master(master, step, **master_options)
         self.n = int(n)
         self.engine = Engine(self.diagram, n=self.n, values=_nest_values(values))
+        if check is None:
+            check = os.environ.get("MICROCOSIM_CHECK", "") not in ("", "0")
+        self.check = bool(check)
+        if self.check:
+            from .checks import install_contract_checks
+            install_contract_checks(self.engine)
         self.check_finite = check_finite
         self.progress = progress
         self.output_dir = Path(output_dir) if output_dir else None
@@ -84,14 +146,30 @@ class Simulator:
         self._t0 = None
 
     # ------------------------------------------------------------------ set-up
+    def _full(self, name: str) -> str:
+        """Single block: a bare variable name stands for ``<block>.<name>``."""
+        if self._single and not name.startswith(self._single + "."):
+            return f"{self._single}.{name}"
+        return name
+
+    def _label(self, name: str) -> str:
+        """Single block: signals are named by the block's own variable names."""
+        if self._single and name.startswith(self._single + "."):
+            return name[len(self._single) + 1:]
+        return name
+
     def _resolve_record(self, record):
         d = self.diagram
+        if self._single and (record is None or record == "outputs"):
+            blk = d.blocks[self._single]
+            return [f"{self._single}.{p}" for p in blk.outputs]
         if record is None or record == "outputs":
             return [f"{b}.{p}" for b, blk in d.blocks.items() for p in blk.outputs]
         if record == "all":
             return [f"{b}.{p}" for b, blk in d.blocks.items() for p, v in blk.variables.items()
                     if v.causality != "parameter"]
         names = [record] if isinstance(record, str) else list(record)
+        names = [self._full(x) for x in names]
         for name in names:
             self._getter(name)  # raises with a clear message for unknown names
         return names
@@ -127,10 +205,10 @@ class Simulator:
         for name in self._record_names:
             g, var = self._getter(name)
             getters.append(g)
-            specs.append(SignalSpec(name, var.unit, var.shape))
+            specs.append(SignalSpec(self._label(name), var.unit, var.shape))
         path = self.output_dir / f"{self.stream_name}.mcr" if self.output_dir else None
         self.recorder = Recorder(getters, specs, self.n, path,
-                                 meta={"diagram": self.diagram.name, "master": self.master.name})
+                                 meta={k: v for k, v in self._meta().items() if k != "block_steps"})
         self.master.configure(self.engine)
         try:
             with _fp_guard():
@@ -138,7 +216,7 @@ class Simulator:
             self._check(t0)
         except SimulationError as exc:
             self.recorder.close()
-            exc.result = self.recorder.result()
+            exc.result = self.recorder.result(meta=self._meta())
             raise
         self.recorder.record(t0)
         return self
@@ -173,7 +251,7 @@ class Simulator:
                         last_bar = _time.monotonic()
         except (SimulationError, KeyboardInterrupt, FloatingPointError, Exception) as exc:
             self.recorder.close()
-            res = self.recorder.result()
+            res = self.recorder.result(meta=self._meta())
             if isinstance(exc, SimulationError):
                 exc.result = res
                 raise
@@ -199,9 +277,15 @@ class Simulator:
     def result(self) -> Result:
         if self.recorder.writer and not self.recorder.writer.closed:
             self.recorder.writer.flush()
-        res = self.recorder.result(meta={"diagram": self.diagram.name, "master": self.master.name,
-                                         "n": self.n, "block_steps": self.engine.stats["block_steps"]})
+        res = self.recorder.result(meta=self._meta())
         return res
+
+    def _meta(self) -> dict:
+        meta = {"diagram": self.diagram.name, "master": self.master.name, "n": self.n,
+                "block_steps": self.engine.stats["block_steps"]}
+        if self._single:
+            meta["block"] = self._single    # a single block: signals carry its variables' names
+        return meta
 
     def close(self):
         if self.recorder:
@@ -236,15 +320,31 @@ def _progress(flag, total):
 
 
 def simulate(system: Block, t_end: float, *, step: float | None = None, master="gauss-seidel",
-             t0: float = 0.0, n: int = 1, values: dict | None = None, record=None,
-             interval: float | None = None, output_dir=None, progress=None, **options) -> Result:
+             t0: float = 0.0, n: int = 1, values: dict | None = None, inputs: dict | None = None,
+             record=None, interval: float | None = None, output_dir=None, progress=None,
+             check: bool | None = None, **options) -> Result:
     """Run ``system`` (a block or diagram) from ``t0`` to ``t_end`` and return the :class:`Result`.
 
-    ``values`` maps ``"block.variable"`` to a value (scalar, per-instance array of length ``n``).
-    With ``output_dir``, results stream to ``<output_dir>/results.mcr`` as they are computed.
+    ``values`` maps ``"block.variable"`` to a value: a scalar or an array of the variable's shape
+    (shared by all instances), an array of shape ``(n,) + shape`` or
+    :func:`~cosim.variables.per_instance` (one per instance).
+
+    A single block (like python-control's ``forced_response``): ``values``, ``record`` and the
+    result name its variables directly, and ``inputs`` drives its inputs — ``{"u": 1.0}`` (a
+    constant), ``{"u": lambda t: np.sin(t)}`` (a function of time, evaluated at every communication
+    point), ``{"u": (times, samples)}`` (samples linearly interpolated; ``(T, n) + shape`` samples
+    are per instance) or ``{"u": block}`` (any source block with output ``y``)::
+
+        res = simulate(FirstOrder(), 1.0, step=1e-3, values={"tau": 0.1}, inputs={"u": 1.0})
+        res["y"]                      # (T, 1); res.single("y") is (T,)
+
+    ``check=True`` (or the environment variable ``MICROCOSIM_CHECK=1``) verifies the block contract
+    at every call (:mod:`cosim.checks`). With ``output_dir``, results stream to
+    ``<output_dir>/results.mcr`` as they are computed.
     """
     sim = Simulator(system, master=master, step=step, n=n, values=values, record=record,
-                    interval=interval, output_dir=output_dir, progress=progress, **options)
+                    interval=interval, output_dir=output_dir, progress=progress, inputs=inputs,
+                    check=check, **options)
     try:
         return sim.run(t_end, t0=t0)
     finally:

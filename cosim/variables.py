@@ -108,6 +108,8 @@ class Variable:
         self.required = False
         self._owner: Any = None
         self._validate_static()
+        if self.start is None:          # no start given: 0 (False for bool); an Input is then required
+            self.start = False if self.type == "bool" else 0
 
     # ------------------------------------------------------------------ checks
     def _where(self, owner=None) -> str:
@@ -162,7 +164,8 @@ class Variable:
                                    f"{self.shape}")
         try:
             check_type(self, a)
-            check_range(self, a)
+            if not (a.dtype.kind == "f" and np.all(np.isnan(a))):   # nan: "no default, must be set"
+                check_range(self, a)
         except ValueError as e:
             raise DeclarationError(f"block {_owner_name(owner if owner is not None else self._owner)}: {e}") from None
 
@@ -384,7 +387,8 @@ def check_range(var: Variable, a: np.ndarray) -> None:
         return
     if var.causality == "parameter" and a.dtype.kind == "f" and not np.all(np.isfinite(a)):
         bad = a[~np.isfinite(a)].ravel()[0].item()
-        raise ValueError(f"{var._kind.lower()} {var.name!r} = {bad!r} is not finite")
+        hint = " (it has no usable default: set a value)" if bad != bad else ""
+        raise ValueError(f"{var._kind.lower()} {var.name!r} = {bad!r} is not finite{hint}")
     lo, hi = var.min, var.max
     if lo is None and hi is None:
         return

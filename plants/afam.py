@@ -845,7 +845,7 @@ def plan_line(target, X0=None, p: AFAMParams = AFAMParams(), step=1.0) -> PlanRe
 # ---------------------------------------------------------------------------------------- block
 
 def _make_block_class():
-    from cosim import Block, Input, Output, Parameter
+    from cosim import Block, Input, Output, Parameter, Work
 
     src = "Table I"
 
@@ -859,6 +859,7 @@ def _make_block_class():
         solution; no states.
         """
 
+        afam_w = Work(description="last KKT solution per instance (Newton warm start), or None")
         a0 = Parameter(1610e-6, unit="m", min=0.0, source=src)
         b0 = Parameter(805e-6, unit="m", min=0.0, source="NOTES item 11: a0/2")
         c0 = Parameter(315e-6, unit="m", source=src)

@@ -58,6 +58,7 @@ import numpy as np
 from numba import njit
 
 from cosim import Block, Input, Output, Parameter, State, Work
+from cosim.block import require
 
 from .contact import (GRAVITY, clamp_normal, clamp_normal_np, point_contact, slip_update,
                       slip_update_np, stribeck_mu, stribeck_mu_np, two_contact_body)
@@ -305,6 +306,12 @@ class ChevBot1D(Block):
     eps_v = Parameter(0.0, unit="m/s", shape=(2,), min=0.0, description="Algorithm 4-1 stick threshold epsilon")
     g = Parameter(GRAVITY, unit="m/s^2", description="gravity")
     dt_internal = Parameter(5e-9, unit="s", min=1e-15, description="internal sub-step")
+
+    def check_parameters(self, s):
+        """Positive masses; dynamic friction at most static friction (Table III: mu_d <= mu_s)."""
+        require(s, (s.m1 > 0) & (s.m2 > 0), "m1 > 0 and m2 > 0", m1=s.m1, m2=s.m2)
+        require(s, np.all(s.mu_d <= s.mu_s, axis=-1), "mu_d <= mu_s (each contact)",
+                mu_d=s.mu_d, mu_s=s.mu_s)
 
     F = Input(None, unit="N", description="CTA actuator force (push along the CTA line)")
 
@@ -661,6 +668,13 @@ class ChevBot2D(Block):
     v_stribeck = Parameter(0.0, unit="m/s", shape=(3,), min=0.0)
     g = Parameter(GRAVITY, unit="m/s^2")
     dt_internal = Parameter(5e-9, unit="s", min=1e-15)
+
+    def check_parameters(self, s):
+        """Positive masses and inertia; dynamic friction at most static friction (mu_d <= mu_s)."""
+        require(s, (s.m11 > 0) & (s.m12 > 0) & (s.m2 > 0) & (s.I > 0), "m11, m12, m2, I > 0",
+                m11=s.m11, m12=s.m12, m2=s.m2, I=s.I)
+        require(s, np.all(s.mu_d <= s.mu_s, axis=-1), "mu_d <= mu_s (each contact)",
+                mu_d=s.mu_d, mu_s=s.mu_s)
 
     F = Input(None, unit="N", description="CTA force along the body axis")
     F_lat = Input(0.0, unit="N", description="lateral actuator force component (body frame)")

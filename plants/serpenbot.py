@@ -12,7 +12,7 @@ ETA spring/damper and pushed along the body axis X_R by the ETA force ``F_L`` / 
 integrates internally (Coulomb stick-slip, semi-implicit Euler sub-steps of at most ``dt_max``).
 
 :class:`LegSpeeds` is eq. 6-9: the leg speed is a second-order resonance response to the laser
-frequency ``f``. The leg input ``I_L`` / ``I_R`` is the laser current (power) on that leg, so
+frequency ``f``. The leg input ``I_L`` / ``I_R`` is the laser power [W] on that leg, so
 selective irradiation is ``I_L != I_R``.
 
 :class:`DifferentialDrive` is eq. 6-8: leg speeds give the body pose x, y, theta. It integrates
@@ -312,20 +312,21 @@ def euler_6_8(x, y, theta, vL, vR, l, dt):
 class LegSpeeds(Block):
     """Eq. 6-9 per leg: ``v = K_l I / sqrt((1 - (f/f_n)^2)^2 + (2 zeta f/f_n)^2)``.
 
-    Inputs ``I_L``, ``I_R`` [A] are the laser current or power reaching each leg (selective
-    irradiation). Input ``f`` [Hz] is the pulse frequency. Outputs ``v_L``, ``v_R`` [m/s], the
+    Inputs ``I_L``, ``I_R`` [W] are the laser power reaching each leg (selective irradiation; the
+    seed's "current" I of 6-9 is the laser drive, taken here as the leg's share of the laser power,
+    so ``K_l`` is in m/(s W)). Input ``f`` [Hz] is the pulse frequency. Outputs ``v_L``, ``v_R`` [m/s], the
     leg speeds along X_R. Parameters have shape (2,) (left, right). Defaults: design 28 of
     :data:`TABLE_VIII`, zeta = 0.05. ``K_l`` is empirical (not in the seed); its default,
-    1e-4 m/(s*A), only sets the scale, and its sign is the design's travel direction.
+    1e-4 m/(s*W), only sets the scale, and its sign is the design's travel direction.
     """
 
-    K_l = Parameter(np.array([1e-4, 1e-4]), unit="m/(s*A)", shape=(2,), variability="tunable",
+    K_l = Parameter(np.array([1e-4, 1e-4]), unit="m/(s*W)", shape=(2,), variability="tunable",
                     description="laser gain (empirical)")
     f_n = Parameter(np.array(TABLE_VIII[28]["f_n"]), unit="Hz", min=0.0, shape=(2,),
                     description="leg resonances", source="Table VIII (design 28), our reading")
     zeta = Parameter(np.array([0.05, 0.05]), unit="1", min=0.0, shape=(2,), source="NOTES item 5")
-    I_L = Input(None, unit="A")
-    I_R = Input(None, unit="A")
+    I_L = Input(None, unit="W", description="laser power on the left leg")
+    I_R = Input(None, unit="W", description="laser power on the right leg")
     f = Input(None, unit="Hz")
     v_L = Output(unit="m/s", depends_on=("I_L", "f"))
     v_R = Output(unit="m/s", depends_on=("I_R", "f"))

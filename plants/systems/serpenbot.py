@@ -68,7 +68,8 @@ place (< 0.05 um/s at 0.1-0.2 W). With extra normal load on the *legs* of 1e-9 â
 grows with the laser power; with more load on the dimple than on the legs it stays put.
 
 **Leg input of 6-9.** ``I`` ("laser current") is read as the laser power on that leg's region,
-``laser.P_regions`` [W], connected with ``scale=1`` A/W, so ``K_l`` is in m/(s W) of leg power.
+``laser.P_regions`` [W]; the inputs of :class:`plants.serpenbot.LegSpeeds` are declared in W, so the
+connection is unit-checked and ``K_l`` is in m/(s W) of leg power.
 (Alternative: the diode current; the seed gives no diode map, see :class:`plants.laser.LaserSource`.)
 
 Calibration
@@ -320,8 +321,8 @@ def serpenbot_kinematic(design: int = 28, rate: float | None = None, P_avg: floa
         b.add("rate", Schedule(schedule[0], schedule[1], unit="Hz"))
     b.add("legs", LegSpeeds(), K_l=K, f_n=np.array(d["f_n"], float), zeta=z)
     b.add("drive", DifferentialDrive(), l=LEG_DISTANCE)
-    b.connect("laser.P_regions[1]", "legs.I_L", scale=1.0)
-    b.connect("laser.P_regions[2]", "legs.I_R", scale=1.0)
+    b.connect("laser.P_regions[1]", "legs.I_L")
+    b.connect("laser.P_regions[2]", "legs.I_R")
     b.connect("rate.y", "legs.f")
     b.connect("legs.v_L", "drive.v_L")
     b.connect("legs.v_R", "drive.v_R")
