@@ -182,6 +182,10 @@ class Block:
 
     def __init_subclass__(cls, **kw):
         super().__init_subclass__(**kw)
+        for name, value in vars(cls).items():
+            if isinstance(value, Variable):
+                value.check_name(cls)
+                value.check_declaration(cls)
         outs = [n for n, v in _collect_declarations(cls).items() if v.causality == "output"]
         if outs and cls.output is Block.output:
             raise DeclarationError(

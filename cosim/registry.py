@@ -102,8 +102,12 @@ def get_system(name: str) -> SystemSpec:
 def block_classes() -> dict[str, type]:
     """Every public Block subclass defined in the modules registered under ``microcosim.blocks``
     (and their submodules), by qualified name."""
+    import importlib
+
     from .block import Block
     roots = {"cosim.library"}
+    importlib.import_module("cosim.library")
+    _load_systems()            # systems modules may define blocks of their own (under the roots)
     for ep in plugins(GROUP_BLOCKS):
         mod = load_plugin(ep)
         roots.add(getattr(mod, "__name__", ep.value))

@@ -27,7 +27,7 @@ import numpy as np
 from .block import Block
 from .diagram import Diagram, DiagramBuilder
 from .engine import Engine
-from .errors import SimulationError
+from .errors import MicrocosimError, SimulationError
 from .masters import Master, VariableStep, make_master
 from .recording import Recorder, Result, SignalSpec
 from .timebase import to_seconds, to_ticks
@@ -90,10 +90,10 @@ def _own_values(system: Block, values: dict | None) -> dict:
     name = _auto_name(system)
     out = {}
     for k, v in values.items():
-        if isinstance(v, dict) or "." in str(k):
-            out[k] = v
+        if str(k) in system.variables:
+            out[f"{name}.{k}"] = v           # the block's own variable (may itself be dotted)
         else:
-            out[f"{name}.{k}"] = v
+            out[k] = v                       # "<block>.<variable>" as in a diagram
     return out
 
 
@@ -147,8 +147,8 @@ class Simulator:
 
     # ------------------------------------------------------------------ set-up
     def _full(self, name: str) -> str:
-        """Single block: a bare variable name stands for ``<block>.<name>``."""
-        if self._single and not name.startswith(self._single + "."):
+        """Single block: its own variable name stands for ``<block>.<name>``."""
+        if self._single and name in self.diagram.blocks[self._single].variables:
             return f"{self._single}.{name}"
         return name
 
@@ -255,8 +255,8 @@ class Simulator:
             if isinstance(exc, SimulationError):
                 exc.result = res
                 raise
-            if isinstance(exc, KeyboardInterrupt):
-                raise
+            if isinstance(exc, (KeyboardInterrupt, MicrocosimError)):
+                raise               # a model error (an undeclared name, ...) keeps its own type
             raise SimulationError(f"run stopped at t={eng.t!r} s: {type(exc).__name__}: {exc}",
                                   time=eng.t, result=res) from exc
         finally:

@@ -170,9 +170,9 @@ class Variable:
             raise DeclarationError(f"block {_owner_name(owner if owner is not None else self._owner)}: {e}") from None
 
     def __set_name__(self, owner, name):
+        # checked by Block.__init_subclass__ (an error raised here would reach the user wrapped in
+        # a RuntimeError on Python < 3.12)
         self.name = name
-        self.check_name(owner)
-        self.check_declaration(owner)
 
     # ------------------------------------------------------------------ properties
     @property

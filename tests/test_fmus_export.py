@@ -199,12 +199,12 @@ class Counter(__import__("cosim").Block):
     """Counts steps modulo N (integer parameter), with a Boolean and an integer output."""
     from cosim import Input as _I, Output as _O, Parameter as _P, State as _S
     N = _P(3, type="int", description="modulus")
-    gain = _P(1.5, "m", variability="tunable")
-    u = _I(0.0, "m")
+    gain = _P(1.5, unit="m", variability="tunable")
+    u = _I(0.0, unit="m")
     k = _S(0, type="int")
     count = _O(type="int", variability="discrete", depends_on=())
     odd = _O(type="bool", variability="discrete", depends_on=())
-    y = _O("m", depends_on=("u",))
+    y = _O(unit="m", depends_on=("u",))
 
     def output(self, s, t):
         s.count = s.k % s.N
