@@ -70,15 +70,8 @@ def _close(name: str, known) -> str:
             f"; it declares {sorted(known)}")
 
 
-class Context:
-    """Run-time values of one block for a batch of ``n`` instances.
-
-    Each declared variable is an attribute holding an array of shape ``(n,) + shape``; each
-    declared :class:`~cosim.variables.Work` value is an attribute too (saved and restored with the
-    states). Any other name is refused (:class:`~cosim.errors.ContextError`, naming the block and
-    suggesting close matches), so a typo such as ``s.yy = ...`` fails at once instead of leaving
-    ``y`` at its start value. Attributes starting with ``_`` belong to the framework.
-    """
+class _ContextBase:
+    """What every context offers (see :class:`Context`)."""
 
     def __init__(self, block: "Block", n: int, path: str):
         d = self.__dict__
@@ -88,18 +81,6 @@ class Context:
         d["_slopes"] = {}
         d["_initialized"] = False     # set once init ran: fixed parameters are frozen from then on
         d["_names"] = block._context_names()
-
-    def __setattr__(self, name, value):
-        if name in self._names or name[0] == "_":
-            self.__dict__[name] = value
-        else:
-            raise self._undeclared(name, "set")
-
-    def __getattr__(self, name):
-        # only called when normal lookup failed: an undeclared name (or a work value never set)
-        if name[0] == "_":
-            raise AttributeError(name)
-        raise self._undeclared(name, "read")
 
     def _undeclared(self, name, what) -> ContextError:
         block = self.__dict__["_block"]
@@ -140,6 +121,79 @@ class Context:
 
     def __setstate__(self, state):
         self.__dict__.update(state)
+
+
+class Context(_ContextBase):
+    """Run-time values of one block for a batch of ``n`` instances.
+
+    Each declared variable is an attribute holding an array of shape ``(n,) + shape``; each
+    declared :class:`~cosim.variables.Work` value is an attribute too (saved and restored with the
+    states). Any other name is refused (:class:`~cosim.errors.ContextError`, naming the block and
+    suggesting close matches), so a typo such as ``s.yy = ...`` fails at once instead of leaving
+    ``y`` at its start value. Attributes starting with ``_`` belong to the framework.
+    """
+
+    def __setattr__(self, name, value):
+        if name in self._names or name[0] == "_":
+            self.__dict__[name] = value
+        else:
+            raise self._undeclared(name, "set")
+
+    def __getattr__(self, name):
+        # only called when normal lookup failed: an undeclared name (or a work value never set)
+        if name[0] == "_":
+            raise AttributeError(name)
+        raise self._undeclared(name, "read")
+
+
+class _RunContext(_ContextBase):
+    """A context inside a run of the :class:`~cosim.simulator.Simulator`: plain attribute access
+    (a Python-level ``__setattr__``/``__getattr__`` would cost more than the rest of the per-step
+    overhead together). :func:`check_contexts` — called by the simulator after initialization and
+    after every advance — finds an undeclared name that was written, and the simulator turns an
+    ``AttributeError`` on a context (an undeclared name read) into the same
+    :class:`~cosim.errors.ContextError`."""
+
+
+def run_contexts(contexts) -> list[Context]:
+    """Switch ``contexts`` (and those of nested diagrams) to the fast run-time class; returns the
+    flat list for :func:`check_contexts`."""
+    out = []
+    todo = list(contexts)
+    while todo:
+        ctx = todo.pop()
+        d = ctx.__dict__
+        if type(ctx) is Context:
+            object.__setattr__(ctx, "__class__", _RunContext)   # same layout, other attribute hooks
+        d["_nkeys"] = len(d) + 1
+        out.append(ctx)
+        inner = d.get("_engine")
+        if inner is not None:
+            todo.extend(inner.contexts.values())
+    return out
+
+
+def context_error(exc: AttributeError) -> ContextError | None:
+    """The :class:`ContextError` for an ``AttributeError`` raised reading an undeclared name on a
+    run-time context, or None when the error is about something else."""
+    obj = getattr(exc, "obj", None)
+    name = getattr(exc, "name", None)
+    if isinstance(obj, _ContextBase) and isinstance(name, str) and not name.startswith("_"):
+        return obj._undeclared(name, "read")
+    return None
+
+
+def check_contexts(contexts) -> None:
+    """Raise :class:`ContextError` for the first undeclared name written on one of ``contexts``
+    (one ``len`` per context when nothing changed)."""
+    for ctx in contexts:
+        d = ctx.__dict__
+        if len(d) != d["_nkeys"]:
+            names = d["_names"]
+            extra = [k for k in d if k[0] != "_" and k not in names]
+            if extra:
+                raise ctx._undeclared(extra[0], "set")
+            d["_nkeys"] = len(d)
 
 
 def _collect_declarations(cls) -> dict[str, Variable]:

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .block import Block
+from .block import Block, check_contexts, context_error, run_contexts
 from .diagram import Diagram, DiagramBuilder
 from .engine import Engine
 from .errors import MicrocosimError, SimulationError
@@ -129,9 +129,12 @@ class Simulator:
         if check is None:
             check = os.environ.get("MICROCOSIM_CHECK", "") not in ("", "0")
         self.check = bool(check)
-        if self.check:
+        if self.check:       # strict contexts (every write checked) and wrapped block calls
             from .checks import install_contract_checks
             install_contract_checks(self.engine)
+            self._contexts: list = []
+        else:                # fast contexts; undeclared writes found after every advance
+            self._contexts = run_contexts(self.engine.contexts.values())
         self.check_finite = check_finite
         self.progress = progress
         self.output_dir = Path(output_dir) if output_dir else None
@@ -218,10 +221,17 @@ class Simulator:
             self.recorder.close()
             exc.result = self.recorder.result(meta=self._meta())
             raise
+        except AttributeError as exc:
+            self.recorder.close()
+            ce = context_error(exc)
+            if ce is not None:
+                raise ce from None
+            raise
         self.recorder.record(t0)
         return self
 
     def _check(self, t):
+        check_contexts(self._contexts)
         self.engine.check_outputs(t)
 
     def advance_to(self, t_end: float) -> "Simulator":
@@ -257,6 +267,8 @@ class Simulator:
                 raise
             if isinstance(exc, (KeyboardInterrupt, MicrocosimError)):
                 raise               # a model error (an undeclared name, ...) keeps its own type
+            if isinstance(exc, AttributeError) and context_error(exc) is not None:
+                raise context_error(exc) from None
             raise SimulationError(f"run stopped at t={eng.t!r} s: {type(exc).__name__}: {exc}",
                                   time=eng.t, result=res) from exc
         finally:
