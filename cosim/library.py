@@ -126,6 +126,13 @@ class Integrator(Block):
     x = State(0.0)
     y = Output(depends_on=())
 
+    def __init__(self, unit_in: str = "1", unit_out: str = "1"):
+        """``unit_out`` is ``unit_in`` times seconds (e.g. ``Integrator("W", "J")``)."""
+        if unit_in != "1" or unit_out != "1":
+            self.declare("u", Input(None, unit=unit_in))
+            self.declare("x", State(0.0, unit=unit_out))
+            self.declare("y", Output(unit=unit_out, depends_on=()))
+
     def output(self, s, t):
         s.y = s.x
 

@@ -16,14 +16,6 @@ from pathlib import Path
 import numpy as np
 
 MAGIC = b"MCR1"
-_TRACE = os.environ.get("MCR_TRACE")  # TEMP-TRACE
-
-
-def _trace(kind, key):  # TEMP-TRACE
-    import sys  # TEMP-TRACE
-    f = sys._getframe(2)  # TEMP-TRACE
-    with open(_TRACE, "a") as fh:  # TEMP-TRACE
-        fh.write(f"{f.f_code.co_filename}\t{f.f_lineno}\t{kind}\t{key}\n")  # TEMP-TRACE
 
 
 @dataclass
@@ -57,9 +49,6 @@ class Result:
         if isinstance(key, tuple):
             name, i = key
             return self.single(name, i)
-        if _TRACE and self.n == 1:  # TEMP-TRACE
-            _trace("get", key)  # TEMP-TRACE
-            return self.batched(key)[:, 0]  # TEMP-TRACE
         return self.batched(key)
 
     def batched(self, name) -> np.ndarray:
@@ -99,9 +88,6 @@ class Result:
 
     def final(self, name) -> np.ndarray:
         """The last recorded value of ``name`` for every instance: ``(n, *shape)``."""
-        if _TRACE and self.n == 1:  # TEMP-TRACE
-            _trace("final", name)  # TEMP-TRACE
-            return self.batched(name)[-1][0]  # TEMP-TRACE
         return self.batched(name)[-1]
 
     def to_numpy(self) -> tuple[np.ndarray, dict]:

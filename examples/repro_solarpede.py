@@ -33,4 +33,4 @@ if __name__ == "__main__":
     show("conveyor payload speed vs payload mass", [1, 10, 100], vp, " ug")
     for g in sorted(GAITS):
         res, v = travel_speed(T, gait=g)
-        print(f"  gait {g:5s}: v {v[0] * 1e6:7.2f} um/s, heading after {T} s {res['robot.phi'][-1]:+.2e} rad")
+        print(f"  gait {g:5s}: v {v[0] * 1e6:7.2f} um/s, heading after {T} s {res.single('robot.phi')[-1]:+.2e} rad")

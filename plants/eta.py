@@ -232,7 +232,7 @@ class ETA(Block):
     N_s = Parameter(PRESET_LEFT["N_s"], unit="1", min=0.0, description="serpentine springs", source="Table V")
     m = Parameter(PRESET_LEFT["m"], unit="kg", min=0.0, description="actuator mass", source="Table V (ug)")
     beta = Parameter(PRESET_LEFT["beta"], unit="1", min=0.0, description="lever ratio 5-2", source="Table VII")
-    alpha = Parameter(ALPHA_SI, unit="1/K", description="thermal expansion", source="Table II")
+    alpha = Parameter(ALPHA_SI, unit="1/K", min=0.0, description="thermal expansion", source="Table II")
     L0 = Parameter(PRESET_LEFT["L0"], unit="m", min=0.0, description="equivalent serpentine length",
                    source="Table VII dL / (alpha * 475 K)")
     zeta = Parameter(0.05, unit="1", min=0.0, description="damping ratio (not in Table V)",

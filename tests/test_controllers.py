@@ -137,17 +137,17 @@ def test_closed_loop_reaches_the_goals(net):
     d = r.batched("ctrl.distance").reshape(len(r.time), -1)
     assert np.all(d[0] > 7e-3) and np.all(d.min(axis=0) < 0.5e-3)
     one = run_goal(net, names[1], duration=150.0)
-    assert np.allclose(one["drive.x"], r.batched("drive.x")[:, 1], atol=1e-12)
+    assert np.allclose(one.single("drive.x"), r.batched("drive.x")[:, 1], atol=1e-12)
 
 
 def test_tolerance_closes_the_shutter_and_the_robot_stops(net):
     r = run_goal(net, "fig_6_20a", duration=150.0, tolerance=0.2e-3)
-    on = r["ctrl.laser_on"]
+    on = r.single("ctrl.laser_on")
     i = int(np.argmax(on < 0.5))
     assert 0 < i and np.all(on[i:] == 0.0)
-    d = r["ctrl.distance"]
+    d = r.single("ctrl.distance")
     assert d[i] <= 0.2e-3 and d[i - 1] > 0.2e-3
-    x, y = r["drive.x"], r["drive.y"]
+    x, y = r.single("drive.x"), r.single("drive.y")
     # no power, no motion: within one sample's travel of where the shutter closed
     assert np.hypot(x[-1] - x[i], y[-1] - y[i]) < 70e-6 / 30.0 + 1e-9
     goal = EXPERIMENTS["fig_6_20a"]["goal"]

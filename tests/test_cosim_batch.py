@@ -37,7 +37,7 @@ def test_batch_equals_single_runs(master):
         for i in range(n):
             single = simulate(system(), 0.2, values={k: v[i] for k, v in values.items()},
                               master=VariableStep(rtol=1e-5, atol=1e-8, step=1e-3), interval=0.01)
-            np.testing.assert_allclose(batch["b.y"][:, i], single["b.y"], atol=2e-3)
+            np.testing.assert_allclose(batch["b.y"][:, i], single.single("b.y"), atol=2e-3)
         return
     batch = simulate(system(), 0.2, n=n, values=values, **opts)
     for i in range(n):
@@ -46,8 +46,8 @@ def test_batch_equals_single_runs(master):
         single = simulate(system(), 0.2, values={k: v[i] for k, v in values.items()}, **opts)
         # events of other instances split the batch's steps, so compare the exactly propagated
         # first block exactly and the coupled one to the splitting error
-        np.testing.assert_allclose(batch["a.y"][:, i], single["a.y"], rtol=1e-10, atol=1e-13)
-        np.testing.assert_allclose(batch["b.y"][:, i], single["b.y"], atol=5e-3)
+        np.testing.assert_allclose(batch["a.y"][:, i], single.single("a.y"), rtol=1e-10, atol=1e-13)
+        np.testing.assert_allclose(batch["b.y"][:, i], single.single("b.y"), atol=5e-3)
 
 
 def test_batch_equals_single_runs_exactly_without_events():
@@ -64,7 +64,7 @@ def test_batch_equals_single_runs_exactly_without_events():
     for i in range(n):
         single = simulate(d, 0.3, step=1e-3, values={k: v[i] for k, v in vals.items()})
         for name in ("a.y", "b.y", "sin.y"):
-            np.testing.assert_array_equal(batch[name][:, i], single[name])
+            np.testing.assert_array_equal(batch[name][:, i], single.single(name))
 
 
 def test_linear_extrapolation_never_crosses_an_event():
@@ -100,4 +100,4 @@ def test_linear_extrapolation_never_crosses_an_event():
     d = b.build()
     alone = simulate(d, 2e-3, step=1e-5, values={"p.shift": 0.0})
     batch = simulate(d, 2e-3, step=1e-5, n=2, values={"p.shift": [0.0, 5e-6]})
-    assert batch["i.y"][-1, 0] == pytest.approx(alone["i.y"][-1], rel=1e-3)
+    assert batch["i.y"][-1, 0] == pytest.approx(alone.single("i.y")[-1], rel=1e-3)

@@ -104,7 +104,7 @@ def test_unit_mismatch_and_explicit_conversion():
     b.add("heat", Heater(), R=10.0, C=1e-3)
     b.connect("src.P", "heat.P", convert_units=True)
     r = simulate(b.build(), 1.0, step=0.01)
-    assert r["heat.T_out"][-1] == pytest.approx(10.0 * 5e-3, rel=1e-9)
+    assert r.single("heat.T_out")[-1] == pytest.approx(10.0 * 5e-3, rel=1e-9)
 
 
 def test_incompatible_units_need_explicit_scale():
@@ -141,10 +141,10 @@ def test_slices_of_vector_ports():
     b.set("ss.u", [0.0, 0.0, 0.0])
     d = b.build()
     r = simulate(d, 0.5, step=0.01)
-    assert r["g.y"][0] == pytest.approx(10.0)
-    assert r["ss.y"].shape[1:] == (3,)
+    assert r.single("g.y")[0] == pytest.approx(10.0)
+    assert r.single("ss.y").shape[1:] == (3,)
     # ss2 sees elements 1 and 2 of ss.y: first element decays as 2 e^-t, so ss2.y[0] ~ 2 t e^-t
-    assert r["ss2.y"][-1, 0] == pytest.approx(2 * 0.5 * np.exp(-0.5), rel=2e-2)
+    assert r.single("ss2.y")[-1, 0] == pytest.approx(2 * 0.5 * np.exp(-0.5), rel=2e-2)
 
 
 def test_parameter_errors_name_block_variable_and_value():
@@ -190,7 +190,7 @@ def test_nan_stops_run_naming_block_port_value_and_keeps_data(tmp_path):
     assert len(err.result) == 4
     from cosim import Result
     on_disk = Result.load(tmp_path / "results.mcr")
-    np.testing.assert_array_equal(on_disk["g.y"], err.result["g.y"])
+    np.testing.assert_array_equal(on_disk.single("g.y"), err.result.single("g.y"))
 
 
 def test_nan_in_one_instance_of_a_batch_names_the_instance():
@@ -243,7 +243,7 @@ def test_replace_block_with_compatible_ports():
     d = b.build()
     d2 = d.replace("f", Gain(3.0))
     r = simulate(d2, 0.1, step=0.05)
-    assert r["f.y"][-1] == 3.0
+    assert r.single("f.y")[-1] == 3.0
     with pytest.raises(DiagramError, match="no input 'u'"):
         d.replace("f", Constant(2.0))
 
@@ -261,8 +261,8 @@ def test_diagram_as_block_exports_parameters():
     outer.add("sub", d)
     outer.connect("c.y", "sub.u")
     r = simulate(outer.build(), 1.0, step=0.01, values={"sub.f.K": 4.0}, record=["sub.y", "sub.f.x"])
-    assert r["sub.y"][-1] == pytest.approx(4.0 * (1 - np.exp(-10.0)), rel=1e-9)
-    assert r["sub.f.x"][-1] == pytest.approx(r["sub.y"][-1])
+    assert r.single("sub.y")[-1] == pytest.approx(4.0 * (1 - np.exp(-10.0)), rel=1e-9)
+    assert r.single("sub.f.x")[-1] == pytest.approx(r.single("sub.y")[-1])
 
 
 class Spike(Block):

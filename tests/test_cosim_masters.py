@@ -24,7 +24,7 @@ def pair(ext="hold"):
 
 def pair_error(res, t=1.0):
     exact = expm(A_PAIR * t) @ np.array([1.0, 0.0])
-    return abs(res["a.y"][-1] - exact[0]) + abs(res["b.y"][-1] - exact[1])
+    return abs(res.single("a.y")[-1] - exact[0]) + abs(res.single("b.y")[-1] - exact[1])
 
 
 @pytest.mark.parametrize("master", ["gauss-seidel", "jacobi"])
@@ -50,7 +50,7 @@ def test_lti_blocks_exact_for_any_step():
     b.connect("c.y", "f.u")
     for h in (0.3, 0.05):
         r = simulate(b.build(), 0.9, step=h)
-        assert r["f.y"][-1] == pytest.approx(6.0 * (1 - np.exp(-9.0)), rel=1e-12)
+        assert r.single("f.y")[-1] == pytest.approx(6.0 * (1 - np.exp(-9.0)), rel=1e-12)
 
 
 def test_multirate_within_error_bound():
@@ -71,14 +71,14 @@ def test_multirate_equal_steps_equals_jacobi():
     H = 0.01
     r1 = simulate(pair(), 1.0, master=MultiRate(step=H))
     r2 = simulate(pair(), 1.0, master=Jacobi(step=H))
-    np.testing.assert_allclose(r1["a.y"], r2["a.y"], rtol=1e-13, atol=1e-15)
+    np.testing.assert_allclose(r1.single("a.y"), r2.single("a.y"), rtol=1e-13, atol=1e-15)
 
 
 def test_multirate_record_interval_does_not_change_result():
     m = lambda: MultiRate(steps={"a": 0.03, "b": 0.007})
     r1 = simulate(pair(), 0.9, master=m(), interval=0.09)
     r2 = simulate(pair(), 0.9, master=m(), interval=0.01)
-    assert r1["a.y"][-1] == pytest.approx(r2["a.y"][-1], rel=1e-12)
+    assert r1.single("a.y")[-1] == pytest.approx(r2.single("a.y")[-1], rel=1e-12)
 
 
 def _pulse_system():
@@ -110,7 +110,7 @@ def _pulse_exact(t):
 def _pulse_run(master, interval=0.05):
     sim = Simulator(_pulse_system(), master=master, interval=interval)
     r = sim.run(10.0)
-    err = np.max(np.abs(np.column_stack([r["a.y"], r["b.y"], r["c.y"]]) - _pulse_exact(r.time)))
+    err = np.max(np.abs(np.column_stack([r.single("a.y"), r.single("b.y"), r.single("c.y")]) - _pulse_exact(r.time)))
     return err, sim.engine.stats["block_steps"]
 
 
@@ -162,9 +162,9 @@ def test_event_between_grid_points_is_hit_exactly():
     b.connect("st.y", "i.u")
     for master in ("gauss-seidel", "jacobi"):
         r = simulate(b.build(), 0.1, step=1e-2, master=master)
-        assert r["i.y"][-1] == pytest.approx(3.0 * (0.1 - t_step), rel=1e-10)
+        assert r.single("i.y")[-1] == pytest.approx(3.0 * (0.1 - t_step), rel=1e-10)
     r = simulate(b.build(), 0.1, master=MultiRate(steps={"st": 0.05, "i": 0.01}))
-    assert r["i.y"][-1] == pytest.approx(3.0 * (0.1 - t_step), rel=1e-10)
+    assert r.single("i.y")[-1] == pytest.approx(3.0 * (0.1 - t_step), rel=1e-10)
 
 
 class Pulses(Block):
@@ -190,7 +190,7 @@ def test_short_pulses_are_not_missed_with_long_master_step():
     b.add("i", Integrator())
     b.connect("p.y", "i.u")
     r = simulate(b.build(), 2e-3, step=1e-4)   # master step 5000 pulse widths
-    assert r["i.y"][-1] == pytest.approx(10 * 20e-9, rel=1e-9)   # 10 pulses x 20 ns
+    assert r.single("i.y")[-1] == pytest.approx(10 * 20e-9, rel=1e-9)   # 10 pulses x 20 ns
 
 
 class Bouncer(Block):
@@ -224,10 +224,10 @@ def test_early_return_rolls_back_and_lands_on_the_event():
     b.connect("bo.y", "i.u")
     r = simulate(b.build(), 1.5, step=0.4, record=["bo.y", "i.y"])
     # x(t) = 1 - t until t = 1, then t - 1; integral to 1.5: 0.5 + 0.125
-    assert r["bo.y"][-1] == pytest.approx(0.5, abs=1e-9)
+    assert r.single("bo.y")[-1] == pytest.approx(0.5, abs=1e-9)
     # Gauss-Seidel couples the integrator with the value at the end of each step: first order only,
     # but the kink itself is resolved (compare with the exact 0.625)
-    assert r["i.y"][-1] == pytest.approx(0.625, abs=0.1)
+    assert r.single("i.y")[-1] == pytest.approx(0.625, abs=0.1)
 
 
 def test_algebraic_loop_rejected_naming_the_cycle():
@@ -257,7 +257,7 @@ def _loop_builder(k1=0.5, k2=0.8):
 def test_algebraic_loop_converges_to_tolerance(method):
     d = _loop_builder().build(loops="solve")
     r = simulate(d, 1e-3, step=1e-3, loop_method=method, loop_rtol=1e-12, loop_atol=1e-14)
-    assert r["g1.y"][-1] == pytest.approx(0.5 * 2.0 / (1 - 0.4), rel=1e-11)
+    assert r.single("g1.y")[-1] == pytest.approx(0.5 * 2.0 / (1 - 0.4), rel=1e-11)
 
 
 class Tanh(Block):
@@ -308,8 +308,8 @@ def test_hierarchy_equals_flat():
     outer.connect("sub.y", "a.u")
     r_h = simulate(outer.build(), 1.0, step=0.01, master="jacobi")
     r_f = simulate(pair(), 1.0, step=0.01, master="jacobi")
-    np.testing.assert_allclose(r_h["a.y"], r_f["a.y"], rtol=1e-12)
-    np.testing.assert_allclose(r_h["sub.y"], r_f["b.y"], rtol=1e-12)
+    np.testing.assert_allclose(r_h.single("a.y"), r_f.single("a.y"), rtol=1e-12)
+    np.testing.assert_allclose(r_h.single("sub.y"), r_f.single("b.y"), rtol=1e-12)
 
 
 def test_simulator_advance_in_pieces_equals_one_run():
@@ -318,7 +318,7 @@ def test_simulator_advance_in_pieces_equals_one_run():
     for t in (0.25, 0.5, 1.0):
         s1.advance_to(t)
     r2 = simulate(pair(), 1.0, step=0.01)
-    assert s1.result()["a.y"][-1] == pytest.approx(r2["a.y"][-1], rel=1e-13)
+    assert s1.result().single("a.y")[-1] == pytest.approx(r2.single("a.y")[-1], rel=1e-13)
 
 
 @pytest.mark.parametrize("master", ["gauss-seidel", "jacobi"])
@@ -330,8 +330,8 @@ def test_delay_block_is_exact_on_the_grid(master):
     b.connect("src.y", "d.u")
     r = simulate(b.build(), 0.5, step=0.01, master=master)
     late = r.time >= 0.03 - 1e-12
-    np.testing.assert_allclose(r["d.y"][late], np.sin(2 * np.pi * 3.0 * (r.time[late] - 0.03)), atol=1e-12)
-    assert np.all(r["d.y"][~late] == 0.0)
+    np.testing.assert_allclose(r.single("d.y")[late], np.sin(2 * np.pi * 3.0 * (r.time[late] - 0.03)), atol=1e-12)
+    assert np.all(r.single("d.y")[~late] == 0.0)
 
 
 def test_directional_derivative_default_matches_closed_form():

@@ -19,7 +19,7 @@ def test_interval_decimation_and_units():
     r = simulate(system(), 1.0, step=0.01, decimation=10, record=["f.y", "f.x"])
     np.testing.assert_allclose(r.time, np.linspace(0, 1, 11), atol=1e-12)
     assert r.units == {"f.y": "K", "f.x": "K"}
-    np.testing.assert_allclose(r["f.y"], 6.0 * (1 - np.exp(-r.time / 0.1)), rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(r.single("f.y"), 6.0 * (1 - np.exp(-r.time / 0.1)), rtol=1e-12, atol=1e-14)
 
 
 def test_record_all_includes_states_and_inputs():
@@ -49,7 +49,7 @@ def test_pandas_csv_binary_round_trip(tmp_path):
     np.testing.assert_array_equal(back["f.y"], r["f.y"])
     assert back.units == r.units and back.n == 3
     one = r.instance(1)
-    assert one["f.y"].shape == (51,)
+    assert one.single("f.y").shape == (51,)
 
 
 def test_stream_file_matches_memory_and_survives_torn_row(tmp_path):
@@ -58,7 +58,7 @@ def test_stream_file_matches_memory_and_survives_torn_row(tmp_path):
     sim.close()
     path = tmp_path / "results.mcr"
     disk = Result.load(path)
-    np.testing.assert_array_equal(disk["f.y"], res["f.y"])
+    np.testing.assert_array_equal(disk.single("f.y"), res.single("f.y"))
     # a run killed mid-write leaves a partial last row: it is ignored, the rest stays readable
     with open(path, "ab") as f:
         f.write(b"\x00" * 11)
@@ -85,7 +85,7 @@ def test_keyboard_interrupt_keeps_stream(tmp_path):
         sim.run(1.0)
     disk = Result.load(tmp_path / "results.mcr")
     assert disk.time[-1] == pytest.approx(0.25)
-    assert disk["interrupts.y"][-1] == pytest.approx(25.0)
+    assert disk.single("interrupts.y")[-1] == pytest.approx(25.0)
 
 
 def test_plot_writes_png(tmp_path):

@@ -116,18 +116,18 @@ def test_fmi3_early_return_honoured(fmus):
     r = simulate(fb, 1.5, step=0.01, values={"ball.e": 0.8})
     # the FMU stopped at every bounce; the master redid those steps up to the event
     assert r.meta["block_steps"] > 150
-    assert np.max(np.abs(r["ball.height"] - exact_height(r.time, 0.8))) < 1e-12
+    assert np.max(np.abs(r.single("ball.height") - exact_height(r.time, 0.8))) < 1e-12
     fb_no = FmuBlock(fmus["native3"], name="ball", early_return=False)
     r2 = simulate(fb_no, 1.5, step=0.01, values={"ball.e": 0.8})
     assert r2.meta["block_steps"] == 150
-    assert np.max(np.abs(r2["ball.height"] - r["ball.height"])) < 1e-12
+    assert np.max(np.abs(r2.single("ball.height") - r.single("ball.height"))) < 1e-12
 
 
 def test_native_and_python_exports_agree(fmus):
     a = simulate(FmuBlock(fmus["native2"], name="b"), 1.0, step=0.02, values={"b.F": 2.0, "b.e": 0.5})
     b = simulate(FmuBlock(fmus["python"], name="b"), 1.0, step=0.02, values={"b.F": 2.0, "b.e": 0.5})
-    assert np.max(np.abs(a["b.height"] - b["b.height"])) < 1e-12
-    assert np.allclose(a["b.acc"], 2.0 - G)
+    assert np.max(np.abs(a.single("b.height") - b.single("b.height"))) < 1e-12
+    assert np.allclose(a.single("b.acc"), 2.0 - G)
 
 
 def _diagram(lag_block, ball_block):
@@ -148,8 +148,8 @@ def test_diagram_with_fmu_replacing_block_equals_native(fmus, tmp_path):
     ref = simulate(native, 1.0, step=0.01, record=["lag.y", "ball.height"])
     for d in (d1, d2):
         r = simulate(d, 1.0, step=0.01, record=["lag.y", "ball.height"])
-        assert np.max(np.abs(r["lag.y"] - ref["lag.y"])) < 1e-12
-        assert np.max(np.abs(r["ball.height"] - ref["ball.height"])) < 1e-12
+        assert np.max(np.abs(r.single("lag.y") - ref.single("lag.y"))) < 1e-12
+        assert np.max(np.abs(r.single("ball.height") - ref.single("ball.height"))) < 1e-12
 
 
 def test_rollback_uses_fmu_state(fmus):
@@ -161,7 +161,7 @@ def test_rollback_uses_fmu_state(fmus):
     r1 = simulate(d_ref, 0.8, master=m1, interval=0.1, record=["ball.height"])
     r2 = simulate(d_fmu, 0.8, master=m2, interval=0.1, record=["ball.height"])
     assert m1.rejected > 0 and (m1.accepted, m1.rejected) == (m2.accepted, m2.rejected)
-    assert np.max(np.abs(r1["ball.height"] - r2["ball.height"])) < 1e-12
+    assert np.max(np.abs(r1.single("ball.height") - r2.single("ball.height"))) < 1e-12
 
 
 def test_python_export_of_diagram(tmp_path):
@@ -179,7 +179,7 @@ def test_python_export_of_diagram(tmp_path):
     d2 = bb.build()
     fb2 = FmuBlock(export_python(d2, tmp_path / "sysd2.fmu"), name="sys")
     r = simulate(fb2, 0.5, step=0.01, values={"sys.lag.tau": 0.05})
-    assert np.max(np.abs(r["sys.height"] - ref["inner.ball.height"])) < 1e-12
+    assert np.max(np.abs(r.single("sys.height") - ref.single("inner.ball.height"))) < 1e-12
 
 
 def test_tunable_parameter_and_instances(fmus):

@@ -73,7 +73,7 @@ def test_ssp_layout_and_schema(system):
               for ps in pb.parameterValues for p in ps.parameters}
     assert float(params["tau"]) == 0.1 and float(params["K"]) == 2.0
     r = simulate(diagram, 0.5, step=0.01, record=["src.y"])
-    assert np.max(np.abs(r["src.y"] - 0.5 * np.sin(4 * np.pi * r.time))) < 1e-8
+    assert np.max(np.abs(r.single("src.y") - 0.5 * np.sin(4 * np.pi * r.time))) < 1e-8
     assert {(c.startElement, c.endElement) for c in ssd.system.connections} >= {("src", "lag"), ("lag", "b1")}
 
 
@@ -90,11 +90,11 @@ def test_ssp_roundtrip_same_diagram_and_results(system):
     r1 = simulate(diagram, 1.0, step=0.01, record=REC)
     r2 = simulate(back, 1.0, step=0.01, record=REC)
     for k in REC:
-        assert np.max(np.abs(r1[k] - r2[k])) < 1e-12, k
+        assert np.max(np.abs(r1.single(k) - r2.single(k))) < 1e-12, k
     # written again from the loaded diagram: same structure
     again = read_ssp(write_ssp(back, d / "again.ssp"), extract_dir=d / "y")
     r3 = simulate(again, 1.0, step=0.01, record=REC)
-    assert np.max(np.abs(r3["b1.height"] - r1["b1.height"])) < 1e-12
+    assert np.max(np.abs(r3.single("b1.height") - r1.single("b1.height"))) < 1e-12
 
 
 def first_order():
@@ -136,9 +136,9 @@ def test_fmpy_simulates_our_ssp(system, tmp_path, lag):
     # FMPy's loop labels the values after a step with the step's start time, and is Jacobi-like
     # (each component sees the previous step's outputs, connectors start at 0). b2 is driven by the
     # zero system input only, so its trajectory is ours shifted by the labelling: exact agreement.
-    assert np.max(np.abs(np.array(res["h"]) - np.interp(t + 0.01, r.time, r["b2.height"]))) < 1e-12
+    assert np.max(np.abs(np.array(res["h"]) - np.interp(t + 0.01, r.time, r.single("b2.height")))) < 1e-12
     # lag sees src one step late (Jacobi), which cancels the labelling shift: ours at the label time
-    assert np.max(np.abs(y - np.interp(t, r.time, r["lag.y"]))) < 1e-12
+    assert np.max(np.abs(y - np.interp(t, r.time, r.single("lag.y")))) < 1e-12
 
 
 def test_hostile_ssp(tmp_path, system):

@@ -43,8 +43,8 @@ def test_stage_controller_swaps_in_for_the_simulated_stage(channel):
         hw_d = d.replace("stage", StageController(channel=channel))
         real = simulate(hw_d, 0.05, step=1e-3, record=["stage.pos", "stage.encoder"])
     # same law on both sides; the protocol quantizes positions to 0.01 µm and speeds to 0.1 µm/s
-    np.testing.assert_allclose(real["stage.pos"], sim["stage.pos"], atol=2e-8)
-    assert real["stage.pos"][-1, 0] == pytest.approx(2e-4 * 0.05 - 2e-4 ** 2 / (2 * 2e-2), abs=2e-8)
+    np.testing.assert_allclose(real.single("stage.pos"), sim.single("stage.pos"), atol=2e-8)
+    assert real.single("stage.pos")[-1, 0] == pytest.approx(2e-4 * 0.05 - 2e-4 ** 2 / (2 * 2e-2), abs=2e-8)
 
 
 def test_speed_limit_trips_interlock_and_stops_stage(channel):
@@ -88,7 +88,7 @@ def test_laser_controller_reports_power_and_limits(channel):
     with SimulatedRig(channel=channel):
         d = laser_diagram(0.75).replace("laser", LaserController(channel=channel))
         r = simulate(d, 0.005, step=1e-3, record=["laser.power_meas"])
-        assert r["laser.power_meas"][-1] == pytest.approx(0.75, abs=1e-4)
+        assert r.single("laser.power_meas")[-1] == pytest.approx(0.75, abs=1e-4)
         d = laser_diagram(2.5).replace("laser", LaserController(channel=channel))
         with pytest.raises(HardwareFault, match=r"laser.power_cmd = 2.5.*\[0, 2\] W"):
             simulate(d, 0.005, step=1e-3)

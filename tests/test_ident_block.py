@@ -27,7 +27,7 @@ def _run(block, t, u, h):
     b.add("model", block)
     b.connect("src.y", "model.u")
     res = simulate(b.build(), float(t[-1]), step=h, record=["model.y"], interval=h)
-    return np.interp(t, res.time, res["model.y"])
+    return np.interp(t, res.time, res.single("model.y"))
 
 
 def test_to_block_reproduces_the_model_response():
@@ -57,7 +57,7 @@ def test_to_block_with_delay_and_in_a_larger_diagram():
     b.connect("src.y", "plant.u")
     b.connect("plant.y", "k.u")
     res = simulate(b.build(), float(t[-1]), step=h, record=["k.y"], interval=h)
-    assert np.allclose(np.interp(t, res.time, res["k.y"]), 2 * y_model, atol=1e-9)
+    assert np.allclose(np.interp(t, res.time, res.single("k.y")), 2 * y_model, atol=1e-9)
 
 
 def test_playback_is_a_held_signal_with_events():
@@ -65,7 +65,7 @@ def test_playback_is_a_held_signal_with_events():
     v = np.array([1.0, -2.0, 3.0, 4.0])
     res = simulate(Playback(t, v), 0.35, step=0.05, record=["playback.y"], interval=0.05)
     ref = np.array([v[np.searchsorted(t, x + 1e-12, side="right") - 1] for x in res.time])
-    assert np.allclose(res["playback.y"], ref)
+    assert np.allclose(res.single("playback.y"), ref)
 
 
 def test_fractional_delay_block_is_exact_for_any_step():

@@ -54,7 +54,7 @@ def _record(block, t, u, values):
     b.connect("src.y", "plant.u")
     h = float(t[1] - t[0])
     res = simulate(b.build(), float(t[-1]), step=h, record=["plant.y"], interval=h)
-    return np.interp(t, res.time, res["plant.y"])
+    return np.interp(t, res.time, res.single("plant.y"))
 
 
 def _first_order_data(seed=0, N=2000):

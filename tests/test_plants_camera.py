@@ -149,9 +149,9 @@ def test_rotated_camera_matrix_and_heading():
     res = simulate(b.build(), 0.05, step=1e-3, record=["cam.px", "cam.heading_meas", "cam.q_frame"])
     c, s = np.cos(0.4), np.sin(0.4)
     A = np.array([[c, s], [s, -c]]) / SCALE      # F R(-phi)
-    np.testing.assert_allclose(res["cam.px"][-1], np.array([320, 240]) + A @ (p + q - ax), atol=1e-9)
-    assert res["cam.heading_meas"][-1] == pytest.approx(0.6, abs=1e-12)
-    np.testing.assert_allclose(res["cam.q_frame"][-1], q, atol=1e-18)
+    np.testing.assert_allclose(res.single("cam.px")[-1], np.array([320, 240]) + A @ (p + q - ax), atol=1e-9)
+    assert res.single("cam.heading_meas")[-1] == pytest.approx(0.6, abs=1e-12)
+    np.testing.assert_allclose(res.single("cam.q_frame")[-1], q, atol=1e-18)
 
 
 def test_in_view_flag_and_hold():
@@ -168,9 +168,9 @@ def test_in_view_flag_and_hold():
                    values={"src.p0": (100e-6, 0.0), "src.p1": (500e-6, 0.0), "src.t_s": 0.1})
     t = res.time
     late = t > 0.15
-    assert np.all(res["cam.in_view"][late] == 0) and np.all(res["cam.in_view"][(t > 0) & (t < 0.09)] == 1)
-    assert np.all(res["cam.px"][late] == px_of([100e-6, 0.0]))
-    assert res["cam.frame"][-1] == 10          # frames at 0, 1/30, ..., 0.3 - still counted
+    assert np.all(res.single("cam.in_view")[late] == 0) and np.all(res.single("cam.in_view")[(t > 0) & (t < 0.09)] == 1)
+    assert np.all(res.single("cam.px")[late] == px_of([100e-6, 0.0]))
+    assert res.single("cam.frame")[-1] == 10          # frames at 0, 1/30, ..., 0.3 - still counted
 
 
 def test_noise_statistics():

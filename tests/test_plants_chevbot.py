@@ -159,7 +159,7 @@ def test_through_the_engine():
     d = bld.build()
     res = simulate(d, 10e-6, step=1e-6, record=["body.x1", "body.stuck"])
     _, r = run_1d(lambda t: 1.1 * 0.4 * M1G, 10e-6, 1e-6, h_d=0.0)
-    np.testing.assert_allclose(res["body.x1"], r["x1"][:, 0], rtol=1e-8, atol=1e-30)
+    np.testing.assert_allclose(res.single("body.x1"), r["x1"][:, 0], rtol=1e-8, atol=1e-30)
 
 
 # -------------------------------------------------------------------------------------------- 2D
@@ -239,8 +239,8 @@ def test_2d_through_the_engine():
     bld.connect("src.y", "body.F")
     res = simulate(bld.build(), 5e-6, step=1e-6, record=["body.x", "body.theta", "body.stuck"])
     _, r = run_2d(lambda t: AMP, 5e-6, 1e-6, mu_s=[0.4, 0.3, 0.4], mu_d=[0.36, 0.27, 0.36])
-    np.testing.assert_allclose(res["body.x"], r["x"][:, 0], rtol=1e-8, atol=1e-30)
-    np.testing.assert_allclose(res["body.theta"], r["theta"][:, 0], rtol=1e-8, atol=1e-30)
+    np.testing.assert_allclose(res.single("body.x"), r["x"][:, 0], rtol=1e-8, atol=1e-30)
+    np.testing.assert_allclose(res.single("body.theta"), r["theta"][:, 0], rtol=1e-8, atol=1e-30)
 
 
 def test_flight_variant_equals_clamp_below_liftoff_and_lands():

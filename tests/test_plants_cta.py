@@ -93,9 +93,9 @@ def test_heat_to_force_chain_in_a_diagram():
     b.add("cta", CTA())
     b.connect("heat.dT", "cta.dT")
     r = simulate(b.build(), 5e-3, step=2.5e-4, record=["heat.dT", "cta.d", "cta.F"])
-    dT = r["heat.dT"]
-    np.testing.assert_allclose(r["cta.d"], displacement(elongation(dT, ALPHA, L), L, THETA), rtol=1e-14, atol=0)
-    np.testing.assert_allclose(r["cta.F"], 645.578 * r["cta.d"], rtol=1e-14)
+    dT = r.single("heat.dT")
+    np.testing.assert_allclose(r.single("cta.d"), displacement(elongation(dT, ALPHA, L), L, THETA), rtol=1e-14, atol=0)
+    np.testing.assert_allclose(r.single("cta.F"), 645.578 * r.single("cta.d"), rtol=1e-14)
 
 
 def test_batched_run_equals_single_runs():

@@ -93,13 +93,13 @@ def test_step_response_exact_and_step_independent(step):
     dT = 100.0
     res = simulate(ETA(), 2e-5, step=step, values={"eta.dT": dT})
     t = res.time
-    wn = 2 * np.pi * res["eta.f_n"][0]
+    wn = 2 * np.pi * res.single("eta.f_n")[0]
     u = PRESET_LEFT["alpha"] * PRESET_LEFT["L0"] * dT
-    d = res["eta.d"]
+    d = res.single("eta.d")
     assert np.allclose(d, PRESET_LEFT["beta"] * _analytic_step(t, u, wn, 0.05), rtol=0, atol=1e-9 * u)
     # statics: d -> beta alpha L0 dT ; F = k_leg * d_static
-    F = res["eta.F"][-1]
-    assert F == pytest.approx(res["eta.k_leg"][0] * PRESET_LEFT["beta"] * u, rel=1e-12)
+    F = res.single("eta.F")[-1]
+    assert F == pytest.approx(res.single("eta.k_leg")[0] * PRESET_LEFT["beta"] * u, rel=1e-12)
 
 
 def test_batched_equals_single():
@@ -112,7 +112,7 @@ def test_batched_equals_single():
         one = simulate(ETA(), 1e-5, step=2e-7,
                        values={"eta.dT": dT[i], **{f"eta.{k}": v[i] for k, v in vals.items()}})
         for name in ("eta.d", "eta.F", "eta.f_n"):
-            assert np.array_equal(batch[name][:, i], one[name])
+            assert np.array_equal(batch[name][:, i], one.single(name))
 
 
 def test_ramp_through_linear_extrapolation_is_exact():
@@ -120,15 +120,15 @@ def test_ramp_through_linear_extrapolation_is_exact():
     from cosim.library import Integrator
     rate = 2e6                                   # K/s: dT = rate * t
     b = DiagramBuilder("sys")
-    b.add("ramp", Integrator())
+    b.add("ramp", Integrator("K/s", "K"))
     b.add("eta", ETA())
     b.set("ramp.u", rate)
-    b.connect("ramp.y", "eta.dT", scale=1.0, extrapolation="linear")
+    b.connect("ramp.y", "eta.dT", extrapolation="linear")
     res = simulate(b.build(), 2e-5, step=5e-7, record=["eta.d", "ramp.y", "eta.f_n"])
-    assert np.allclose(res["ramp.y"], rate * res.time, rtol=1e-12)
-    wn, z = 2 * np.pi * res["eta.f_n"][0], 0.05
+    assert np.allclose(res.single("ramp.y"), rate * res.time, rtol=1e-12)
+    wn, z = 2 * np.pi * res.single("eta.f_n")[0], 0.05
     g = PRESET_LEFT["alpha"] * PRESET_LEFT["L0"]
     A = np.array([[0, 1, 0, 0], [-wn ** 2, -2 * z * wn, wn ** 2, 0], [0, 0, 0, 1], [0, 0, 0, 0]])
     ref = np.array([(expm(A * t) @ np.array([0, 0, 0, g * rate]))[0] for t in res.time])
-    d = res["eta.d"] / PRESET_LEFT["beta"]
+    d = res.single("eta.d") / PRESET_LEFT["beta"]
     assert np.allclose(d, ref, rtol=0, atol=1e-9 * np.abs(ref).max())

@@ -23,8 +23,8 @@ def _with_integrator(laser, **values):
     b = DiagramBuilder("rig")
     values.setdefault("P_avg", 0.0)     # required input: a build-time value, overridden by run values
     b.add("laser", laser, **values)
-    b.add("i", Integrator())
-    b.connect("laser.power", "i.u", scale=1.0)   # W -> J integrated by a plain integrator
+    b.add("i", Integrator("W", "J"))
+    b.connect("laser.power", "i.u")              # W integrated to J
     return b
 
 
@@ -66,7 +66,7 @@ def test_shaped_pulse_and_long_duty_keep_energy():
     L = LaserSource(shape=(1.0, 3.0, 2.0))
     b = _with_integrator(L, P_avg=0.8, rate=5e3, width=30e-9)
     r = simulate(b.build(), 1e-3, step=1e-4, record=["i.y", "laser.power"])
-    assert r["i.y"][-1] == pytest.approx(0.8e-3, rel=1e-9)
+    assert r.single("i.y")[-1] == pytest.approx(0.8e-3, rel=1e-9)
     s = _ctx(L, P_avg=0.8, rate=5e3, width=30e-9)
     L.output(s, 15e-9)   # middle sub-interval, level 3 of mean 2
     assert s.power[0] == pytest.approx(0.8 / (5e3 * 30e-9) * 3.0 / 2.0, rel=1e-9)
@@ -79,7 +79,7 @@ def test_shaped_pulse_and_long_duty_keep_energy():
     assert s.power[0] == 0.0
     b = _with_integrator(L2, P_avg=0.3, rate=1e3, duty=0.3)
     r = simulate(b.build(), 5e-3, step=7e-4, record=["i.y"])
-    assert r["i.y"][-1] == pytest.approx(0.3 * 5e-3, rel=1e-9)
+    assert r.single("i.y")[-1] == pytest.approx(0.3 * 5e-3, rel=1e-9)
 
 
 def test_burst_mode_pulse_counts_and_energy():
@@ -88,9 +88,9 @@ def test_burst_mode_pulse_counts_and_energy():
     b = _with_integrator(L, P_avg=P, rate=rate, pulses_per_burst=N, burst_delay=delay)
     t_end = 4.65e-3          # bursts start at 0, 1.5, 3.0, 4.5 ms: 5 + 5 + 5 + 2 pulses
     r = simulate(b.build(), t_end, step=2e-4, record=["i.y", "laser.pulses", "laser.energy"])
-    assert r["laser.pulses"][-1] == 17
-    assert r["i.y"][-1] == pytest.approx(17 * P / rate, rel=1e-9)
-    assert r["laser.energy"][-1] == pytest.approx(17 * P / rate, rel=1e-9)
+    assert r.single("laser.pulses")[-1] == 17
+    assert r.single("i.y")[-1] == pytest.approx(17 * P / rate, rel=1e-9)
+    assert r.single("laser.energy")[-1] == pytest.approx(17 * P / rate, rel=1e-9)
     # within the burst delay nothing is emitted and the next event is the next burst
     s = _ctx(L, P_avg=P, rate=rate, pulses_per_burst=N, burst_delay=delay)
     L.output(s, 0.7e-3)
@@ -108,9 +108,9 @@ def test_shutter_blocks_output_but_pulse_train_runs_on():
     b.add("sh", Step(), t_step=1e-3, initial=0.0, final=1.0)
     b.connect("sh.y", "laser.shutter")
     r = simulate(b.build(), 3e-3, step=1e-4, record=["i.y", "laser.pulses", "laser.energy"])
-    assert r["i.y"][-1] == pytest.approx(1.0 * 2e-3, rel=1e-9)
-    assert r["laser.energy"][-1] == pytest.approx(1.0 * 2e-3, rel=1e-9)
-    assert r["laser.pulses"][-1] == 10
+    assert r.single("i.y")[-1] == pytest.approx(1.0 * 2e-3, rel=1e-9)
+    assert r.single("laser.energy")[-1] == pytest.approx(1.0 * 2e-3, rel=1e-9)
+    assert r.single("laser.pulses")[-1] == 10
 
 
 def test_cw_mode_is_constant_and_has_no_events():
@@ -126,7 +126,7 @@ def test_cw_mode_is_constant_and_has_no_events():
     assert L.next_event(s, 0.5e-3) == pytest.approx(1e-3, abs=1e-15)
     r = simulate(L, 2e-3, step=3e-4, values={"lasersource.P_avg": 0.7, "lasersource.t_start": 1e-3},
                  record=["lasersource.energy"])
-    assert r["lasersource.energy"][-1] == pytest.approx(0.7e-3, rel=1e-12)
+    assert r.single("lasersource.energy")[-1] == pytest.approx(0.7e-3, rel=1e-12)
 
 
 def test_events_are_strictly_after_t_and_edge_values_are_after_the_edge():

@@ -18,9 +18,9 @@ def test_straight_line(step):
                    values={"differentialdrive.v_L": 68e-6, "differentialdrive.v_R": 68e-6,
                            "differentialdrive.th": 0.3})
     t = res.time
-    assert np.allclose(res["differentialdrive.x"], 68e-6 * t * np.cos(0.3), rtol=1e-12, atol=1e-18)
-    assert np.allclose(res["differentialdrive.y"], 68e-6 * t * np.sin(0.3), rtol=1e-12, atol=1e-18)
-    assert np.all(res["differentialdrive.theta"] == 0.3)
+    assert np.allclose(res.single("differentialdrive.x"), 68e-6 * t * np.cos(0.3), rtol=1e-12, atol=1e-18)
+    assert np.allclose(res.single("differentialdrive.y"), 68e-6 * t * np.sin(0.3), rtol=1e-12, atol=1e-18)
+    assert np.all(res.single("differentialdrive.theta") == 0.3)
 
 
 @pytest.mark.parametrize("step", [0.01, 0.9])
@@ -32,11 +32,11 @@ def test_exact_circle(step):
     res = simulate(DifferentialDrive(), 40.0, step=step,
                    values={"differentialdrive.v_L": vL, "differentialdrive.v_R": vR})
     t = res.time
-    x, y = res["differentialdrive.x"], res["differentialdrive.y"]
+    x, y = res.single("differentialdrive.x"), res.single("differentialdrive.y")
     assert np.allclose(x, R * np.sin(w * t), rtol=0, atol=1e-12 * R)
     assert np.allclose(y, R * (1 - np.cos(w * t)), rtol=0, atol=1e-12 * R)
     assert np.allclose(np.hypot(x, y - R), R, rtol=1e-12)           # centre (0, R): on the left
-    assert np.allclose(res["differentialdrive.theta"], w * t, rtol=1e-12)
+    assert np.allclose(res.single("differentialdrive.theta"), w * t, rtol=1e-12)
 
 
 def test_printed_euler_converges_to_exact_arc():
@@ -97,12 +97,12 @@ def test_selective_irradiation_turns_predicted_side(IL, IR, sign):
         b.set(k, v)
     res = simulate(b.build(), 30.0, step=0.1,
                    record=["drive.theta", "drive.x", "drive.y", "legs.v_L", "legs.v_R"])
-    th = res["drive.theta"][-1]
+    th = res.single("drive.theta")[-1]
     assert np.sign(round(th, 12)) == sign
-    vL, vR = res["legs.v_L"][-1], res["legs.v_R"][-1]
+    vL, vR = res.single("legs.v_L")[-1], res.single("legs.v_R")[-1]
     if sign:
         R = turn_radius(vL, vR, L)
-        x, y = res["drive.x"], res["drive.y"]
+        x, y = res.single("drive.x"), res.single("drive.y")
         assert np.allclose(np.hypot(x, y - R), abs(R), rtol=1e-10)
 
 
@@ -114,8 +114,8 @@ def test_legspeeds_batched_equals_single():
     batch = simulate(b, 1e-3, step=1e-3, n=4, values=vals)
     for i in range(4):
         one = simulate(b, 1e-3, step=1e-3, values={k: v[i] for k, v in vals.items()})
-        assert np.array_equal(batch["legs.v_L"][:, i], one["legs.v_L"])
-        assert np.array_equal(batch["legs.v_R"][:, i], one["legs.v_R"])
+        assert np.array_equal(batch["legs.v_L"][:, i], one.single("legs.v_L"))
+        assert np.array_equal(batch["legs.v_R"][:, i], one.single("legs.v_R"))
 
 
 # ------------------------------------------------------------------ dynamics (6-3 … 6-6)
@@ -130,7 +130,7 @@ def test_static_leg_deflection_without_friction():
     blk = SerpenBotDynamics()
     k = blk.variables["k"].start
     # well damped at 100 us: leg stretch -> F/k
-    assert np.allclose(res[f"{SB}.q"][-1], [1e-6 / k[0], 2e-6 / k[1]], rtol=1e-3)
+    assert np.allclose(res.single(f"{SB}.q")[-1], [1e-6 / k[0], 2e-6 / k[1]], rtol=1e-3)
 
 
 def test_internal_forces_conserve_momentum():
@@ -155,9 +155,9 @@ def _sym_values(**extra):
 def test_symmetric_legs_go_straight():
     res = simulate(SerpenBotDynamics(), 1e-4, step=1e-6,
                    values=_sym_values(F_L=1e-6, F_R=1e-6, adhesion=[0.0, 1e-4, 1e-4]))
-    assert abs(res[f"{SB}.phi"][-1]) < 1e-12
-    assert abs(res[f"{SB}.y"][-1]) < 1e-18
-    assert res[f"{SB}.x"][-1] < -1e-7            # stuck legs push the body backwards
+    assert abs(res.single(f"{SB}.phi")[-1]) < 1e-12
+    assert abs(res.single(f"{SB}.y")[-1]) < 1e-18
+    assert res.single(f"{SB}.x")[-1] < -1e-7            # stuck legs push the body backwards
 
 
 @pytest.mark.parametrize("leg, sign", [("F_L", +1), ("F_R", -1)])
@@ -167,8 +167,8 @@ def test_pushing_one_stuck_leg_turns_predicted_side(leg, sign):
     other = "F_R" if leg == "F_L" else "F_L"
     res = simulate(SerpenBotDynamics(), 1e-4, step=1e-6,
                    values=_sym_values(**{leg: 1e-6, other: 0.0, "adhesion": [0.0, 1e-4, 1e-4]}))
-    assert np.sign(res[f"{SB}.phi"][-1]) == sign and abs(res[f"{SB}.phi"][-1]) > 1e-4
-    assert res[f"{SB}.x"][-1] < 0
+    assert np.sign(res.single(f"{SB}.phi")[-1]) == sign and abs(res.single(f"{SB}.phi")[-1]) > 1e-4
+    assert res.single(f"{SB}.x")[-1] < 0
 
 
 def _resonance_amplitudes(f):
@@ -181,7 +181,7 @@ def _resonance_amplitudes(f):
     b.connect("src.y", "bot.F_L", scale=k[0])
     b.connect("src.y", "bot.F_R", scale=k[1])
     r = simulate(b.build(), 1.5e-4, step=1e-7, record=["bot.q"])
-    q = r["bot.q"]
+    q = r.single("bot.q")
     return np.ptp(q[len(q) // 2:], axis=0)
 
 
@@ -215,4 +215,4 @@ def test_drive_batched_equals_single():
     for i in range(4):
         one = simulate(DifferentialDrive(), 5.0, step=0.5, values={k: v[i] for k, v in vals.items()})
         for name in ("x", "y", "theta"):
-            assert np.array_equal(batch[f"differentialdrive.{name}"][:, i], one[f"differentialdrive.{name}"])
+            assert np.array_equal(batch[f"differentialdrive.{name}"][:, i], one.single(f"differentialdrive.{name}"))

@@ -134,17 +134,17 @@ def test_identification_in_the_loop_then_centering():
             "servo.ident_frames": 40, "servo.probe": 10e-6, "servo.seed": 3}
     res = simulate(loop(), 3.0, step=5e-3, values=vals, record=REC)
     t = res.time
-    J_after = res["servo.J"][np.searchsorted(t, 1.45)]     # 40 probe frames end at 1.33 s
+    J_after = res.single("servo.J")[np.searchsorted(t, 1.45)]     # 40 probe frames end at 1.33 s
     np.testing.assert_allclose(J_after, A_TRUE, rtol=0, atol=1e-6 * np.abs(A_TRUE).max())
     late = t > 2.5
-    assert np.max(np.abs(res["cam.px"][late] - SPOT)) < 1e-3
+    assert np.max(np.abs(res.single("cam.px")[late] - SPOT)) < 1e-3
     # with whole-pixel rounding each secant carries up to sqrt(2) px of error over a 16 px probe, so
     # the identified J is some % off; the robot still ends within a pixel of the spot
     vals.update({"cam.quantum": 1.0, "servo.probe": 20e-6})
     res = simulate(loop(), 3.0, step=5e-3, values=vals, record=REC)
-    J_q = res["servo.J"][-1]
+    J_q = res.single("servo.J")[-1]
     assert np.abs(J_q - A_TRUE).max() < 0.1 * np.abs(A_TRUE).max()
-    assert np.max(np.abs(res["cam.px"][res.time > 2.5] - SPOT)) <= 1.0
+    assert np.max(np.abs(res.single("cam.px")[res.time > 2.5] - SPOT)) <= 1.0
 
 
 def test_moving_robot_tracked_with_closed_form_steady_state_error():
@@ -156,15 +156,15 @@ def test_moving_robot_tracked_with_closed_form_steady_state_error():
     res = simulate(loop(), 4.0, step=5e-3, values=vals, record=REC)
     late = res.time > 3.0
     e_ss = -(A_TRUE @ v) * T / K                 # err = s_c - s_r
-    np.testing.assert_allclose(res["servo.err"][late], np.broadcast_to(e_ss, (late.sum(), 2)),
+    np.testing.assert_allclose(res.single("servo.err")[late], np.broadcast_to(e_ss, (late.sum(), 2)),
                                atol=1e-6)
-    np.testing.assert_allclose(res["stage.pos"][-1], -(np.array([50e-6, 40e-6]) + v * 4.0),
+    np.testing.assert_allclose(res.single("stage.pos")[-1], -(np.array([50e-6, 40e-6]) + v * 4.0),
                                atol=np.abs(e_ss).max() * SCALE * 1.01)
     # with pixel rounding and 0.5 px noise: still within a few pixels
     vals.update({"cam.quantum": 1.0, "cam.noise": 0.5, "cam.seed": 9})
     res = simulate(loop(), 4.0, step=5e-3, values=vals, record=REC)
     late = res.time > 3.0
-    assert np.max(np.abs(res["cam.px"][late] - SPOT)) < np.abs(e_ss).max() + 3
+    assert np.max(np.abs(res.single("cam.px")[late] - SPOT)) < np.abs(e_ss).max() + 3
 
 
 def test_offset_servoing_and_position_mode():
@@ -176,9 +176,9 @@ def test_offset_servoing_and_position_mode():
     for mode in (0, 1):
         res = simulate(loop(mode), 2.5, step=5e-3, values=vals, record=REC)
         late = res.time > 2.0
-        so = spot_offset(res["cam.px"][late], np.full(late.sum(), th), np.array([50.0, -20.0]))
+        so = spot_offset(res.single("cam.px")[late], np.full(late.sum(), th), np.array([50.0, -20.0]))
         assert np.max(np.abs(so - SPOT)) < 1e-3
-        np.testing.assert_allclose(res["servo.desired"][-1], SPOT - (so[-1] - res["cam.px"][late][-1]),
+        np.testing.assert_allclose(res.single("servo.desired")[-1], SPOT - (so[-1] - res.single("cam.px")[late][-1]),
                                    atol=1e-9)
 
 
@@ -186,13 +186,13 @@ def test_online_broyden_with_fixed_robot():
     J0 = camera_matrix(1.4 * SCALE, 0.25)[()]
     vals = {"robot.p0": (150e-6, 100e-6), "servo.J0": J0, "servo.online": True, "cam.quantum": 0.0}
     res = simulate(loop(), 3.0, step=5e-3, values=vals, record=REC)
-    assert np.max(np.abs(res["cam.px"][res.time > 2.5] - SPOT)) < 1e-2
+    assert np.max(np.abs(res.single("cam.px")[res.time > 2.5] - SPOT)) < 1e-2
     # 6-21 ran online: the final estimate satisfies the secant condition of the last frame pair
     # whose stage move exceeded min_dq (1 um)
     res = simulate(loop(), 3.0, step=5e-3, values=vals, record=REC + ["cam.q_frame", "cam.frame"])
-    fr = res["cam.frame"]
+    fr = res.single("cam.frame")
     first = np.r_[0, np.nonzero(np.diff(fr))[0] + 1]          # first record of each frame
-    q, sp, J = res["cam.q_frame"][first], res["cam.px"][first], res["servo.J"][first]
+    q, sp, J = res.single("cam.q_frame")[first], res.single("cam.px")[first], res.single("servo.J")[first]
     dq, ds = np.diff(q, axis=0), np.diff(sp, axis=0)
     big = np.nonzero(np.linalg.norm(dq, axis=1) >= 1e-6)[0]
     assert len(big) > 3
@@ -205,8 +205,8 @@ def test_online_broyden_with_fixed_robot():
 def test_out_of_view_commands_no_motion():
     vals = {"robot.p0": (2e-3, 0.0)}
     res = simulate(loop(), 0.5, step=5e-3, values=vals, record=REC)
-    assert np.all(res["cam.in_view"] == 0)
-    assert np.all(res["servo.v_cmd"] == 0) and np.all(res["stage.pos"] == 0)
+    assert np.all(res.single("cam.in_view") == 0)
+    assert np.all(res.single("servo.v_cmd") == 0) and np.all(res.single("stage.pos") == 0)
 
 
 def test_batched_equals_single_runs():
@@ -238,4 +238,4 @@ def test_loop_is_exact_independent_of_step_and_master(master):
     ref = simulate(loop(), 1.5, step=5e-3, values=vals, record=REC)
     res = simulate(loop(), 1.5, step=1e-3, interval=5e-3, master=master, values=vals, record=REC)
     for r in REC:
-        np.testing.assert_allclose(res[r], ref[r], rtol=1e-9, atol=1e-12 * np.abs(ref[r]).max())
+        np.testing.assert_allclose(res.single(r), ref.single(r), rtol=1e-9, atol=1e-12 * np.abs(ref.single(r)).max())

@@ -32,29 +32,29 @@ def test_stroke_is_first_order_lag_of_lambda_V2():
     tau = 1 / 556.8
     t = res.time
     expect = 4e-8 * 25.0 * (1 - np.exp(-t / tau))
-    d = res[f"{SP}.delta"]
+    d = res.single(f"{SP}.delta")
     assert np.allclose(d, expect[:, None], rtol=1e-9, atol=1e-18)
 
 
 @pytest.mark.parametrize("gait", ["sync", "bound", "trot"])
 def test_symmetric_gait_no_net_torque(gait):
     res = _run(gait=gait, V=5.0, f=50.0)
-    F = res[f"{SP}.F"]
+    F = res.single(f"{SP}.F")
     scale = np.abs(F).max() * 200e-6
     assert scale > 0
-    assert np.abs(res[f"{SP}.M_z"]).max() < 1e-9 * scale
-    assert abs(res[f"{SP}.phi"][-1]) < 1e-12 and abs(res[f"{SP}.x"][-1]) < 1e-15
-    assert np.allclose(res[f"{SP}.F_sum"], F.sum(axis=1), rtol=1e-12, atol=1e-20)   # 3-26
-    assert res[f"{SP}.y"][-1] > 1e-7                                                  # it walks
+    assert np.abs(res.single(f"{SP}.M_z")).max() < 1e-9 * scale
+    assert abs(res.single(f"{SP}.phi")[-1]) < 1e-12 and abs(res.single(f"{SP}.x")[-1]) < 1e-15
+    assert np.allclose(res.single(f"{SP}.F_sum"), F.sum(axis=1), rtol=1e-12, atol=1e-20)   # 3-26
+    assert res.single(f"{SP}.y")[-1] > 1e-7                                                  # it walks
 
 
 def test_asymmetric_gait_and_steering_give_torque():
     res = _run(gait="pace", V=5.0, f=50.0)
-    F = res[f"{SP}.F"]
-    assert np.abs(res[f"{SP}.M_z"]).max() > 1e-3 * np.abs(F).max() * 200e-6
+    F = res.single(f"{SP}.F")
+    assert np.abs(res.single(f"{SP}.M_z")).max() > 1e-3 * np.abs(F).max() * 200e-6
     # weaker left legs: the right side pushes harder, the body turns counter-clockwise (left)
     res = _run(gait="trot", V=5.0, f=50.0, leg_scale=[0.5, 1.0, 0.5, 1.0])
-    assert res[f"{SP}.phi"][-1] > 1e-4
+    assert res.single(f"{SP}.phi")[-1] > 1e-4
 
 
 def test_speed_monotonic_in_voltage():

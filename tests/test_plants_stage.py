@@ -25,16 +25,16 @@ def test_constant_velocity_command_follows_closed_form_trapezoid():
     res = simulate(Stage(), 0.05, step=7e-4, record=["stage.pos", "stage.vel"],
                    values={"stage.v_cmd": vc})
     x_ex, v_ex = trapezoid_from_rest(res.time[:, None], vc[None], AMAX)
-    np.testing.assert_allclose(res["stage.pos"], x_ex, rtol=0, atol=1e-18)
-    np.testing.assert_allclose(res["stage.vel"], v_ex, rtol=0, atol=1e-17)
+    np.testing.assert_allclose(res.single("stage.pos"), x_ex, rtol=0, atol=1e-18)
+    np.testing.assert_allclose(res.single("stage.vel"), v_ex, rtol=0, atol=1e-17)
 
 
 def test_command_beyond_limit_saturates_at_vmax():
     res = simulate(Stage(), 0.05, step=1e-3, record=["stage.pos", "stage.vel"],
                    values={"stage.v_cmd": (5e-3, -5e-3)})
     x_ex, v_ex = trapezoid_from_rest(res.time[:, None], np.array([VMAX, -VMAX])[None], AMAX)
-    np.testing.assert_allclose(res["stage.vel"], v_ex, atol=1e-17)
-    np.testing.assert_allclose(res["stage.pos"], x_ex, atol=1e-18)
+    np.testing.assert_allclose(res.single("stage.vel"), v_ex, atol=1e-17)
+    np.testing.assert_allclose(res.single("stage.pos"), x_ex, atol=1e-18)
 
 
 class Steps(Block):
@@ -67,17 +67,17 @@ def test_limits_hold_and_result_is_independent_of_step_size():
     cmds = rng.uniform(-2 * VMAX, 2 * VMAX, size=(30, 2))
     a = run_steps(cmds, 1e-3)
     b = run_steps(cmds, 2.5e-4)
-    v = a["stage.vel"]
+    v = a.single("stage.vel")
     assert np.all(np.abs(v) <= VMAX * (1 + 1e-12))
     dv = np.diff(v, axis=0) / np.diff(a.time)[:, None]
     assert np.all(np.abs(dv) <= AMAX * (1 + 1e-9))
     # exact propagation: the same trajectory at any step size
-    np.testing.assert_allclose(a["stage.pos"], b["stage.pos"], rtol=0, atol=1e-16)
-    np.testing.assert_allclose(a["stage.vel"], b["stage.vel"], rtol=0, atol=1e-16)
+    np.testing.assert_allclose(a.single("stage.pos"), b.single("stage.pos"), rtol=0, atol=1e-16)
+    np.testing.assert_allclose(a.single("stage.vel"), b.single("stage.vel"), rtol=0, atol=1e-16)
     # position is the integral of the (piecewise-linear) velocity: the trapezoid rule on the record
     # grid errs only at velocity kinks inside a record interval, by at most a_max dt^2 / 4 each
     # (two kinks per command change at most)
-    x = a["stage.pos"]
+    x = a.single("stage.pos")
     xi = np.concatenate([[0.0 * x[0]], np.cumsum(0.5 * (v[1:] + v[:-1]) * np.diff(a.time)[:, None], 0)])
     assert np.max(np.abs(x - xi)) < 2 * len(cmds) * AMAX * 1e-3 ** 2 / 4
 
@@ -96,9 +96,9 @@ def test_position_mode_time_optimal_profile(D):
     x = np.where(t < t1, 0.5 * a * t * t,
         np.where(t < T - t1, 0.5 * a * t1 * t1 + vp * (t - t1),
         np.where(t < T, d - 0.5 * a * (T - t) ** 2, d)))
-    np.testing.assert_allclose(res["stage.pos"][:, 0], np.sign(D) * x, rtol=0, atol=1e-15)
-    assert np.all(np.abs(res["stage.pos"][:, 0]) <= d * (1 + 1e-12))      # no overshoot
-    assert np.all(res["stage.pos"][:, 1] == 0)
+    np.testing.assert_allclose(res.single("stage.pos")[:, 0], np.sign(D) * x, rtol=0, atol=1e-15)
+    assert np.all(np.abs(res.single("stage.pos")[:, 0]) <= d * (1 + 1e-12))      # no overshoot
+    assert np.all(res.single("stage.pos")[:, 1] == 0)
 
 
 def test_position_mode_from_moving_state_and_moving_targets():
@@ -120,9 +120,9 @@ def test_position_mode_from_moving_state_and_moving_targets():
     tg = rng.uniform(-30e-6, 30e-6, size=(30, 2))
     a = run_steps(tg, 1e-3, mode=1)
     b = run_steps(tg, 2.5e-4, mode=1)
-    assert np.all(np.abs(a["stage.vel"]) <= VMAX * (1 + 1e-12))
-    assert np.all(np.abs(np.diff(a["stage.vel"], axis=0)) <= AMAX * 1e-3 * (1 + 1e-9))
-    np.testing.assert_allclose(a["stage.pos"], b["stage.pos"], atol=1e-15)
+    assert np.all(np.abs(a.single("stage.vel")) <= VMAX * (1 + 1e-12))
+    assert np.all(np.abs(np.diff(a.single("stage.vel"), axis=0)) <= AMAX * 1e-3 * (1 + 1e-9))
+    np.testing.assert_allclose(a.single("stage.pos"), b.single("stage.pos"), atol=1e-15)
 
 
 def test_velocity_profile_never_overshoots_command():

@@ -26,8 +26,8 @@ def test_lumped_step_response_matches_closed_form_at_several_times():
     ss = (1 - PHYS["R"]) * E * PHYS["A_l"] / (PHYS["h"] * PHYS["A_r"])     # eq. 4-2 steady state
     assert ss == pytest.approx(G * E)
     exact = ss * (1 - np.exp(-t / tau))
-    np.testing.assert_allclose(r["heat.dT"], exact, rtol=1e-12, atol=1e-12 * ss)
-    np.testing.assert_allclose(r["heat.T"], PHYS["T_inf"] + exact, rtol=1e-14)
+    np.testing.assert_allclose(r.single("heat.dT"), exact, rtol=1e-12, atol=1e-12 * ss)
+    np.testing.assert_allclose(r.single("heat.T"), PHYS["T_inf"] + exact, rtol=1e-14)
     # the time constant: 63.2 % at t = tau
     s = blk.create_context(1, **{k: v for k, v in PHYS.items()}, E=E)
     assert blk.time_constant(s)[0] == pytest.approx(PHYS["rho"] * PHYS["V"] * PHYS["c"] / (PHYS["h"] * PHYS["A_r"]))
@@ -114,7 +114,7 @@ def test_lumped_pulse_train_from_laser_is_exact_with_a_long_master_step():
     starts = np.arange(0, t_end, 1 / rate)
     ends = starts + w
     exact = np.sum(G * E_pk * (np.exp(-np.maximum(t_end - ends, 0) / tau) - np.exp(-(t_end - starts) / tau)))
-    assert r["heat.dT"][-1] == pytest.approx(exact, rel=1e-9)
+    assert r.single("heat.dT")[-1] == pytest.approx(exact, rel=1e-9)
 
 
 def test_first_order_presets_follow_the_decided_reading():
@@ -143,8 +143,8 @@ def test_first_order_simulated_step_response():
     blk.name = "fo"
     r = simulate(blk, 8e-3, step=2e-4, values={"fo.E": 1.74e7}, record=["fo.d", "fo.F"])
     d_ss = 0.094e-6 / 2e7 * 1.74e7
-    np.testing.assert_allclose(r["fo.d"], d_ss * (1 - np.exp(-r.time * 556.8)), rtol=1e-12, atol=1e-24)
-    np.testing.assert_allclose(r["fo.F"], 645.578 * r["fo.d"], rtol=1e-14)
+    np.testing.assert_allclose(r.single("fo.d"), d_ss * (1 - np.exp(-r.time * 556.8)), rtol=1e-12, atol=1e-24)
+    np.testing.assert_allclose(r.single("fo.F"), 645.578 * r.single("fo.d"), rtol=1e-14)
 
 
 @pytest.mark.parametrize("which", ["lumped", "first_order"])

@@ -37,13 +37,13 @@ def test_speed_monotonic_in_laser_power():
 def test_average_power_matches_peak_irradiance():
     d = chevbot_1d(E_peak=1.74e7, duty=0.5)
     r = simulate(d, 1e-4, step=1e-5, record=["laser.irradiance", "laser.power"])
-    assert r["laser.irradiance"].max() == pytest.approx(1.74e7, rel=1e-9)
+    assert r.single("laser.irradiance").max() == pytest.approx(1.74e7, rel=1e-9)
     assert average_power(1.74e7, 0.5) == pytest.approx(1.64, rel=0.01)
 
 
 def test_lumped_physics_variant_moves_backward():
     r = simulate(chevbot_1d(physics="lumped"), 0.02, step=1e-5, record=["body.x", "heat.dT"], interval=1e-4)
-    assert r["heat.dT"][-1] > 1.0
+    assert r.single("heat.dT")[-1] > 1.0
     assert mean_velocity(r, settle=0.01)[0] < 0
 
 
@@ -56,7 +56,7 @@ def test_friction_monte_carlo_batched_equals_single_runs():
     for i in range(n):
         one = simulate(d, 4e-4, step=1e-5, values={k: v[i] for k, v in vals.items()}, record=rec, interval=1e-4)
         for name in rec:
-            np.testing.assert_allclose(batch[name][:, i], one[name], rtol=1e-9, atol=1e-15)
+            np.testing.assert_allclose(batch[name][:, i], one.single(name), rtol=1e-9, atol=1e-15)
 
 
 def test_friction_samples_range_and_unevenness():
@@ -98,14 +98,14 @@ def test_tracking_loop_keeps_a_moving_robot_under_the_spot():
     settled = err[r.time > 1.0]
     # P law with gain 0.5 at 30 fps: lag v T / K = 80 px/s / 30 / 0.5 ~ 5.3 px, plus pixel rounding
     assert np.nanmax(settled) < 8.0
-    travelled = np.hypot(*(r["robot.x"][-1], 0.0))
+    travelled = np.hypot(*(r.single("robot.x")[-1], 0.0))
     assert travelled > 200e-6       # the robot left the field of view many times over without the loop
 
 
 def test_chevbot_under_tracking_loop_builds_and_runs():
     b = chevbot_2d(tracking=True)
     r = simulate(b, 2e-4, step=1e-5, record=["camera.px", "laser.E_regions", "body.x"])
-    assert r["laser.E_regions"].shape[1:] == (1,)
+    assert r.single("laser.E_regions").shape[1:] == (1,)
 
 
 def test_printed_model_table_iv_far_below_measurement():

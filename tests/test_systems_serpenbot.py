@@ -25,7 +25,7 @@ def test_offset_sign_selects_leg():
     assert PL[1] == pytest.approx(PR[2], rel=1e-12)
     # the diagram's laser sees the same powers (robot at rest at the origin)
     res = simulate(serpenbot_kinematic(offset=LEFT_LEG), 0.02, step=0.01, record=["laser.P_regions"])
-    assert np.allclose(res["laser.P_regions"][0], PL, rtol=1e-12)
+    assert np.allclose(res.single("laser.P_regions")[0], PL, rtol=1e-12)
 
 
 def test_spot_tracks_robot_in_body_frame_and_not_in_lab_frame():
@@ -33,15 +33,15 @@ def test_spot_tracks_robot_in_body_frame_and_not_in_lab_frame():
     f = equal_speed_frequency(*TABLE_VIII[28]["f_n"], zeta=0.05)
     body, _, _ = run_kinematic(60.0, step=0.1, rate=f, K_l=2e-2)
     lab, _, _ = run_kinematic(60.0, step=0.1, rate=f, K_l=2e-2, spot_frame="lab")
-    assert np.hypot(body["drive.x"][-1], body["drive.y"][-1]) > 3e-3
-    Pb, Pl = body["laser.P_regions"], lab["laser.P_regions"]
+    assert np.hypot(body.single("drive.x")[-1], body.single("drive.y")[-1]) > 3e-3
+    Pb, Pl = body.single("laser.P_regions"), lab.single("laser.P_regions")
     assert np.allclose(Pb, Pb[0], rtol=1e-9)                   # follows the robot (6-23/6-24)
     assert Pl[-1, 1] < 0.05 * Pl[0, 1]                          # fixed lab spot: robot leaves it
-    assert abs(lab["drive.x"][-1]) < 0.5 * abs(body["drive.x"][-1])   # ... and slows down
+    assert abs(lab.single("drive.x")[-1]) < 0.5 * abs(body.single("drive.x")[-1])   # ... and slows down
     # turning robot (spot on one leg): the spot turns with it, leg powers stay put
     turn, _, w = run_kinematic(60.0, step=0.1, rate=f, K_l=2e-2, offset=LEFT_LEG)
-    assert abs(turn["drive.theta"][-1]) > 1.0
-    P = turn["laser.P_regions"]
+    assert abs(turn.single("drive.theta")[-1]) > 1.0
+    P = turn.single("laser.P_regions")
     assert np.allclose(P, P[0], rtol=1e-9)
 
 
@@ -234,14 +234,14 @@ def test_schedule_switches_exactly_at_its_times():
     blk.name = "sched"
     res = simulate(blk, 1.0, step=0.1, record=["sched.y"])
     t = res.time
-    assert np.array_equal(res["sched.y"], np.where(t >= 0.7 - 1e-12, 1700.0,
+    assert np.array_equal(res.single("sched.y"), np.where(t >= 0.7 - 1e-12, 1700.0,
                                                    np.where(t >= 0.3 - 1e-12, 600.0, 1000.0)))
 
 
 def test_fig_5_9a_sequence_turns_the_described_angles():
     times, freqs, T = fig_5_9a_schedule()
     res = simulate(serpenbot_fig_5_9a(), T, step=0.05, record=["drive.theta", "rate.y"])
-    t, th = res.time, res["drive.theta"]
+    t, th = res.time, res.single("drive.theta")
     edges = list(times) + [T]
     dth = [np.interp(b, t, th) - np.interp(a, t, th) for a, b in zip(edges[:-1], edges[1:])]
     # left ~45 deg, right ~180 deg, left ~90 deg (durations from the calibrated rates), and the

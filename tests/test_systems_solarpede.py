@@ -18,8 +18,8 @@ def test_diagram_equals_bare_block():
     res_b = simulate(blk, T, step=1e-4, values={"solarpede.V": 4.0, "solarpede.f": 30.0,
                                                 "solarpede.mu_s": 0.3})
     for name in ("x", "y", "phi"):
-        assert np.array_equal(res_d[f"robot.{name}"], res_b[f"solarpede.{name}"])
-    assert res_d["robot.y"][-1] / T == pytest.approx(v[0], rel=1e-12)
+        assert np.array_equal(res_d.single(f"robot.{name}"), res_b.single(f"solarpede.{name}"))
+    assert res_d.single("robot.y")[-1] / T == pytest.approx(v[0], rel=1e-12)
 
 
 @pytest.mark.parametrize("gait", sorted(GAITS))
@@ -30,7 +30,7 @@ def test_direction_of_motion(gait):
     else:
         assert v[0] > 5e-6                     # forward along +y
     if gait in ("sync", "bound", "trot"):      # torque-free gaits go straight
-        assert abs(res["robot.phi"][-1]) < 1e-12 and abs(res["robot.x"][-1]) < 1e-15
+        assert abs(res.single("robot.phi")[-1]) < 1e-12 and abs(res.single("robot.x")[-1]) < 1e-15
 
 
 def test_fig_3_10a_speed_monotonic_in_voltage():
