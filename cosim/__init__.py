@@ -5,7 +5,7 @@ state (:class:`Context`, :class:`Engine`) and from the algorithms that advance i
 (:mod:`cosim.masters`). :func:`simulate` runs anything in one call.
 """
 
-from .block import Block, Context
+from .block import Block, Context, require
 from .diagram import Connection, Diagram, DiagramBuilder, PortRef
 from .engine import Engine
 from .errors import (AlgebraicLoopError, ContextError, ContractError, DeclarationError, DiagramError, LoopConvergenceError, MicrocosimError,
@@ -18,7 +18,7 @@ from .timebase import TICK
 from .variables import Input, Local, Output, Parameter, State, Variable, Work, per_instance
 
 __all__ = [
-    "Block", "Context", "Connection", "Diagram", "DiagramBuilder", "PortRef", "Engine",
+    "Block", "Context", "require", "Connection", "Diagram", "DiagramBuilder", "PortRef", "Engine",
     "AlgebraicLoopError", "ContextError", "ContractError", "DeclarationError", "DiagramError", "LoopConvergenceError", "MicrocosimError", "NonFiniteError",
     "ParameterError", "ShapeMismatchError", "SimulationError", "StepRejectedError",
     "UnconnectedInputError", "UnitMismatchError", "GaussSeidel", "Jacobi", "Master", "MultiRate",

@@ -50,6 +50,11 @@ Rules of the contract (what the master relies on):
   inputs and outputs (the master passes arrays between blocks by reference). States may be mutated
   in place; ``save`` copies them.
 * Variables are arrays of shape ``(n,) + var.shape``; parameters may differ per instance.
+* Only declared names exist on a context: a typo (``s.yy = ...``) is a
+  :class:`~cosim.errors.ContextError`; per-run working values are declared
+  (``State``/``Local`` for per-instance arrays, :class:`~cosim.variables.Work` for anything else).
+* Relations between parameters go in :meth:`Block.check_parameters` (see :func:`require`).
+* ``simulate(..., check=True)`` verifies the rules above at every call (:mod:`cosim.checks`).
 """
 
 from __future__ import annotations

@@ -201,6 +201,9 @@ def test_batched_equals_single_runs(qualname, tmp_path_factory, request):
     batch = simulate(block, t_end, step=step, n=N, values=values, inputs=inputs, check=True,
                      progress=False)
     assert batch.names, f"{qualname}: nothing recorded"
+    if values:      # the variation reaches the outputs: instances 1 and 2 differ from instance 0
+        assert any(not np.array_equal(batch[name][:, 0], batch[name][:, j])
+                   for name in batch.names for j in (1, 2)), f"{qualname}: all instances equal"
     for i in range(N):
         one = {k: (v.values[i] if isinstance(v, per_instance) else
                    (v[i] if np.shape(v) == (N,) + block.variables[k].shape else v))
