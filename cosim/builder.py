@@ -22,7 +22,7 @@ from .errors import (DiagramError, ParameterError, ShapeMismatchError, Unconnect
                      UnitMismatchError)
 from .ports import (_TYPE_RANK, EXTRAPOLATIONS, BlockHandle, Connection, ExportedInput,
                     ExportedOutput, PortRef, _unknown_msg)
-from .variables import Input, Output, Variable, per_instance
+from .variables import Input, Output, Variable, check_range, check_type, per_instance
 
 if TYPE_CHECKING:
     from .diagram import Diagram
@@ -234,5 +234,10 @@ class DiagramBuilder:
                         f"value for {name}.{k} ({self._blocks[name].type_name}) has shape {a.shape}; "
                         f"expected a scalar or {var.shape} (shared by all instances) or (n,)+{var.shape} "
                         f"(one per instance; or per_instance(values))")
+                try:                       # type and range now; the batch size is not known yet
+                    check_type(var, a)
+                    check_range(var, a)
+                except ValueError as e:
+                    raise ParameterError(f"block {name!r} ({self._blocks[name].type_name}): {e}") from None
         from .diagram import Diagram
         return Diagram(self, loops)
