@@ -68,9 +68,11 @@ class SignalSpec:
 class Result:
     """Recorded signals: ``time`` (T,), and per signal an array (T, n, *shape).
 
-    ``result["body.x"]`` drops the batch axis when ``n == 1`` (like python-control's ``squeeze``);
-    :meth:`batched` always keeps it. ``units`` maps each signal to its unit; ``meta`` describes the
-    run (and, for a file read back, ``truncated`` says whether a torn last batch was dropped).
+    One shape convention: ``result["body.x"]`` and :meth:`batched` are always ``(T, n, *shape)``,
+    whatever the batch size. For one instance, ``result.single("body.x", i=0)`` — or
+    ``result["body.x", i]`` — gives ``(T, *shape)``. ``units`` maps each signal to its unit.
+    ``meta`` describes the run (and, for a file read back, ``truncated`` says whether a torn last
+    batch was dropped).
     """
 
     def __init__(self, time, signals: dict, units: dict, n: int, meta: dict | None = None):
@@ -80,15 +82,32 @@ class Result:
         self.n = n
         self.meta = meta or {}
 
-    def __getitem__(self, name):
-        a = self.batched(name)
-        return a[:, 0] if self.n == 1 else a
+    def __getitem__(self, key):
+        if isinstance(key, tuple):
+            name, i = key
+            return self.single(name, i)
+        return self.batched(key)
 
     def batched(self, name) -> np.ndarray:
+        """Signal ``name`` as recorded: ``(T, n, *shape)``."""
         try:
             return self.signals[name]
         except KeyError:
-            raise KeyError(f"no recorded signal {name!r}; recorded: {sorted(self.signals)}") from None
+            blk = self.meta.get("block")
+            if blk and isinstance(name, str) and name.startswith(blk + ".") and \
+                    name[len(blk) + 1:] in self.signals:
+                return self.signals[name[len(blk) + 1:]]
+            import difflib
+            close = difflib.get_close_matches(str(name), list(self.signals), n=3)
+            hint = f"; did you mean {', '.join(map(repr, close))}?" if close else ""
+            raise KeyError(f"no recorded signal {name!r}{hint} (recorded: {sorted(self.signals)})") from None
+
+    def single(self, name, i: int = 0) -> np.ndarray:
+        """Signal ``name`` of instance ``i``: ``(T, *shape)``."""
+        a = self.batched(name)
+        if not -self.n <= int(i) < self.n:
+            raise IndexError(f"instance {i} of signal {name!r} does not exist (batch of {self.n})")
+        return a[:, int(i)]
 
     def __contains__(self, name):
         return name in self.signals
@@ -104,8 +123,9 @@ class Result:
         """The recording of instance ``i`` of the batch, as a result with n = 1."""
         return Result(self.time, {k: v[:, i:i + 1] for k, v in self.signals.items()}, self.units, 1, self.meta)
 
-    def final(self, name):
-        return self[name][-1]
+    def final(self, name) -> np.ndarray:
+        """The last recorded value of ``name`` for every instance: ``(n, *shape)``."""
+        return self.batched(name)[-1]
 
     def to_numpy(self) -> tuple[np.ndarray, dict]:
         return self.time, {k: self[k] for k in self.signals}

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .block import Block
+from .block import Block, check_contexts, context_error, run_contexts
 from .diagram import Diagram, DiagramBuilder
 from .engine import Engine
 from .errors import MicrocosimError, ParameterError, ResourceError, ResultWriteError, SimulationError
@@ -36,17 +36,68 @@ from .recording import RecordPoints, Recorder, Result, SignalSpec
 from .timebase import TICK, TimeRangeError, check_span, to_ticks
 
 
-def as_diagram(system: Block, values: dict | None = None) -> Diagram:
-    """A diagram as is; a single block wrapped in a one-block diagram (named after the block, with
-    ``values`` for that block applied, so its required inputs can be given as values)."""
-    if isinstance(system, Diagram):
-        return system
+def _auto_name(system: Block) -> str:
+    return getattr(system, "name", None) or system.type_name.lower()
+
+
+def as_diagram(system: Block, values: dict | None = None, inputs: dict | None = None) -> Diagram:
+    """A diagram as is; a single block wrapped in a one-block diagram (named after the block).
+
+    For a single block, ``values`` may name its variables directly (``{"K": 2.0}``) and ``inputs``
+    drives its inputs (see :func:`simulate`)."""
     if isinstance(system, DiagramBuilder):
-        return system.build()
-    name = getattr(system, "name", None) or system.type_name.lower()
+        system = system.build()
+    if isinstance(system, Diagram) and not inputs:
+        return system
+    if not isinstance(system, Block):
+        raise SimulationError(f"cannot simulate {system!r}: not a cosim Block or Diagram")
+    name = _auto_name(system)
     b = DiagramBuilder(name)
-    b.add(name, system, **_nest_values(values).get(name, {}))
+    own = _nest_values(_own_values(system, values)).get(name, {})
+    b.add(name, system, **own)
+    for port, source in (inputs or {}).items():
+        if port not in system.inputs:
+            from .diagram import _unknown_msg
+            raise SimulationError(_unknown_msg(f"inputs=: block {name!r} ({system.type_name}) has no "
+                                               f"input", str(port), system.inputs))
+        var = system.inputs[port]
+        src = _input_source(name, port, var, source)
+        if src is None:
+            b.set(f"{name}.{port}", source)
+            continue
+        sname = f"{name}_{port}_source"
+        b.add(sname, src)
+        b.connect(f"{sname}.y", f"{name}.{port}")
     return b.build()
+
+
+def _input_source(name, port, var, source):
+    """The source block that drives input ``port`` from ``source``, or None for a constant."""
+    from .library import Function, Signal
+    if isinstance(source, Block):
+        return source
+    if callable(source):
+        return Function(source, unit=var.unit, shape=var.shape)
+    if isinstance(source, tuple) and len(source) == 2:
+        times, vals = source
+        vals = np.asarray(vals, float)
+        per = vals.ndim == len(var.shape) + 2
+        return Signal(times, vals, unit=var.unit, shape=var.shape, per_instance=per)
+    return None
+
+
+def _own_values(system: Block, values: dict | None) -> dict:
+    """For a single block: bare variable names (``"K"``) stand for ``"<block>.K"``."""
+    if not values or isinstance(system, Diagram):
+        return values or {}
+    name = _auto_name(system)
+    out = {}
+    for k, v in values.items():
+        if str(k) in system.variables:
+            out[f"{name}.{k}"] = v           # the block's own variable (may itself be dotted)
+        else:
+            out[k] = v                       # "<block>.<variable>" as in a diagram
+    return out
 
 
 def _nest_values(values: dict | None) -> dict:
@@ -78,8 +129,13 @@ class Simulator:
                  interval: float | None = None, decimation: int = 1, output_dir=None,
                  stream_name: str = "results", check_finite: bool = True, progress: bool | None = None,
                  meta: dict | None = None, memory_limit: float | None = None,
-                 realtime=None, realtime_policy: str = "warn", **master_options):
-        self.diagram = as_diagram(system, values)
+                 realtime=None, realtime_policy: str = "warn",
+                 inputs: dict | None = None, check: bool | None = None, **master_options):
+        #: a single block (not a diagram): its variables are addressed by their own names
+        self._single = None if isinstance(system, (Diagram, DiagramBuilder)) and not inputs else \
+            _auto_name(system)
+        values = _own_values(system, values) if self._single else values
+        self.diagram = as_diagram(system, values, inputs)
         self.master = make_master(master, step, **master_options)
         self.n = int(n)
         if self.n < 1:
@@ -97,6 +153,15 @@ class Simulator:
                 f"more than the {_gib(self.memory_limit)} allowed (80 % of the memory available); use a "
                 f"smaller --n or split the batch")
         self.engine = Engine(self.diagram, n=self.n, values=_nest_values(values))
+        if check is None:
+            check = os.environ.get("MICROCOSIM_CHECK", "") not in ("", "0")
+        self.check = bool(check)
+        if self.check:       # strict contexts (every write checked) and wrapped block calls
+            from .checks import install_contract_checks
+            install_contract_checks(self.engine)
+            self._contexts: list = []
+        else:                # fast contexts; undeclared writes found after every advance
+            self._contexts = run_contexts(self.engine.contexts.values())
         self.check_finite = check_finite
         self.progress = progress
         self.output_dir = Path(output_dir) if output_dir else None
@@ -129,14 +194,30 @@ class Simulator:
         return out
 
     # ------------------------------------------------------------------ set-up
+    def _full(self, name: str) -> str:
+        """Single block: its own variable name stands for ``<block>.<name>``."""
+        if self._single and name in self.diagram.blocks[self._single].variables:
+            return f"{self._single}.{name}"
+        return name
+
+    def _label(self, name: str) -> str:
+        """Single block: signals are named by the block's own variable names."""
+        if self._single and name.startswith(self._single + "."):
+            return name[len(self._single) + 1:]
+        return name
+
     def _resolve_record(self, record):
         d = self.diagram
+        if self._single and (record is None or record == "outputs"):
+            blk = d.blocks[self._single]
+            return [f"{self._single}.{p}" for p in blk.outputs]
         if record is None or record == "outputs":
             return [f"{b}.{p}" for b, blk in d.blocks.items() for p in blk.outputs]
         if record == "all":
             return [f"{b}.{p}" for b, blk in d.blocks.items() for p, v in blk.variables.items()
                     if v.causality != "parameter"]
         names = [record] if isinstance(record, str) else list(record)
+        names = [self._full(x) for x in names]
         for name in names:
             self._getter(name)  # raises with a clear message for unknown names
         return names
@@ -198,15 +279,17 @@ class Simulator:
         for name in self._record_names:
             g, var = self._getter(name)
             getters.append(g)
-            specs.append(SignalSpec(name, var.unit, var.shape))
+            specs.append(SignalSpec(self._label(name), var.unit, var.shape))
         meta = {"diagram": self.diagram.name, "master": self.master.name, "master_options": repr(self.master),
                 "n": self.n, "version": _version(), **self.meta}
+        if self._single:
+            meta["block"] = self._single    # a single block: signals carry its variables' names
         self.recorder = Recorder(getters, specs, self.n, self.stream_path, meta=meta)
         try:
             self.master.configure(self.engine)       # loop options hold during initialization too
             with _fp_guard():
                 self.engine.initialize(k0=k0)
-                self.engine.check_outputs(self.engine.t)
+                self._check(self.engine.t)
             self.run_state = self.master.start(self.engine, origin=k0)
             self.recorder.record_tick(k0)
         except Exception as exc:
@@ -223,6 +306,11 @@ class Simulator:
         except ResultWriteError as e:
             write_err = e
         res = self.recorder.result(meta=self._result_meta())
+        if isinstance(exc, AttributeError):      # an undeclared name read on a context
+            ce = context_error(exc)
+            if ce is not None:
+                ce.result = res
+                raise ce from None
         if isinstance(exc, KeyboardInterrupt):
             if write_err is not None:
                 write_err.result = res
@@ -238,6 +326,10 @@ class Simulator:
         t = None if k is None else k * TICK
         raise SimulationError(f"run stopped at t={t!r} s: {type(exc).__name__}: {exc}",
                               time=t, result=res) from exc
+
+    def _check(self, t):
+        check_contexts(self._contexts)
+        self.engine.check_outputs(t)
 
     def advance_to(self, t_end: float) -> "Simulator":
         """Advance to ``t_end``, recording every ``interval`` seconds of simulated time (inside the
@@ -284,6 +376,7 @@ class Simulator:
                     self.stopped_at = eng.k * TICK
                 if self.recorder.last_tick < eng.k:      # e.g. a master that overshoots no point
                     self.recorder.record_tick(eng.k)
+                check_contexts(self._contexts)           # undeclared writes of the fast contexts
                 self.recorder.flush()
         except (Exception, KeyboardInterrupt) as exc:
             self._stop(exc, eng.k)
@@ -306,7 +399,8 @@ class Simulator:
     def _result_meta(self) -> dict:
         return {"diagram": self.diagram.name, "master": self.master.name, "n": self.n,
                 "block_steps": self.engine.stats["block_steps"], "stats": self.stats,
-                **(self.pacer.summary() if self.pacer is not None else {}), **self.meta}
+                **(self.pacer.summary() if self.pacer is not None else {}),
+                **({"block": self._single} if self._single else {}), **self.meta}
 
     def result(self) -> Result:
         if self.recorder.writer is not None and not self.recorder.writer.closed:
@@ -404,16 +498,32 @@ def _progress(flag, total):
 
 
 def simulate(system: Block, t_end: float, *, step: float | None = None, master="gauss-seidel",
-             t0: float = 0.0, n: int = 1, values: dict | None = None, record=None,
-             interval: float | None = None, output_dir=None, progress=None, **options) -> Result:
+             t0: float = 0.0, n: int = 1, values: dict | None = None, inputs: dict | None = None,
+             record=None, interval: float | None = None, output_dir=None, progress=None,
+             check: bool | None = None, **options) -> Result:
     """Run ``system`` (a block or diagram) from ``t0`` to ``t_end`` and return the :class:`Result`.
 
-    ``values`` maps ``"block.variable"`` to a value (scalar, per-instance array of length ``n``).
-    With ``output_dir``, results stream to ``<output_dir>/results.arrow`` (an Arrow IPC stream, see
-    :mod:`cosim.recording`) as they are computed.
+    ``values`` maps ``"block.variable"`` to a value: a scalar or an array of the variable's shape
+    (shared by all instances), an array of shape ``(n,) + shape`` or
+    :func:`~cosim.variables.per_instance` (one per instance).
+
+    A single block (like python-control's ``forced_response``): ``values``, ``record`` and the
+    result name its variables directly, and ``inputs`` drives its inputs — ``{"u": 1.0}`` (a
+    constant), ``{"u": lambda t: np.sin(t)}`` (a function of time, evaluated at every communication
+    point), ``{"u": (times, samples)}`` (samples linearly interpolated; ``(T, n) + shape`` samples
+    are per instance) or ``{"u": block}`` (any source block with output ``y``)::
+
+        res = simulate(FirstOrder(), 1.0, step=1e-3, values={"tau": 0.1}, inputs={"u": 1.0})
+        res["y"]                      # (T, 1); res.single("y") is (T,)
+
+    ``check=True`` (or the environment variable ``MICROCOSIM_CHECK=1``) verifies the block contract
+    at every call (:mod:`cosim.checks`). ``realtime=1.0`` paces the run to the wall clock
+    (:mod:`cosim.realtime`). With ``output_dir``, results stream to ``<output_dir>/results.arrow``
+    (an Arrow IPC stream, see :mod:`cosim.recording`) as they are computed.
     """
     sim = Simulator(system, master=master, step=step, n=n, values=values, record=record,
-                    interval=interval, output_dir=output_dir, progress=progress, **options)
+                    interval=interval, output_dir=output_dir, progress=progress, inputs=inputs,
+                    check=check, **options)
     try:
         res = sim.run(t_end, t0=t0)
     except BaseException:

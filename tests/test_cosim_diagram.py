@@ -12,11 +12,11 @@ from cosim.library import Constant, FirstOrder, Gain, StateSpace
 class Heater(Block):
     """dT/dt = (P/C - T/(R C)), output T in K."""
 
-    R = Parameter(10.0, "K/W", min=0.0)
-    C = Parameter(1e-3, "J/K", min=0.0)
-    P = Input(None, "W")
-    T = State(0.0, "K")
-    T_out = Output("K", depends_on=())
+    R = Parameter(10.0, unit="K/W", min=0.0)
+    C = Parameter(1e-3, unit="J/K", min=0.0)
+    P = Input(None, unit="W")
+    T = State(0.0, unit="K")
+    T_out = Output(unit="K", depends_on=())
 
     def output(self, s, t):
         s.T_out = s.T
@@ -28,8 +28,8 @@ class Heater(Block):
 
 
 class Source(Block):
-    P = Output("mW", depends_on=())
-    level = Parameter(5.0, "mW")
+    P = Output(unit="mW", depends_on=())
+    level = Parameter(5.0, unit="mW")
 
     def output(self, s, t):
         s.P = s.level
@@ -104,7 +104,7 @@ def test_unit_mismatch_and_explicit_conversion():
     b.add("heat", Heater(), R=10.0, C=1e-3)
     b.connect("src.P", "heat.P", convert_units=True)
     r = simulate(b.build(), 1.0, step=0.01)
-    assert r["heat.T_out"][-1] == pytest.approx(10.0 * 5e-3, rel=1e-9)
+    assert r.single("heat.T_out")[-1] == pytest.approx(10.0 * 5e-3, rel=1e-9)
 
 
 def test_incompatible_units_need_explicit_scale():
@@ -141,20 +141,20 @@ def test_slices_of_vector_ports():
     b.set("ss.u", [0.0, 0.0, 0.0])
     d = b.build()
     r = simulate(d, 0.5, step=0.01)
-    assert r["g.y"][0] == pytest.approx(10.0)
-    assert r["ss.y"].shape[1:] == (3,)
+    assert r.single("g.y")[0] == pytest.approx(10.0)
+    assert r.single("ss.y").shape[1:] == (3,)
     # ss2 sees elements 1 and 2 of ss.y: first element decays as 2 e^-t, so ss2.y[0] ~ 2 t e^-t
-    assert r["ss2.y"][-1, 0] == pytest.approx(2 * 0.5 * np.exp(-0.5), rel=2e-2)
+    assert r.single("ss2.y")[-1, 0] == pytest.approx(2 * 0.5 * np.exp(-0.5), rel=2e-2)
 
 
 def test_parameter_errors_name_block_variable_and_value():
-    with pytest.raises(ParameterError, match=r"block 'heat': parameter 'R' = -1.0 \[K/W\] is below its minimum 0.0"):
+    with pytest.raises(ParameterError, match=r"block 'heat' \(Heater\): parameter 'R' = -1.0 \[K/W\] is below its minimum 0.0"):
         Heater().create_context(1, path="heat", R=-1.0)
-    with pytest.raises(ParameterError, match=r"block 'heater': parameter 'R' = -2.0"):
+    with pytest.raises(ParameterError, match=r"block 'heater' \(Heater\): parameter 'R' = -2.0"):
         simulate(Heater(), 1.0, step=0.1, values={"heater.R": [1.0, -2.0], "heater.P": 1.0}, n=2)
     with pytest.raises(ParameterError, match=r"parameter 'C' = nan is not finite"):
         Heater().create_context(1, path="heat", C=np.nan)
-    with pytest.raises(ParameterError, match=r"has no variable\(s\) \['RR'\]"):
+    with pytest.raises(ParameterError, match=r"block 'heat' \(Heater\) has no variable 'RR'; did you mean 'R'"):
         Heater().create_context(1, path="heat", RR=1.0)
     b = DiagramBuilder("d")
     b.add("heat", Heater())
@@ -167,7 +167,7 @@ def test_parameter_errors_name_block_variable_and_value():
 class Blowup(Block):
     """y = 1/(t0 - t): becomes infinite at t0."""
 
-    t0 = Parameter(0.35, "s")
+    t0 = Parameter(0.35, unit="s")
     y = Output(depends_on=())
 
     def output(self, s, t):
@@ -243,7 +243,7 @@ def test_replace_block_with_compatible_ports():
     d = b.build()
     d2 = d.replace("f", Gain(3.0))
     r = simulate(d2, 0.1, step=0.05)
-    assert r["f.y"][-1] == 3.0
+    assert r.single("f.y")[-1] == 3.0
     with pytest.raises(DiagramError, match="no input 'u'"):
         d.replace("f", Constant(2.0))
 
@@ -261,8 +261,8 @@ def test_diagram_as_block_exports_parameters():
     outer.add("sub", d)
     outer.connect("c.y", "sub.u")
     r = simulate(outer.build(), 1.0, step=0.01, values={"sub.f.K": 4.0}, record=["sub.y", "sub.f.x"])
-    assert r["sub.y"][-1] == pytest.approx(4.0 * (1 - np.exp(-10.0)), rel=1e-9)
-    assert r["sub.f.x"][-1] == pytest.approx(r["sub.y"][-1])
+    assert r.single("sub.y")[-1] == pytest.approx(4.0 * (1 - np.exp(-10.0)), rel=1e-9)
+    assert r.single("sub.f.x")[-1] == pytest.approx(r.single("sub.y")[-1])
 
 
 class Spike(Block):

@@ -68,7 +68,8 @@ place (< 0.05 um/s at 0.1-0.2 W). With extra normal load on the *legs* of 1e-9 â
 grows with the laser power; with more load on the dimple than on the legs it stays put.
 
 **Leg input of 6-9.** ``I`` ("laser current") is read as the laser power on that leg's region,
-``laser.P_regions`` [W], connected with ``scale=1`` A/W, so ``K_l`` is in m/(s W) of leg power.
+``laser.P_regions`` [W]; the inputs of :class:`plants.serpenbot.LegSpeeds` are declared in W, so the
+connection is unit-checked and ``K_l`` is in m/(s W) of leg power.
 (Alternative: the diode current; the seed gives no diode map, see :class:`plants.laser.LaserSource`.)
 
 Calibration
@@ -159,10 +160,10 @@ class SpotTracker(Block):
     ``offset = pos + R(phi) s_Ro`` (R the CCW rotation of the robot heading, lab frame with y up;
     the printed 6-24 matrix acts in image coordinates, see :mod:`plants.servo`). Direct feed-through."""
 
-    s_Ro = Input(np.zeros(2), "m", shape=(2,), description="spot offset in the robot frame")
-    pos = Input(np.zeros(2), "m", shape=(2,), description="robot centre, lab frame")
-    phi = Input(0.0, "rad", description="robot heading, CCW")
-    offset = Output("m", shape=(2,), depends_on=("s_Ro", "pos", "phi"), description="spot centre, lab")
+    s_Ro = Input(np.zeros(2), unit="m", shape=(2,), description="spot offset in the robot frame")
+    pos = Input(np.zeros(2), unit="m", shape=(2,), description="robot centre, lab frame")
+    phi = Input(0.0, unit="rad", description="robot heading, CCW")
+    offset = Output(unit="m", shape=(2,), depends_on=("s_Ro", "pos", "phi"), description="spot centre, lab")
 
     def output(self, s, t):
         c, sn = np.cos(s.phi), np.sin(s.phi)
@@ -180,9 +181,9 @@ class Schedule(Block):
         if times.ndim != 1 or times.shape != values.shape or np.any(np.diff(times) <= 0):
             raise ValueError("Schedule: times and values must be 1-D of equal length, times increasing")
         K = times.size
-        self.declare("times", Parameter(times, "s", shape=(K,), description="switch times"))
-        self.declare("values", Parameter(values, unit, shape=(K,), description="value from each switch on"))
-        self.declare("y", Output(unit, depends_on=()))
+        self.declare("times", Parameter(times, unit="s", shape=(K,), description="switch times"))
+        self.declare("values", Parameter(values, unit=unit, shape=(K,), description="value from each switch on"))
+        self.declare("y", Output(unit=unit, depends_on=()))
 
     def output(self, s, t):
         j = np.sum(s.times <= t + HALF_TICK, axis=1) - 1
@@ -320,8 +321,8 @@ def serpenbot_kinematic(design: int = 28, rate: float | None = None, P_avg: floa
         b.add("rate", Schedule(schedule[0], schedule[1], unit="Hz"))
     b.add("legs", LegSpeeds(), K_l=K, f_n=np.array(d["f_n"], float), zeta=z)
     b.add("drive", DifferentialDrive(), l=LEG_DISTANCE)
-    b.connect("laser.P_regions[1]", "legs.I_L", scale=1.0)
-    b.connect("laser.P_regions[2]", "legs.I_R", scale=1.0)
+    b.connect("laser.P_regions[1]", "legs.I_L")
+    b.connect("laser.P_regions[2]", "legs.I_R")
     b.connect("rate.y", "legs.f")
     b.connect("legs.v_L", "drive.v_L")
     b.connect("legs.v_R", "drive.v_R")
