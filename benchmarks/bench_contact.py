@@ -24,7 +24,8 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-import plants.chevbot as cb  # noqa: E402
+import plants.chevbot_kernels as ck  # noqa: E402
+from plants.chevbot import ChevBot2D  # noqa: E402
 from plants.contact import two_contact_body  # noqa: E402
 
 F_DRIVE = 20e-6          # N, square wave amplitude
@@ -36,21 +37,39 @@ def _square(n):
     return lambda t: np.full(n, F_DRIVE if (t * FREQ) % 1.0 < 0.5 else 0.0)
 
 
-def record_solver_inputs(t_end=4e-6):
+def run_2d(force, t_end, h, n=1, **values):
+    """Step a ChevBot2D context directly (block contract, no master) with ``F = force(t)``."""
+    body = ChevBot2D()
+    s = body.create_context(n, **values)
+    body.init(s, 0.0)
+    for i in range(int(round(t_end / h))):
+        s.F = force(i * h)
+        body.step(s, i * h, h)
+    body.output(s, t_end)
+    return s
+
+
+def record_solver_inputs(t_end=4e-6, h=1e-6):
     """Run the 2D kernel in Python mode for a few master steps with a recording wrapper around the
     contact solver; returns an (N, 13) array of its scalar inputs."""
     rows = []
-    jitted, kernel = cb.two_contact_body, cb._kernel_2d
+    jitted = ck.two_contact_body
 
     def wrap(M, I, vx, vy, w, px, py, c, hk, out):
         rows.append([M, I, vx, vy, w, *px, *py, *c, *hk])
         jitted(M, I, vx, vy, w, px, py, c, hk, out)
 
-    cb.two_contact_body, cb._kernel_2d = wrap, kernel.py_func
+    body = ChevBot2D()
+    s = body.create_context(1, mu_s=MU_UNEVEN, mu_d=MU_UNEVEN)
+    body.init(s, 0.0)
+    ck.two_contact_body = wrap
     try:
-        cb.run_2d(_square(1), t_end, 1e-6, n=1, mu_s=MU_UNEVEN, mu_d=MU_UNEVEN)
+        z = np.zeros(1)
+        for i in range(int(round(t_end / h))):
+            ck.kernel_2d.py_func(s.pos, s.vel, s.q, s.v_feet_s, s.theta_s, s.omega_s, s.stuck_s,
+                                 _square(1)(i * h), z, z, z, s.par, h, True, False, s.normal_k, s.lift_k)
     finally:
-        cb.two_contact_body, cb._kernel_2d = jitted, kernel
+        ck.two_contact_body = jitted
     return np.array(rows)
 
 
@@ -85,7 +104,7 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=5)
     args = ap.parse_args(argv)
 
-    cb.run_2d(_square(1), 2e-6, 1e-6)                          # JIT warm-up of the kernel
+    run_2d(_square(1), 2e-6, 1e-6)                          # JIT warm-up of the kernel
     P = record_solver_inputs()
     loop = _make_loop()
     res_f, res_c = np.zeros((len(P), 5)), np.zeros((len(P), 5))
@@ -106,7 +125,7 @@ def main(argv=None):
     for label, mu in (("sliding, uneven feet", MU_UNEVEN), ("mostly stuck (mu x 100)", 100 * MU_UNEVEN)):
         for n in (1, 8):
             t_end = 0.4e-3
-            dt = _median(lambda: cb.run_2d(_square(n), t_end, 1e-6, n=n, mu_s=mu, mu_d=mu),
+            dt = _median(lambda: run_2d(_square(n), t_end, 1e-6, n=n, mu_s=mu, mu_d=mu),
                          max(1, args.repeats // 2))
             print(f"  {label:25s} n={n}: {dt / (t_end * 1e3) / n:6.3f}")
 

@@ -7,7 +7,9 @@ slope) and sub-step internally with a fixed ``dt_internal`` (default 5 ns): the 
 ~141 kHz and the stick/slip switching needs ~10 ns resolution, while the master step is 0.1-1 us.
 The sub-steps are symplectic (semi-implicit) Euler for the spring-damper and the implicit
 stick-slip friction of :mod:`plants.contact` (friction never adds energy); the number of sub-steps
-per master step is ``ceil(h / dt_internal)`` with equal sub-steps.
+per master step is ``ceil(h / dt_internal)`` with equal sub-steps. The compiled sub-step kernels
+are in :mod:`plants.chevbot_kernels` (parameters packed once per run at ``init``), a numpy
+reference of the 1D kernel in :mod:`plants.chevbot_reference`.
 
 Table III (Z. Yang, dissertation 2023, "values ... used in 1D and 2D dynamic simulation of
 ChevBots"), SI units here:
@@ -43,7 +45,7 @@ not the "overdamped" response the text says b was chosen for. We keep b as print
 
 NOTES item 6: implemented as printed (Table III, no tuning). With the actuator force smoothed by
 the CTA lag of eq. 4-19 (ms time constant) the 1D body only creeps (well under 1 um/s, no
-lift-off). With an instantaneous 5 kHz square-wave force (:func:`fig45_velocity`) the lightly
+lift-off). With an instantaneous 5 kHz square-wave force the lightly
 damped actuator rings, the CTA push exceeds the weights by orders of magnitude, contacts lift off
 every cycle, and the mean velocity is hundreds of um/s backwards with the default signs (and
 forwards with ``printed_signs=True``) instead of Fig. 4-5's 55.59 um/s backwards. Friction,
@@ -55,22 +57,26 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
-from cosim import Block, Input, Output, Parameter, State
+from cosim import Block, Input, Local, Output, Parameter, State
+from cosim.errors import ParameterError
 
-from .contact import (GRAVITY, clamp_normal, clamp_normal_np, point_contact, slip_update,
-                      slip_update_np, stribeck_mu, stribeck_mu_np, two_contact_body)
+from .chevbot_kernels import NP1D, NP2D, P1D, P2D, kernel_1d, kernel_2d, pack
+from .contact import GRAVITY
+from .presets import TABLE_III_CTA
+
+__all__ = ["ChevBot1D", "ChevBot2D", "TABLE_III_1D", "TABLE_III_2D", "damping_ratio_1d"]
 
 UG = 1e-9  # kg per microgram
 UM = 1e-6  # m per micrometre
 
-#: Table III preset of the 1D body (SI units)
-TABLE_III_1D = dict(b=6.8e-5, k=645.578, m1=1.095 * UG, m2=3.3054 * UG, h_d=20 * UM, mu_s=0.4,
-                    mu_d=0.33, k_v=8.5e-7, l0=170 * UM)
+_B, _K, _L0 = (TABLE_III_CTA[k].value for k in ("b", "k_b", "l_0"))   # CTA rows: one source
+#: Table III preset of the 1D body (SI units; the CTA rows b, k_b, l_0 from presets.TABLE_III_CTA)
+TABLE_III_1D = dict(b=_B, k=_K, m1=1.095 * UG, m2=3.3054 * UG, h_d=20 * UM, mu_s=0.4,
+                    mu_d=0.33, k_v=8.5e-7, l0=_L0)
 #: Table III preset of the 2D body (SI units); I as printed (5.0957e-2 ug um^2)
-TABLE_III_2D = dict(b=6.8e-5, k=645.578, m11=1.1324 * UG, m12=1.1324 * UG, m2=1.5098 * UG,
-                    h_d=20 * UM, mu_s=0.4, mu_d=0.33, k_v=8.5e-7, l0=170 * UM,
+TABLE_III_2D = dict(b=_B, k=_K, m11=1.1324 * UG, m12=1.1324 * UG, m2=1.5098 * UG,
+                    h_d=20 * UM, mu_s=0.4, mu_d=0.33, k_v=8.5e-7, l0=_L0,
                     I=5.0957e-2 * UG * UM * UM, r11=50 * UM, r12=50 * UM, th11=1.5708,
                     th12=-1.5708)
 
@@ -81,158 +87,6 @@ def damping_ratio_1d(k=TABLE_III_1D["k"], b=TABLE_III_1D["b"], m1=TABLE_III_1D["
     (NOTES item 5); pass ``m2=np.inf`` for the frame held fixed."""
     m_red = m1 if np.isinf(m2) else m1 * m2 / (m1 + m2)
     return b / (2.0 * math.sqrt(k * m_red)), math.sqrt(k / m_red) / (2.0 * math.pi)
-
-
-def _nsub(h, dt):
-    return max(1, int(math.ceil(h / dt - 1e-9)))
-
-
-@njit(cache=True)
-def _fly(r, m, z, vz, ds, e):
-    """One sub-step of a contact's vertical motion. ``r`` is the reaction the substrate would have
-    to supply to keep the contact down (weight minus the upward actuator component). On the ground
-    with ``r >= 0`` it stays (normal force r); otherwise it accelerates upward/downward with
-    ``-r / m`` (symplectic Euler) and lands at z = 0 with ``vz -> -e vz``. Returns
-    (normal force, airborne flag, z, vz)."""
-    if z <= 0.0 and vz <= 0.0 and r >= 0.0:
-        return r, 0.0, 0.0, 0.0
-    vz = vz - ds * r / m
-    z = z + ds * vz
-    if z <= 0.0:
-        z = 0.0
-        vz = -e * vz if vz < 0.0 else 0.0
-    return 0.0, 1.0, z, vz
-
-
-# ================================================================================== 1D kernel
-@njit(cache=True)
-def _kernel_1d(u1, u2, v1, v2, F0, dF, m1, m2, k, b, hd, l0, mu_s, mu_d, kv, v_s, eps_v, g,
-               h, dt, printed, out_n, out_f, out_st, out_lift, flight, z, vz, restitution):
-    n = u1.shape[0]
-    for i in range(n):
-        z1, z2, vz1, vz2 = z[i, 0], z[i, 1], vz[i, 0], vz[i, 1]
-        nsub = max(1, int(math.ceil(h / dt[i] - 1e-9)))
-        ds = h / nsub
-        D0 = math.sqrt(l0[i] * l0[i] - hd[i] * hd[i])
-        a1 = u1[i]
-        a2 = u2[i]
-        w1 = v1[i]
-        w2 = v2[i]
-        lift0 = 0.0
-        lift1 = 0.0
-        n1 = 0.0
-        n2 = 0.0
-        f1 = 0.0
-        f2 = 0.0
-        for j in range(nsub):
-            D = D0 + a2 - a1
-            # the push unloads the feet and loads the dimple (4-8, 4-9): the feet end of the line is
-            # h_d above the dimple end, so lifting the feet lengthens the line (restoring)
-            hh = hd[i] + z1 - z2 if flight else hd[i]
-            L = math.sqrt(D * D + hh * hh)
-            cb = D / L
-            sb = hh / L
-            Fa = F0[i] + dF[i] * (j + 0.5) * ds
-            P = Fa - k[i] * (L - l0[i])            # axial push of the CTA line (eqs. 4-6, 4-7)
-            Fh1 = -P * cb + b[i] * (w2 - w1)
-            Fh2 = P * cb - b[i] * (w2 - w1)
-            if printed:
-                r1 = m1[i] * g[i] - P * sb         # eq. 4-8 as printed
-                r2 = m2[i] * g[i] - P * sb         # eq. 4-9 as printed
-            else:
-                r1 = m1[i] * g[i] - P * sb         # eq. 4-8
-                r2 = m2[i] * g[i] + P * sb         # eq. 4-9 with the statics sign
-            if flight:
-                # a contact whose reaction would pull it down into the substrate leaves the ground
-                # and flies (vertical Newton's law, no friction) until it lands (restitution e)
-                n1, l_a, z1, vz1 = _fly(r1, m1[i], z1, vz1, ds, restitution[i])
-                n2, l_b, z2, vz2 = _fly(r2, m2[i], z2, vz2, ds, restitution[i])
-            else:
-                n1, l_a = clamp_normal(r1)
-                n2, l_b = clamp_normal(r2)
-            lift0 = max(lift0, l_a)
-            lift1 = max(lift1, l_b)
-            # contact 0: feet (mass m1)
-            mu = mu_s[i, 0] if w1 == 0.0 else stribeck_mu(abs(w1), mu_s[i, 0], mu_d[i, 0], v_s[i, 0])
-            if printed:
-                vs1 = w1 + ds * (Fh1 + kv[i, 0] * abs(w1)) / m1[i]    # -sign(v)(-k_v v) = +k_v|v|
-                nw1 = slip_update(m1[i], vs1, mu * n1 * ds, 0.0)
-            else:
-                vs1 = w1 + ds * Fh1 / m1[i]
-                nw1 = slip_update(m1[i], vs1, mu * n1 * ds, ds * kv[i, 0])
-            if nw1 != 0.0 and abs(nw1) < eps_v[i, 0] and abs(Fh1) <= mu_s[i, 0] * n1:
-                nw1 = 0.0
-            # contact 1: dimple / frame (mass m2)
-            mu = mu_s[i, 1] if w2 == 0.0 else stribeck_mu(abs(w2), mu_s[i, 1], mu_d[i, 1], v_s[i, 1])
-            if printed:
-                vs2 = w2 + ds * (Fh2 - kv[i, 1] * abs(w2)) / m2[i]    # -sign(v)(+k_v v) = -k_v|v|
-                nw2 = slip_update(m2[i], vs2, mu * n2 * ds, 0.0)
-            else:
-                vs2 = w2 + ds * Fh2 / m2[i]
-                nw2 = slip_update(m2[i], vs2, mu * n2 * ds, ds * kv[i, 1])
-            if nw2 != 0.0 and abs(nw2) < eps_v[i, 1] and abs(Fh2) <= mu_s[i, 1] * n2:
-                nw2 = 0.0
-            f1 = m1[i] * (nw1 - w1) / ds - Fh1
-            f2 = m2[i] * (nw2 - w2) / ds - Fh2
-            w1 = nw1
-            w2 = nw2
-            a1 += ds * w1
-            a2 += ds * w2
-        u1[i] = a1
-        u2[i] = a2
-        v1[i] = w1
-        v2[i] = w2
-        z[i, 0], z[i, 1], vz[i, 0], vz[i, 1] = z1, z2, vz1, vz2
-        out_n[i, 0] = n1
-        out_n[i, 1] = n2
-        out_f[i, 0] = f1
-        out_f[i, 1] = f2
-        out_st[i, 0] = 1.0 if w1 == 0.0 else 0.0
-        out_st[i, 1] = 1.0 if w2 == 0.0 else 0.0
-        out_lift[i, 0] = lift0
-        out_lift[i, 1] = lift1
-
-
-def kernel_1d_numpy(u1, u2, v1, v2, F0, dF, m1, m2, k, b, hd, l0, mu_s, mu_d, kv, v_s, eps_v, g,
-                    h, dt, printed):
-    """Pure-numpy twin of the numba 1D kernel (vectorized over the batch, Python loop over the
-    sub-steps; all instances must have the same number of sub-steps). Returns the new
-    ``(u1, u2, v1, v2, normal, friction, stuck, liftoff)``. Used by the tests as a second
-    implementation."""
-    nsubs = {_nsub(h, d) for d in np.atleast_1d(dt)}
-    assert len(nsubs) == 1, "numpy reference needs one sub-step count for the batch"
-    nsub = nsubs.pop()
-    ds = h / nsub
-    u1, u2, v1, v2 = (np.array(a, float) for a in (u1, u2, v1, v2))
-    D0 = np.sqrt(l0 ** 2 - hd ** 2)
-    lift = np.zeros((u1.size, 2))
-    for j in range(nsub):
-        D = D0 + u2 - u1
-        L = np.sqrt(D * D + hd * hd)
-        cb, sb = D / L, hd / L
-        P = F0 + dF * (j + 0.5) * ds - k * (L - l0)
-        Fh1 = -P * cb + b * (v2 - v1)
-        Fh2 = P * cb - b * (v2 - v1)
-        n1, la = clamp_normal_np(m1 * g - P * sb)
-        n2, lb = clamp_normal_np(m2 * g + (-1.0 if printed else 1.0) * P * sb)
-        lift = np.maximum(lift, np.stack([la, lb], axis=1))
-        out = []
-        for (m, w, Fh, nn, c) in ((m1, v1, Fh1, n1, 0), (m2, v2, Fh2, n2, 1)):
-            mu = np.where(w == 0.0, mu_s[:, c], stribeck_mu_np(np.abs(w), mu_s[:, c], mu_d[:, c], v_s[:, c]))
-            if printed:
-                sgn = 1.0 if c == 0 else -1.0
-                vs = w + ds * (Fh + sgn * kv[:, c] * np.abs(w)) / m
-                nw = slip_update_np(m, vs, mu * nn * ds, 0.0)
-            else:
-                vs = w + ds * Fh / m
-                nw = slip_update_np(m, vs, mu * nn * ds, ds * kv[:, c])
-            nw = np.where((nw != 0.0) & (np.abs(nw) < eps_v[:, c]) & (np.abs(Fh) <= mu_s[:, c] * nn), 0.0, nw)
-            out.append((nw, m * (nw - w) / ds - Fh))
-        (v1, f1), (v2, f2) = out
-        u1 = u1 + ds * v1
-        u2 = u2 + ds * v2
-    st = np.stack([(v1 == 0.0), (v2 == 0.0)], axis=1).astype(float)
-    return u1, u2, v1, v2, np.stack([n1, n2], 1), np.stack([f1, f2], 1), st, lift
 
 
 class ChevBot1D(Block):
@@ -283,44 +137,46 @@ class ChevBot1D(Block):
     ``t0``: the unloaded body, F = 0). NOTES items 5, 6, 8: see the module docstring.
     """
 
-    m1 = Parameter(TABLE_III_1D["m1"], "kg", min=0.0, description="mass of CTA and feet", source="Table III (1.095 ug)")
-    m2 = Parameter(TABLE_III_1D["m2"], "kg", min=0.0, description="mass of frame and dimple (1D lumping)",
+    m1 = Parameter(TABLE_III_1D["m1"], unit="kg", min=0.0, description="mass of CTA and feet", source="Table III (1.095 ug)")
+    m2 = Parameter(TABLE_III_1D["m2"], unit="kg", min=0.0, description="mass of frame and dimple (1D lumping)",
                    source="Table III, 1D row (3.3054 ug)")
-    k = Parameter(TABLE_III_1D["k"], "N/m", min=0.0, description="CTA spring constant k_b", source="Table III")
-    b = Parameter(TABLE_III_1D["b"], "kg/s", min=0.0, description="CTA damping", source="Table III")
-    h_d = Parameter(TABLE_III_1D["h_d"], "m", min=0.0, description="dimple height", source="Table III (20 um)")
-    l0 = Parameter(TABLE_III_1D["l0"], "m", min=0.0, description="CTA rest length", source="Table III (170 um)")
+    k = Parameter(TABLE_III_1D["k"], unit="N/m", min=0.0, description="CTA spring constant k_b", source="Table III")
+    b = Parameter(TABLE_III_1D["b"], unit="kg/s", min=0.0, description="CTA damping", source="Table III")
+    h_d = Parameter(TABLE_III_1D["h_d"], unit="m", min=0.0, description="dimple height", source="Table III (20 um)")
+    l0 = Parameter(TABLE_III_1D["l0"], unit="m", min=0.0, description="CTA rest length", source="Table III (170 um)")
     mu_s = Parameter(TABLE_III_1D["mu_s"], shape=(2,), min=0.0, description="static friction [feet, dimple]",
                      source="Table III")
     mu_d = Parameter(TABLE_III_1D["mu_d"], shape=(2,), min=0.0, description="dynamic friction [feet, dimple]",
                      source="Table III")
-    k_v = Parameter(TABLE_III_1D["k_v"], "N*s/m", shape=(2,), min=0.0, description="viscous friction [feet, dimple]",
+    k_v = Parameter(TABLE_III_1D["k_v"], unit="N*s/m", shape=(2,), min=0.0, description="viscous friction [feet, dimple]",
                     source="Table III")
-    v_stribeck = Parameter(0.0, "m/s", shape=(2,), min=0.0,
+    v_stribeck = Parameter(0.0, unit="m/s", shape=(2,), min=0.0,
                            description="Stribeck velocity (0: Coulomb, as printed)")
-    eps_v = Parameter(0.0, "m/s", shape=(2,), min=0.0, description="Algorithm 4-1 stick threshold epsilon")
-    g = Parameter(GRAVITY, "m/s^2", description="gravity")
-    dt_internal = Parameter(5e-9, "s", min=1e-15, description="internal sub-step")
+    eps_v = Parameter(0.0, unit="m/s", shape=(2,), min=0.0, description="Algorithm 4-1 stick threshold epsilon")
+    g = Parameter(GRAVITY, unit="m/s^2", description="gravity")
+    dt_internal = Parameter(5e-9, unit="s", min=1e-15, description="internal sub-step")
 
-    F = Input(None, "N", description="CTA actuator force (push along the CTA line)")
+    F = Input(None, unit="N", description="CTA actuator force (push along the CTA line)")
 
-    u1 = State(0.0, "m", description="feet displacement from rest")
-    u2 = State(0.0, "m", description="frame displacement from rest")
-    v1 = State(0.0, "m/s")
-    v2 = State(0.0, "m/s")
+    u1 = State(0.0, unit="m", description="feet displacement from rest")
+    u2 = State(0.0, unit="m", description="frame displacement from rest")
+    v1 = State(0.0, unit="m/s")
+    v2 = State(0.0, unit="m/s")
 
-    x1 = Output("m", depends_on=(), description="feet position")
-    x2 = Output("m", depends_on=(), description="frame position")
-    x1_dot = Output("m/s", depends_on=())
-    x2_dot = Output("m/s", depends_on=())
-    x = Output("m", depends_on=(), description="robot position: centre-of-mass displacement")
-    v = Output("m/s", depends_on=(), description="robot velocity: centre-of-mass velocity")
-    beta = Output("rad", depends_on=(), description="tilt angle (eq. 4-10)")
-    length = Output("m", depends_on=(), description="CTA line length L")
-    normal = Output("N", shape=(2,), depends_on=(), description="normal force [feet, dimple]")
-    friction = Output("N", shape=(2,), depends_on=(), description="friction force [feet, dimple]")
+    x1 = Output(unit="m", depends_on=(), description="feet position")
+    x2 = Output(unit="m", depends_on=(), description="frame position")
+    x1_dot = Output(unit="m/s", depends_on=())
+    x2_dot = Output(unit="m/s", depends_on=())
+    x = Output(unit="m", depends_on=(), description="robot position: centre-of-mass displacement")
+    v = Output(unit="m/s", depends_on=(), description="robot velocity: centre-of-mass velocity")
+    beta = Output(unit="rad", depends_on=(), description="tilt angle (eq. 4-10)")
+    length = Output(unit="m", depends_on=(), description="CTA line length L")
+    normal = Output(unit="N", shape=(2,), depends_on=(), description="normal force [feet, dimple]")
+    friction = Output(unit="N", shape=(2,), depends_on=(), description="friction force [feet, dimple]")
     stuck = Output(shape=(2,), depends_on=(), description="1 = stuck, 0 = slipping [feet, dimple]")
     liftoff = Output(shape=(2,), depends_on=(), description="1 = normal force clamped at 0 in the last step")
+    par = Local(0.0, shape=(NP1D,), description="parameters packed at init (chevbot_kernels.P1D)")
+    contact_out = Local(0.0, shape=(8,), description="normal [2], friction [2], stuck [2], lift-off [2]")
 
     def __init__(self, printed_signs: bool = False, contact: str = "clamp"):
         self.printed_signs = bool(printed_signs)
@@ -330,53 +186,44 @@ class ChevBot1D(Block):
         if self.flight:
             self.declare("restitution", Parameter(0.0, min=0.0, max=1.0,
                                                   description="vertical restitution at landing (0: plastic)"))
-            self.declare("z", State((0.0, 0.0), "m", shape=(2,), description="height of [feet, dimple]"))
-            self.declare("vz", State((0.0, 0.0), "m/s", shape=(2,), description="vertical velocity"))
-            self.declare("height", Output("m", shape=(2,), depends_on=(),
+            self.declare("z", State((0.0, 0.0), unit="m", shape=(2,), description="height of [feet, dimple]"))
+            self.declare("vz", State((0.0, 0.0), unit="m/s", shape=(2,), description="vertical velocity"))
+            self.declare("height", Output(unit="m", shape=(2,), depends_on=(),
                                           description="height of [feet, dimple] above the substrate"))
             self.declare("liftoff", Output(shape=(2,), depends_on=(),
                                            description="1 = contact airborne during the last step"))
 
     def init(self, s, t0):
         if np.any(s.l0 <= s.h_d):
-            raise ValueError("ChevBot1D: l0 must exceed h_d")
+            raise ParameterError(f"block {s._path!r}: ChevBot1D needs l0 > h_d (got l0 = "
+                                 f"{float(np.min(s.l0))!r} m, h_d = {float(np.max(s.h_d))!r} m)")
         n = s.n
+        shapes = {k: int(np.prod(self.variables[k].shape, dtype=int)) for k in P1D if k in self.variables}
+        s.par = pack(s, P1D, NP1D, shapes, n)          # packed once per run (fixed parameters)
         D = np.sqrt(s.l0 ** 2 - s.h_d ** 2) + s.u2 - s.u1
         L = np.sqrt(D ** 2 + s.h_d ** 2)
         P = -s.k * (L - s.l0)
         sb = s.h_d / L
         n1 = s.m1 * s.g - P * sb
         n2 = s.m2 * s.g + (-1.0 if self.printed_signs else 1.0) * P * sb
-        s.k_normal = np.stack([np.maximum(n1, 0), np.maximum(n2, 0)], 1)
-        s.k_lift = np.stack([(n1 < 0), (n2 < 0)], 1).astype(float)
-        s.k_fric = np.zeros((n, 2))
-        s.k_stuck = np.stack([(s.v1 == 0), (s.v2 == 0)], 1).astype(float)
-
-    def _arrays(self, s):
-        n = s.n
-        return [np.array(np.broadcast_to(np.asarray(a, float), shp), order="C")
-                for a, shp in ((s.m1, (n,)), (s.m2, (n,)), (s.k, (n,)), (s.b, (n,)), (s.h_d, (n,)),
-                               (s.l0, (n,)), (s.mu_s, (n, 2)), (s.mu_d, (n, 2)), (s.k_v, (n, 2)),
-                               (s.v_stribeck, (n, 2)), (s.eps_v, (n, 2)))]
+        out = np.zeros((n, 8))
+        out[:, 0], out[:, 1] = np.maximum(n1, 0), np.maximum(n2, 0)
+        out[:, 4], out[:, 5] = (s.v1 == 0), (s.v2 == 0)
+        out[:, 6], out[:, 7] = (n1 < 0), (n2 < 0)
+        s.contact_out = out
 
     def step(self, s, t, h):
         n = s.n
-        F0 = np.array(np.broadcast_to(np.asarray(s.F, float), (n,)), order="C")
-        dF = np.array(np.broadcast_to(np.asarray(s.slope("F"), float), (n,)), order="C")
-        u1, u2, v1, v2 = (np.array(a, float) for a in (s.u1, s.u2, s.v1, s.v2))
-        on, of, ost, ol = (np.zeros((n, 2)) for _ in range(4))
-        dt = np.array(np.broadcast_to(np.asarray(s.dt_internal, float), (n,)), order="C")
+        F0 = _vec(s.F, n)
+        dF = _vec(s.slope("F"), n)
+        for k in ("u1", "u2", "v1", "v2"):
+            _own(s, k)
         if self.flight:
-            z, vz = np.array(s.z, float), np.array(s.vz, float)
-            e = np.array(np.broadcast_to(np.asarray(s.restitution, float), (n,)), order="C")
+            z, vz = _own(s, "z"), _own(s, "vz")
         else:
-            z, vz, e = np.zeros((n, 2)), np.zeros((n, 2)), np.zeros(n)
-        _kernel_1d(u1, u2, v1, v2, F0, dF, *self._arrays(s), np.array(np.broadcast_to(np.asarray(s.g, float), (n,)), order="C"), float(h),
-                   dt, self.printed_signs, on, of, ost, ol, self.flight, z, vz, e)
-        if self.flight:
-            s.z, s.vz = z, vz
-        s.u1, s.u2, s.v1, s.v2 = u1, u2, v1, v2
-        s.k_normal, s.k_fric, s.k_stuck, s.k_lift = on, of, ost, ol
+            z, vz = np.zeros((n, 2)), np.zeros((n, 2))
+        kernel_1d(s.u1, s.u2, s.v1, s.v2, z, vz, s.par, F0, dF, float(h), self.printed_signs,
+                  self.flight, s.contact_out)
 
     def output(self, s, t):
         D0 = np.sqrt(s.l0 ** 2 - s.h_d ** 2)
@@ -390,184 +237,16 @@ class ChevBot1D(Block):
         D = D0 + s.u2 - s.u1
         s.beta = np.arctan2(s.h_d, D)
         s.length = np.sqrt(D ** 2 + s.h_d ** 2)
-        s.normal = s.k_normal.copy()
-        s.friction = s.k_fric.copy()
-        s.stuck = s.k_stuck.copy()
-        s.liftoff = s.k_lift.copy()
+        out = s.contact_out
+        s.normal = out[:, 0:2].copy()
+        s.friction = out[:, 2:4].copy()
+        s.stuck = out[:, 4:6].copy()
+        s.liftoff = out[:, 6:8].copy()
         if self.flight:
             s.height = s.z.copy()
             hh = s.h_d + s.z[:, 0] - s.z[:, 1]
             s.beta = np.arctan2(hh, D)
             s.length = np.sqrt(D ** 2 + hh ** 2)
-
-
-def square_force(t, amplitude, frequency, duty=0.5):
-    """Square-wave force: ``amplitude`` during the first ``duty`` of each period, else 0 (an edge
-    belongs to the phase after it)."""
-    ph = np.mod(np.asarray(t, float) * frequency + 1e-9, 1.0)   # +1e-9 period: edge -> after
-    return np.where(ph < duty, amplitude, 0.0)
-
-
-def _drive(body, force, t_end, h, n, names, record_every, params):
-    """Step ``body`` directly (no diagram) with ``F = force(t)`` held over each step ``h``; record
-    ``names`` every ``record_every`` steps. Returns (times, recorded arrays, applied forces)."""
-    s = body.create_context(n, **params)
-    body.init(s, 0.0)
-    body.output(s, 0.0)
-    rec = {k: [np.array(s[k])] for k in names}
-    forces = []
-    times = [0.0]
-    steps = int(round(t_end / h))
-    for i in range(steps):
-        t = i * h
-        s.F = np.broadcast_to(np.asarray(force(t), float), (n,)).copy()
-        body.step(s, t, h)
-        body.output(s, t + h)
-        if (i + 1) % record_every == 0 or i == steps - 1:
-            times.append(t + h)
-            for k in names:
-                rec[k].append(np.array(s[k]))
-        forces.append(np.array(s.F))
-    return np.array(times), {k: np.array(v) for k, v in rec.items()}, np.array(forces)
-
-
-def run_1d(force, t_end, h, n=1, printed_signs=False, record_every=1, **params):
-    """Drive a :class:`ChevBot1D` context directly (no diagram): ``force(t)`` -> (n,) array held
-    over each master step ``h``. Returns (times, dict of recorded outputs, each (T, n[, 2]))."""
-    names = ("x", "v", "x1", "x2", "x1_dot", "x2_dot", "length", "normal", "friction", "stuck", "liftoff")
-    times, out, forces = _drive(ChevBot1D(printed_signs=printed_signs), force, t_end, h, n, names,
-                                record_every, params)
-    out["F"] = forces
-    return times, out
-
-
-def fig45_velocity(t_end=20e-3, h=1e-6, irradiance=1.74e7, frequency=5e3, duty=0.5,
-                   printed_signs=False, tau_lag=None, **params):
-    """Mean robot velocity (m/s, centre of mass and frame) of the faithful 1D model in the Fig. 4-5
-    setting: a 5 kHz, 50 % square-wave actuator force of amplitude ``k * d_ss`` with
-    ``d_ss = 0.094 um * irradiance / 2e7 W/m^2`` (eq. 4-19 read as K/(tau s + 1), NOTES item 1,
-    taken at steady state; k = 645.6 N/m, NOTES item 3). With ``tau_lag`` (s, e.g. 1/556.8) the
-    square wave is passed through the first-order lag K/(tau s + 1) of eq. 4-19 (exact per master
-    step, zero initial state). Returns (v_com, v_frame, liftoff_fraction of master steps).
-    """
-    amp = 645.6 * 0.094e-6 * irradiance / 2e7
-    if tau_lag:
-        a = math.exp(-h / tau_lag)
-        lag = {"y": 0.0}
-
-        def force(t):
-            y = lag["y"]
-            lag["y"] = a * y + (1.0 - a) * float(square_force(t, amp, frequency, duty))
-            return y
-    else:
-        def force(t):
-            return square_force(t, amp, frequency, duty)
-    times, r = run_1d(force, t_end, h, printed_signs=printed_signs, **params)
-    T = times[-1] - times[0]
-    return ((r["x"][-1, 0] - r["x"][0, 0]) / T, (r["x2"][-1, 0] - r["x2"][0, 0]) / T,
-            float(np.mean(r["liftoff"][1:].max(axis=-1))))
-
-
-# ================================================================================== 2D kernel
-@njit(cache=True)
-def _kernel_2d(X, V2, Q, V1, TH, OM, ST, F0, dF, L0, dL, m11, m12, m2, k, b, hd, l0, I, r, thc,
-               mu_s, mu_d, kv, v_s, g, h, dt, tilt, spring_torque, out_n, out_lift):
-    n = X.shape[0]
-    px = np.empty(2)
-    py = np.empty(2)
-    cc = np.empty(2)
-    hk = np.empty(2)
-    res = np.empty(5)
-    for i in range(n):
-        nsub = max(1, int(math.ceil(h / dt[i] - 1e-9)))
-        ds = h / nsub
-        M1 = m11[i] + m12[i]
-        x2x, x2y = X[i, 0], X[i, 1]
-        v2x, v2y = V2[i, 0], V2[i, 1]
-        v1x, v1y = V1[i, 0], V1[i, 1]
-        th = TH[i]
-        om = OM[i]
-        dx = Q[i, 0] + l0[i] * math.cos(th)        # d = x2 - x1
-        dy = Q[i, 1] + l0[i] * math.sin(th)
-        lifts = np.zeros(3)
-        nn = np.zeros(3)
-        for j in range(nsub):
-            c = math.cos(th)
-            sn = math.sin(th)
-            q0 = dx - l0[i] * c                    # spring deflection d - R l0 (eq. 4-14)
-            q1 = dy - l0[i] * sn
-            Fa = F0[i] + dF[i] * (j + 0.5) * ds
-            Fl = L0[i] + dL[i] * (j + 0.5) * ds
-            Fx = Fa * c - Fl * sn
-            Fy = Fa * sn + Fl * c
-            F2x = Fx - k[i] * q0 - b[i] * (v2x - v1x)       # eq. 4-14 (frame, dimple)
-            F2y = Fy - k[i] * q1 - b[i] * (v2y - v1y)
-            F1x = -F2x                                        # eq. 4-15 (feet), third law
-            F1y = -F2y
-            if tilt:
-                D = dx * c + dy * sn
-                tanb = hd[i] / D if D > 0.0 else 0.0
-                Ph = (Fx - k[i] * q0) * c + (Fy - k[i] * q1) * sn
-                Vt = Ph * tanb
-            else:
-                Vt = 0.0
-            n2, la = clamp_normal(m2[i] * g[i] + Vt)
-            n11, lb = clamp_normal(m11[i] * g[i] - Vt * m11[i] / M1)
-            n12, lc = clamp_normal(m12[i] * g[i] - Vt * m12[i] / M1)
-            nn[0] = n11
-            nn[1] = n12
-            nn[2] = n2
-            lifts[0] = max(lifts[0], lb)
-            lifts[1] = max(lifts[1], lc)
-            lifts[2] = max(lifts[2], la)
-            # dimple (contact 2): point contact on m2
-            sp = math.sqrt(v2x * v2x + v2y * v2y)
-            mu = mu_s[i, 2] if ST[i, 2] != 0.0 else stribeck_mu(sp, mu_s[i, 2], mu_d[i, 2], v_s[i, 2])
-            nvx, nvy = point_contact(m2[i], v2x + ds * F2x / m2[i], v2y + ds * F2y / m2[i],
-                                     mu * n2 * ds, ds * kv[i, 2])
-            ST[i, 2] = 1.0 if (nvx == 0.0 and nvy == 0.0) else 0.0
-            # feet (contacts 0, 1): rigid body (x1, phi), eq. 4-13 / 4-16 torques
-            for f in range(2):
-                px[f] = r[i, f] * math.cos(th + thc[i, f])
-                py[f] = r[i, f] * math.sin(th + thc[i, f])
-                ux = v1x - om * py[f]
-                uy = v1y + om * px[f]
-                spf = math.sqrt(ux * ux + uy * uy)
-                muf = mu_s[i, f] if ST[i, f] != 0.0 else stribeck_mu(spf, mu_s[i, f], mu_d[i, f], v_s[i, f])
-                cc[f] = muf * nn[f] * ds
-                hk[f] = ds * kv[i, f]
-            if spring_torque:
-                # tau = -dE/dphi of E = k/2 |d - R l0|^2 = k l0 (q . e_perp), linearly implicit
-                tau = k[i] * l0[i] * (-q0 * sn + q1 * c)
-                kth = k[i] * l0[i] * (l0[i] + q0 * c + q1 * sn)
-                Ie = I[i] + ds * ds * max(kth, 0.0)
-                w_s = (I[i] * om + ds * tau) / Ie
-            else:
-                Ie = I[i]
-                w_s = om
-            two_contact_body(M1, Ie, v1x + ds * F1x / M1, v1y + ds * F1y / M1, w_s, px, py, cc, hk, res)
-            v1x, v1y, om = res[0], res[1], res[2]
-            ST[i, 0] = res[3]
-            ST[i, 1] = res[4]
-            v2x, v2y = nvx, nvy
-            x2x += ds * v2x
-            x2y += ds * v2y
-            dx += ds * (v2x - v1x)
-            dy += ds * (v2y - v1y)
-            th += ds * om
-        X[i, 0] = x2x
-        X[i, 1] = x2y
-        V2[i, 0] = v2x
-        V2[i, 1] = v2y
-        V1[i, 0] = v1x
-        V1[i, 1] = v1y
-        TH[i] = th
-        OM[i] = om
-        Q[i, 0] = dx - l0[i] * math.cos(th)
-        Q[i, 1] = dy - l0[i] * math.sin(th)
-        for c3 in range(3):
-            out_n[i, c3] = nn[c3]
-            out_lift[i, c3] = lifts[c3]
 
 
 class ChevBot2D(Block):
@@ -634,50 +313,53 @@ class ChevBot2D(Block):
     describe the last sub-step (at ``t0``: weights only).
     """
 
-    m11 = Parameter(TABLE_III_2D["m11"], "kg", min=0.0, source="Table III (1.1324 ug)")
-    m12 = Parameter(TABLE_III_2D["m12"], "kg", min=0.0, source="Table III (1.1324 ug)")
-    m2 = Parameter(TABLE_III_2D["m2"], "kg", min=0.0, description="frame mass (2D lumping)",
+    m11 = Parameter(TABLE_III_2D["m11"], unit="kg", min=0.0, source="Table III (1.1324 ug)")
+    m12 = Parameter(TABLE_III_2D["m12"], unit="kg", min=0.0, source="Table III (1.1324 ug)")
+    m2 = Parameter(TABLE_III_2D["m2"], unit="kg", min=0.0, description="frame mass (2D lumping)",
                    source="Table III, 2D row (1.5098 ug)")
-    k = Parameter(TABLE_III_2D["k"], "N/m", min=0.0, source="Table III")
-    b = Parameter(TABLE_III_2D["b"], "kg/s", min=0.0, source="Table III")
-    h_d = Parameter(TABLE_III_2D["h_d"], "m", min=0.0, source="Table III")
-    l0 = Parameter(TABLE_III_2D["l0"], "m", min=0.0, source="Table III")
-    I = Parameter(TABLE_III_2D["I"], "kg*m^2", min=0.0, source="Table III (5.0957e-2 ug um^2)")
-    r = Parameter([TABLE_III_2D["r11"], TABLE_III_2D["r12"]], "m", shape=(2,), min=0.0,
+    k = Parameter(TABLE_III_2D["k"], unit="N/m", min=0.0, source="Table III")
+    b = Parameter(TABLE_III_2D["b"], unit="kg/s", min=0.0, source="Table III")
+    h_d = Parameter(TABLE_III_2D["h_d"], unit="m", min=0.0, source="Table III")
+    l0 = Parameter(TABLE_III_2D["l0"], unit="m", min=0.0, source="Table III")
+    I = Parameter(TABLE_III_2D["I"], unit="kg*m^2", min=0.0, source="Table III (5.0957e-2 ug um^2)")
+    r = Parameter([TABLE_III_2D["r11"], TABLE_III_2D["r12"]], unit="m", shape=(2,), min=0.0,
                   description="feet distance to centre [11, 12]", source="Table III")
-    th_feet = Parameter([TABLE_III_2D["th11"], TABLE_III_2D["th12"]], "rad", shape=(2,),
+    th_feet = Parameter([TABLE_III_2D["th11"], TABLE_III_2D["th12"]], unit="rad", shape=(2,),
                         description="feet configuration angles [11, 12]", source="Table III")
     mu_s = Parameter(TABLE_III_2D["mu_s"], shape=(3,), min=0.0, source="Table III",
                      description="static friction [foot 11, foot 12, dimple]")
     mu_d = Parameter(TABLE_III_2D["mu_d"], shape=(3,), min=0.0, source="Table III",
                      description="dynamic friction [foot 11, foot 12, dimple]")
-    k_v = Parameter(TABLE_III_2D["k_v"], "N*s/m", shape=(3,), min=0.0, source="Table III")
-    v_stribeck = Parameter(0.0, "m/s", shape=(3,), min=0.0)
-    g = Parameter(GRAVITY, "m/s^2")
-    dt_internal = Parameter(5e-9, "s", min=1e-15)
+    k_v = Parameter(TABLE_III_2D["k_v"], unit="N*s/m", shape=(3,), min=0.0, source="Table III")
+    v_stribeck = Parameter(0.0, unit="m/s", shape=(3,), min=0.0)
+    g = Parameter(GRAVITY, unit="m/s^2")
+    dt_internal = Parameter(5e-9, unit="s", min=1e-15)
 
-    F = Input(None, "N", description="CTA force along the body axis")
-    F_lat = Input(0.0, "N", description="lateral actuator force component (body frame)")
+    F = Input(None, unit="N", description="CTA force along the body axis")
+    F_lat = Input(0.0, unit="N", description="lateral actuator force component (body frame)")
 
-    pos = State(0.0, "m", shape=(2,), description="frame position x2")
-    vel = State(0.0, "m/s", shape=(2,))
-    q = State(0.0, "m", shape=(2,), description="spring deflection x2 - x1 - R l0")
-    v_feet_s = State(0.0, "m/s", shape=(2,))
-    theta_s = State(0.0, "rad")
-    omega_s = State(0.0, "rad/s")
+    pos = State(0.0, unit="m", shape=(2,), description="frame position x2")
+    vel = State(0.0, unit="m/s", shape=(2,))
+    q = State(0.0, unit="m", shape=(2,), description="spring deflection x2 - x1 - R l0")
+    v_feet_s = State(0.0, unit="m/s", shape=(2,))
+    theta_s = State(0.0, unit="rad")
+    omega_s = State(0.0, unit="rad/s")
     stuck_s = State(1.0, shape=(3,))
 
-    x = Output("m", depends_on=())
-    y = Output("m", depends_on=())
-    theta = Output("rad", depends_on=(), description="heading (body axis feet -> frame)")
-    vx = Output("m/s", depends_on=())
-    vy = Output("m/s", depends_on=())
-    omega = Output("rad/s", depends_on=())
-    x_feet = Output("m", shape=(2,), depends_on=(), description="feet body position x1")
-    v_feet = Output("m/s", shape=(2,), depends_on=())
-    normal = Output("N", shape=(3,), depends_on=())
+    x = Output(unit="m", depends_on=())
+    y = Output(unit="m", depends_on=())
+    theta = Output(unit="rad", depends_on=(), description="heading (body axis feet -> frame)")
+    vx = Output(unit="m/s", depends_on=())
+    vy = Output(unit="m/s", depends_on=())
+    omega = Output(unit="rad/s", depends_on=())
+    x_feet = Output(unit="m", shape=(2,), depends_on=(), description="feet body position x1")
+    v_feet = Output(unit="m/s", shape=(2,), depends_on=())
+    normal = Output(unit="N", shape=(3,), depends_on=())
     stuck = Output(shape=(3,), depends_on=())
     liftoff = Output(shape=(3,), depends_on=())
+    par = Local(0.0, shape=(NP2D,), description="parameters packed at init (chevbot_kernels.P2D)")
+    normal_k = Local(0.0, unit="N", shape=(3,), description="normal forces of the last sub-step")
+    lift_k = Local(0.0, shape=(3,), description="lift-off flags of the last step")
 
     def __init__(self, tilt_loading: bool = True, spring_torque: bool = False):
         self.tilt_loading = bool(tilt_loading)
@@ -685,27 +367,18 @@ class ChevBot2D(Block):
 
     def init(self, s, t0):
         n = s.n
-        s.k_normal = np.stack([s.m11 * s.g, s.m12 * s.g, s.m2 * s.g], 1) * np.ones((n, 3))
-        s.k_lift = np.zeros((n, 3))
+        shapes = {k: int(np.prod(self.variables[k].shape, dtype=int)) for k in P2D}
+        s.par = pack(s, P2D, NP2D, shapes, n)          # packed once per run (fixed parameters)
+        s.normal_k = np.stack([s.m11 * s.g, s.m12 * s.g, s.m2 * s.g], 1) * np.ones((n, 3))
+        s.lift_k = np.zeros((n, 3))
 
     def step(self, s, t, h):
         n = s.n
-
-        def arr(a, shp):
-            return np.array(np.broadcast_to(np.asarray(a, float), shp), order="C")
-
-        X, V2, Q, V1 = (np.array(a, float) for a in (s.pos, s.vel, s.q, s.v_feet_s))
-        TH, OM, ST = np.array(s.theta_s, float), np.array(s.omega_s, float), np.array(s.stuck_s, float)
-        on, ol = np.zeros((n, 3)), np.zeros((n, 3))
-        _kernel_2d(X, V2, Q, V1, TH, OM, ST, arr(s.F, (n,)), arr(s.slope("F"), (n,)),
-                   arr(s.F_lat, (n,)), arr(s.slope("F_lat"), (n,)),
-                   arr(s.m11, (n,)), arr(s.m12, (n,)), arr(s.m2, (n,)), arr(s.k, (n,)), arr(s.b, (n,)),
-                   arr(s.h_d, (n,)), arr(s.l0, (n,)), arr(s.I, (n,)), arr(s.r, (n, 2)),
-                   arr(s.th_feet, (n, 2)), arr(s.mu_s, (n, 3)), arr(s.mu_d, (n, 3)), arr(s.k_v, (n, 3)),
-                   arr(s.v_stribeck, (n, 3)), arr(s.g, (n,)), float(h), arr(s.dt_internal, (n,)),
-                   self.tilt_loading, self.spring_torque, on, ol)
-        s.pos, s.vel, s.q, s.v_feet_s, s.theta_s, s.omega_s, s.stuck_s = X, V2, Q, V1, TH, OM, ST
-        s.k_normal, s.k_lift = on, ol
+        X, V2, Q, V1 = (_own(s, k) for k in ("pos", "vel", "q", "v_feet_s"))
+        TH, OM, ST = (_own(s, k) for k in ("theta_s", "omega_s", "stuck_s"))
+        kernel_2d(X, V2, Q, V1, TH, OM, ST, _vec(s.F, n), _vec(s.slope("F"), n), _vec(s.F_lat, n),
+                  _vec(s.slope("F_lat"), n), s.par, float(h), self.tilt_loading, self.spring_torque,
+                  s.normal_k, s.lift_k)
 
     def output(self, s, t):
         s.x = s.pos[:, 0].copy()
@@ -717,15 +390,24 @@ class ChevBot2D(Block):
         c, sn = np.cos(s.theta_s), np.sin(s.theta_s)
         s.x_feet = s.pos - s.q - s.l0[:, None] * np.stack([c, sn], 1)
         s.v_feet = s.v_feet_s.copy()
-        s.normal = s.k_normal.copy()
+        s.normal = s.normal_k.copy()
         s.stuck = s.stuck_s.copy()
-        s.liftoff = s.k_lift.copy()
+        s.liftoff = s.lift_k.copy()
 
 
-def run_2d(force, t_end, h, n=1, tilt_loading=True, spring_torque=False, record_every=1, **params):
-    """Drive a :class:`ChevBot2D` context directly: ``force(t)`` -> (n,) axial force held over
-    each master step. Returns (times, dict of recorded outputs)."""
-    names = ("x", "y", "theta", "vx", "vy", "omega", "x_feet", "normal", "stuck", "liftoff")
-    times, out, _ = _drive(ChevBot2D(tilt_loading=tilt_loading, spring_torque=spring_torque), force, t_end,
-                           h, n, names, record_every, params)
-    return times, out
+def _vec(a, n):
+    """``a`` as a C-contiguous float (n,) array (no copy when it already is one)."""
+    a = np.asarray(a, dtype=np.float64)
+    if a.shape != (n,):
+        a = np.broadcast_to(a, (n,))
+    return np.ascontiguousarray(a)
+
+
+def _own(s, name):
+    """State ``name`` as a C-contiguous float array the kernels may update in place."""
+    a = s[name]
+    if not (isinstance(a, np.ndarray) and a.dtype == np.float64 and a.flags.c_contiguous
+            and a.flags.writeable):
+        a = np.array(a, dtype=np.float64, order="C")
+        s[name] = a
+    return a

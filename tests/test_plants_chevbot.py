@@ -5,13 +5,60 @@ import pytest
 
 from cosim import DiagramBuilder, simulate
 from cosim.library import Constant
-from plants.chevbot import (TABLE_III_1D, ChevBot1D, ChevBot2D, damping_ratio_1d, kernel_1d_numpy,
-                            run_1d, run_2d, square_force)
+from plants.chevbot import TABLE_III_1D, ChevBot1D, ChevBot2D, damping_ratio_1d
+from plants.chevbot_reference import kernel_1d_numpy
 from plants.contact import GRAVITY
+from plants.presets import FIRST_ORDER, TABLE_III_CTA
 
 P = TABLE_III_1D
 M1G = P["m1"] * GRAVITY
-AMP = 645.6 * 0.094e-6 * 1.74 / 2          # Fig. 4-5 square-wave force amplitude (N)
+#: Fig. 4-5 square-wave force amplitude (N): k_b times the untethered steady-state displacement
+#: (eq. 4-19) at the Fig. 4-5 irradiance 1.74e7 W/m^2
+AMP = TABLE_III_CTA["k_b"].value * FIRST_ORDER["untethered"].K * 1.74e7
+
+
+def square_force(t, amplitude, frequency, duty=0.5):
+    """``amplitude`` during the first ``duty`` of each period, else 0 (an edge belongs to the
+    phase after it)."""
+    ph = np.mod(np.asarray(t, float) * frequency + 1e-9, 1.0)
+    return np.where(ph < duty, amplitude, 0.0)
+
+
+def _drive(body, force, t_end, h, n, names, record_every, params):
+    """Unit-test harness of the block contract: step ``body`` directly with ``F = force(t)`` held
+    over each step ``h``; record ``names`` every ``record_every`` steps."""
+    s = body.create_context(n, **params)
+    body.init(s, 0.0)
+    body.output(s, 0.0)
+    rec = {k: [np.array(s[k])] for k in names}
+    forces, times = [], [0.0]
+    steps = int(round(t_end / h))
+    for i in range(steps):
+        t = i * h
+        s.F = np.broadcast_to(np.asarray(force(t), float), (n,)).copy()
+        body.step(s, t, h)
+        body.output(s, t + h)
+        if (i + 1) % record_every == 0 or i == steps - 1:
+            times.append(t + h)
+            for k in names:
+                rec[k].append(np.array(s[k]))
+        forces.append(np.array(s.F))
+    return np.array(times), {k: np.array(v) for k, v in rec.items()}, np.array(forces)
+
+
+def run_1d(force, t_end, h, n=1, printed_signs=False, record_every=1, **params):
+    names = ("x", "v", "x1", "x2", "x1_dot", "x2_dot", "length", "normal", "friction", "stuck", "liftoff")
+    times, out, forces = _drive(ChevBot1D(printed_signs=printed_signs), force, t_end, h, n, names,
+                                record_every, params)
+    out["F"] = forces
+    return times, out
+
+
+def run_2d(force, t_end, h, n=1, tilt_loading=True, spring_torque=False, record_every=1, **params):
+    names = ("x", "y", "theta", "vx", "vy", "omega", "x_feet", "normal", "stuck", "liftoff")
+    times, out, _ = _drive(ChevBot2D(tilt_loading=tilt_loading, spring_torque=spring_torque), force,
+                           t_end, h, n, names, record_every, params)
+    return times, out
 
 
 def test_table_iii_presets_and_damping_ratio():
@@ -137,7 +184,7 @@ def test_batch_equals_single_runs_and_numpy_reference():
         b.step(s, i * 1e-6, 1e-6)
     np.testing.assert_allclose(s.u1, st[0], rtol=1e-9, atol=1e-18)
     np.testing.assert_allclose(s.u2, st[1], rtol=1e-9, atol=1e-18)
-    np.testing.assert_allclose(s.k_normal, out[4], rtol=1e-9, atol=1e-20)
+    np.testing.assert_allclose(s.contact_out[:, 0:2], out[4], rtol=1e-9, atol=1e-20)
 
 
 def test_independent_of_master_step():
@@ -239,15 +286,16 @@ def test_2d_through_the_engine():
     bld.connect("src.y", "body.F")
     res = simulate(bld.build(), 5e-6, step=1e-6, record=["body.x", "body.theta", "body.stuck"])
     _, r = run_2d(lambda t: AMP, 5e-6, 1e-6, mu_s=[0.4, 0.3, 0.4], mu_d=[0.36, 0.27, 0.36])
+    # the engine steps by differences of tick-grid times (h = 1e-6 +- 1 ulp), the harness by 1e-6:
+    # the tiny heading (1e-4 rad from friction imbalance) is sensitive to that at ~1e-8
     np.testing.assert_allclose(res["body.x"], r["x"][:, 0], rtol=1e-8, atol=1e-30)
-    np.testing.assert_allclose(res["body.theta"], r["theta"][:, 0], rtol=1e-8, atol=1e-30)
+    np.testing.assert_allclose(res["body.theta"], r["theta"][:, 0], rtol=1e-7, atol=1e-30)
 
 
 def test_flight_variant_equals_clamp_below_liftoff_and_lands():
     """contact='flight': identical to the clamped model while no contact lifts off; a contact lifted
     by 1 nm with no drive is pulled back by the actuator line and lands (plastic) within a
     quarter period of the vertical mode sqrt(k sin^2(beta) / m1) (~14 kHz)."""
-    from plants.chevbot import ChevBot1D, square_force
     # 20 nN steps: the push P sin(beta) < 2.4 nN stays below the feet's weight m1 g = 10.7 nN
     f = lambda t: square_force(t, 2e-8, 5e3)
     for contact in ("clamp", "flight"):
