@@ -12,7 +12,7 @@ import numpy as np
 from scipy.linalg import expm
 
 from .block import Block
-from .timebase import HALF_TICK
+from .timebase import HALF_TICK, TICK
 from .variables import Input, Output, Parameter, State
 
 
@@ -232,6 +232,19 @@ class TransferFunction(StateSpace):
             raise ValueError("TransferFunction: pure input delays are modelled by a Delay block "
                              "in front of the transfer function")
 
+    def discretize(self, h: float):
+        """As :meth:`StateSpace.discretize`, cached by the step in integer ticks (steps that differ
+        by rounding of the tick-grid times share one entry) and computed with one BLAS thread (a
+        tiny ``expm`` on a threaded BLAS costs milliseconds on a loaded machine instead of tens of
+        microseconds)."""
+        ticks = int(round(float(h) / TICK))
+        d = self._disc.get(ticks)
+        if d is None:
+            with _one_blas_thread():
+                d = StateSpace.discretize(self, ticks * TICK)
+            self._disc[ticks] = d
+        return d
+
     def output(self, s, t):
         s.y = (s.x @ self.C.T)[:, 0] + self.D[0, 0] * s.u
 
@@ -242,6 +255,17 @@ class TransferFunction(StateSpace):
         if not np.isscalar(du):
             x = x + du[:, None] * G1[0]
         s.x = x
+
+
+_BLAS = []
+
+
+def _one_blas_thread():
+    """Context manager limiting BLAS to one thread (threadpoolctl; the controller is built once)."""
+    if not _BLAS:
+        from threadpoolctl import ThreadpoolController
+        _BLAS.append(ThreadpoolController())
+    return _BLAS[0].limit(limits=1, user_api="blas")
 
 
 class Delay(Block):

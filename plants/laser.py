@@ -13,10 +13,11 @@ from __future__ import annotations
 import numpy as np
 from scipy.special import ndtr
 
-from cosim import Block, Input, Output, Parameter, State
+from cosim import Block, Input, Local, Output, Parameter, State
 from cosim.errors import ParameterError
 from cosim.timebase import TICK, to_seconds
 
+from . import laser_timing as lt
 from .presets import LASER_RIG
 
 __all__ = ["LaserSource", "gaussian_rect_power", "CW", "PULSED", "BURST", "MODES"]
@@ -208,7 +209,17 @@ class LaserSource(Block):
         self.declare("E_regions", Output("W/m^2", shape=(R,), depends_on=allin,
                                          description="mean irradiance on each region"))
         self.declare("energy", Output("J", depends_on=(), description="emitted energy since the start"))
-        self.declare("pulses", Output("1", depends_on=(), description="pulses emitted since the start"))
+        self.declare("pulses", Output(unit="1", depends_on=(), description="pulses emitted since the start"))
+        K = self.levels.size
+        # per-run working arrays (filled at init)
+        self.declare("timing", Local(0, type="int", shape=(lt.NT,),
+                                     description="tick timing row (laser_timing.T_*)"))
+        self.declare("edges", Local(0, type="int", shape=(K + 1,), description="pulse sub-interval boundaries (ticks)"))
+        self.declare("gain", Local(1.0, description="level scale: mean 1 over an on-period"))
+        self.declare("cum", Local(0.0, shape=(4,), description="cached (k, gi, gf, starts) of the last step end"))
+        self.declare("edge_cache", Local(0, type="int", shape=(2,), description="[k_from, next edge] (row 0)"))
+        self.declare("frac", Local(0.0, shape=(R,), description="fraction of the power on each region"))
+        self.declare("frac_geom", Local(0.0, shape=(5,), description="geometry of the cached fractions"))
 
     # ------------------------------------------------------------------ timing on the tick grid
     def init(self, s, t0):
@@ -243,47 +254,22 @@ class LaserSource(Block):
         bnd = (j[None, :] * W[:, None]) // K                     # (n, K+1) sub-interval boundaries
         seg = np.diff(bnd, axis=1).astype(float)                # (n, K)
         S = seg @ self.levels                                   # level-weighted on-ticks per pulse
-        s._P, s._W, s._Nb, s._B = P, W, Nb, Nb * P + D
-        s._t0 = np.rint(np.broadcast_to(s.t_start, (n,)) / TICK).astype(np.int64)
-        s._bnd, s._seg = bnd, seg
-        s._gain = np.where(pulsed, P / np.where(S > 0, S, 1.0), 1.0)   # mean 1 over a period
-        s._cw = ~pulsed
+        tm = np.zeros((n, lt.NT), np.int64)
+        tm[:, lt.T_P], tm[:, lt.T_W], tm[:, lt.T_NB], tm[:, lt.T_B] = P, W, Nb, Nb * P + D
+        tm[:, lt.T_T0] = np.rint(np.broadcast_to(s.t_start, (n,)) / TICK).astype(np.int64)
+        tm[:, lt.T_CW] = ~pulsed
+        s.timing = tm
+        s.edges = bnd
+        s.gain = np.where(pulsed, P / np.where(S > 0, S, 1.0), 1.0)   # mean 1 over a period
+        s.cum = np.full((n, 4), -1.0)          # (k, gi, gf, starts) of the last step end: none yet
+        s.cum[:, 0] = np.nan
+        s.edge_cache = np.zeros((n, 2), np.int64)
+        s.edge_cache[0] = (1, 0)               # [k_from, edge]: empty
+        s.frac_geom = np.full((n, 5), np.nan)  # spot-to-robot geometry of the cached fractions
 
-    def _phase(self, s, k):
-        """Within-pulse position ``p`` (ticks) and whether tick k lies in a pulse period of a burst."""
-        m = k - s._t0
-        started = m >= 0
-        mm = np.maximum(m, 0)
-        q = mm % s._B
-        inb = q < s._Nb * s._P
-        p = q % s._P
-        return mm, q, inb, p, started
-
-    def _level(self, s, k):
-        """Relative power (mean 1 over an on-period) on the tick interval [k, k+1)."""
-        mm, q, inb, p, started = self._phase(s, k)
-        K = self.levels.size
-        if K == 1:
-            lev = np.full(s.n, self.levels[0])
-        else:
-            j = np.sum(p[:, None] >= s._bnd[:, 1:K], axis=1)
-            lev = self.levels[j]
-        on = started & inb & (p < s._W)
-        g = np.where(on, lev * s._gain, 0.0)
-        return np.where(s._cw, started.astype(float), g)
-
-    def _cumulative(self, s, k):
-        """(integer, fractional) parts of sum_{k' < k} level(k') since t_start, in ticks."""
-        mm, q, inb, p, started = self._phase(s, k)
-        fb = mm // s._B
-        nfull = np.where(inb, q // s._P, s._Nb)
-        gi = (fb * s._Nb + nfull) * s._P
-        part = np.clip(p[:, None] - s._bnd[:, :-1], 0, s._seg.astype(np.int64)) @ self.levels
-        gf = np.where(inb, part * s._gain, 0.0)
-        gi = np.where(s._cw, mm, gi)
-        gf = np.where(s._cw, 0.0, gf)
-        starts = np.where(s._cw, 0, fb * s._Nb + np.minimum((q + s._P - 1) // s._P, s._Nb))
-        return gi, gf, starts
+    def fused_timing(self, s):
+        """The per-instance timing (for compiled loops): ``(timing, edges, levels, gain)``."""
+        return s.timing, s.edges, self.levels, s.gain
 
     def _p_avg(self, s):
         if self.power_from == "power":
@@ -294,9 +280,12 @@ class LaserSource(Block):
 
     # ------------------------------------------------------------------ contract
     def output(self, s, t):
+        n = s.n
         k = int(round(t / TICK))
+        lev = np.empty(n)
+        lt.levels_batch(k, s.timing, s.edges, self.levels, s.gain, lev)
         open_ = (s.shutter > 0.5).astype(float)
-        pw = self._p_avg(s) * self._level(s, k) * open_
+        pw = self._p_avg(s) * lev * open_
         wx, wy = 0.5 * s.spot_dx, 0.5 * s.spot_dy      # 1/e^2 radii
         s.power = pw
         s.irradiance = 2.0 * pw / (np.pi * wx * wy)
@@ -307,11 +296,11 @@ class LaserSource(Block):
         by = -sn * d[:, 0] + c * d[:, 1]
         # the fraction of the power on each region depends on geometry only: recompute it only when
         # the spot-to-robot geometry changed (it is the expensive part: erf / quadrature)
-        key = (bx.tobytes(), by.tobytes(), np.asarray(s.robot_phi).tobytes(), wx.tobytes(), wy.tobytes())
-        if s.__dict__.get("_frac_key") != key:
-            s._frac = gaussian_rect_power(np.ones_like(pw), bx, by, 0.5 * wx, 0.5 * wy, self.rects, s.robot_phi)
-            s._frac_key = key
-        Pr = pw[:, None] * s._frac
+        geom = np.stack(np.broadcast_arrays(bx, by, s.robot_phi, wx, wy), axis=1)
+        if not np.array_equal(geom, s.frac_geom):
+            s.frac = gaussian_rect_power(np.ones_like(pw), bx, by, 0.5 * wx, 0.5 * wy, self.rects, s.robot_phi)
+            s.frac_geom = geom
+        Pr = pw[:, None] * s.frac
         s.P_regions = Pr
         s.E_regions = Pr / self.areas
         s.energy = s.energy_acc
@@ -320,32 +309,15 @@ class LaserSource(Block):
     def step(self, s, t, h):
         k0 = int(round(t / TICK))
         k1 = int(round((t + h) / TICK))
-        gi0, gf0, c0 = self._cumulative(s, k0)
-        gi1, gf1, c1 = self._cumulative(s, k1)
+        n = s.n
+        on, starts = np.empty(n), np.empty(n)
+        lt.on_ticks_batch(k0, k1, s.timing, s.edges, self.levels, s.gain, s.cum, on, starts)
         open_ = (s.shutter > 0.5).astype(float)
-        on_ticks = (gi1 - gi0).astype(float) + (gf1 - gf0)
-        s.energy_acc = s.energy_acc + self._p_avg(s) * open_ * on_ticks * TICK
-        s.pulse_acc = s.pulse_acc + open_ * (c1 - c0)
+        s.energy_acc = s.energy_acc + self._p_avg(s) * open_ * on * TICK
+        s.pulse_acc = s.pulse_acc + open_ * starts
 
     def next_event(self, s, t):
-        k = int(round(t / TICK))
-        m = k - s._t0
-        mm = np.maximum(m, 0)
-        q = mm % s._B
-        inb = q < s._Nb * s._P
-        p = q % s._P
-        base = k - p
-        bnd = s._bnd
-        later = bnd > p[:, None]
-        has = np.any(later, axis=1)
-        nxt_in = np.where(later, bnd, np.iinfo(np.int64).max).min(axis=1)
-        i = q // s._P
-        next_period = np.where(i + 1 < s._Nb, base + s._P, k - q + s._B)
-        ev = np.where(inb, np.where(has, base + nxt_in, next_period), k - q + s._B)
-        big = np.iinfo(np.int64).max
-        ev = np.where(s._cw, big, ev)
-        ev = np.where(m < 0, s._t0, ev)
-        e = int(ev.min())
-        if e == big:
+        e = int(lt.next_edge_batch(int(round(t / TICK)), s.timing, s.edges, s.edge_cache[0]))
+        if e == lt.BIG:
             return None
         return to_seconds(e)

@@ -225,3 +225,75 @@ def test_batched_run_equals_single_runs():
         ri = simulate(b.build(), 3e-3, step=1e-4, n=1, values=one, record=rec)
         for name in rec:
             np.testing.assert_allclose(r.batched(name)[:, i], ri.batched(name)[:, 0], rtol=1e-12, atol=0)
+
+
+class _ReferenceTiming:
+    """The previous, stateless numpy bookkeeping of LaserSource (recomputed from scratch at every
+    call): the cached / compiled version must give the same numbers."""
+
+    def __init__(self, s, levels):
+        tm = s.timing
+        self.P, self.W, self.Nb, self.B, self.t0 = (tm[:, i] for i in range(5))
+        self.cw = tm[:, 5].astype(bool)
+        self.bnd, self.seg = s.edges, np.diff(s.edges, axis=1)
+        self.gain, self.levels = s.gain, levels
+
+    def cumulative(self, k):
+        m = k - self.t0
+        mm = np.maximum(m, 0)
+        q = mm % self.B
+        inb = q < self.Nb * self.P
+        p = q % self.P
+        fb = mm // self.B
+        gi = (fb * self.Nb + np.where(inb, q // self.P, self.Nb)) * self.P
+        part = np.clip(p[:, None] - self.bnd[:, :-1], 0, self.seg) @ self.levels
+        gf = np.where(inb, part * self.gain, 0.0)
+        starts = fb * self.Nb + np.minimum((q + self.P - 1) // self.P, self.Nb)
+        return (np.where(self.cw, mm, gi), np.where(self.cw, 0.0, gf), np.where(self.cw, 0, starts))
+
+    def next_event(self, k):
+        m = k - self.t0
+        q = np.maximum(m, 0) % self.B
+        inb = q < self.Nb * self.P
+        p = q % self.P
+        base = k - p
+        later = self.bnd > p[:, None]
+        nxt_in = np.where(later, self.bnd, np.iinfo(np.int64).max).min(axis=1)
+        next_period = np.where(q // self.P + 1 < self.Nb, base + self.P, k - q + self.B)
+        ev = np.where(inb, np.where(later.any(axis=1), base + nxt_in, next_period), k - q + self.B)
+        ev = np.where(self.cw, np.iinfo(np.int64).max, ev)
+        return int(np.where(m < 0, self.t0, ev).min())
+
+
+@pytest.mark.parametrize("shape", [(1.0,), (0.2, 1.0, 0.5)])
+def test_cached_bookkeeping_equals_stateless_reference(shape):
+    """Energy, pulse counts and next events of the cached/compiled bookkeeping equal the stateless
+    recomputation over contiguous steps, jumps and a step backwards (rollback)."""
+    from cosim.timebase import TICK, to_seconds
+    L = LaserSource(shape=shape)
+    rates = np.array([5e3, 2e3, 40e3, 1e3])
+    s = _ctx(L, n=4, rate=rates, width=[20e-9, 30e-9, 40e-9, 25e-9], duty=[0.0, 0.0, 0.3, 0.0],
+             mode=[PULSED, BURST, PULSED, CW], pulses_per_burst=3, burst_delay=1e-3,
+             t_start=[0.0, 3e-5, 1e-6, 2e-5], P_avg=[0.5, 1.0, 0.2, 0.1])
+    ref = _ReferenceTiming(s, L.levels)
+    rng = np.random.default_rng(1)
+    t = 0.0
+    E = np.zeros(4)
+    C = np.zeros(4)
+    for i in range(400):
+        h = float(rng.choice([1e-8, 3.3e-7, 2e-6, 7.1e-5]))
+        if i % 97 == 96:
+            t = max(0.0, t - 5e-5)          # rollback: a step that starts earlier than the last end
+        k0, k1 = int(round(t / TICK)), int(round((t + h) / TICK))
+        gi0, gf0, c0 = ref.cumulative(k0)
+        gi1, gf1, c1 = ref.cumulative(k1)
+        e_ref = np.clip(s.P_avg, 0, s.P_max) * ((gi1 - gi0).astype(float) + (gf1 - gf0)) * TICK
+        L.step(s, t, h)
+        E = E + e_ref
+        C = C + (c1 - c0)
+        np.testing.assert_allclose(s.energy_acc, E, rtol=1e-15, atol=0)
+        np.testing.assert_array_equal(s.pulse_acc, C)
+        t += h
+        ev = L.next_event(s, t)
+        assert ev == to_seconds(ref.next_event(int(round(t / TICK))))
+    assert np.all(C[:3] > 0)
