@@ -28,7 +28,7 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
 from plants.afam import AFAMParams, fk, fk_casadi, solve_kkt  # noqa: E402
-from plants import afam_analysis as an  # noqa: E402
+from plants.afam import analysis as an  # noqa: E402
 
 
 def _median_time(fn, repeats):

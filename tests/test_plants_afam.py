@@ -10,7 +10,8 @@ import pytest
 from plants.afam import (INPUTS, TABLE_I, AFAMParams, fk, fk_casadi, fk_ipopt, ik, kkt_jacobian,
                          kkt_params, kkt_residual, plan_line, reduced_curve, second_order_max,
                          tip_residuals)
-from plants import afam, afam_analysis as an
+from plants.afam import analysis as an
+from plants.afam import cli as afam_cli
 
 P = AFAMParams()
 RNG = np.random.default_rng(20231)
@@ -188,15 +189,15 @@ def test_workspace_and_repeatability():
 def test_cli_and_plots(tmp_path, capsys):
     parser = argparse.ArgumentParser(prog="microcosim")
     sub = parser.add_subparsers(dest="cmd")
-    afam.add_parser(sub)
+    afam_cli.add_parser(sub)
     args = parser.parse_args(["afam", "fk", "0", "0", "0", "0", "--json"])
-    assert afam.run(args) == 0
+    assert afam_cli.run(args) == 0
     import json
     out = json.loads(capsys.readouterr().out)
     assert np.allclose(out["tip_um"], fk(np.zeros(4)).tip[0], atol=1e-9)
     png = tmp_path / "ws.png"
     args = parser.parse_args(["afam", "workspace", "--levels", "3", "--plot", str(png)])
-    assert afam.run(args) == 0
+    assert afam_cli.run(args) == 0
     assert png.stat().st_size > 10_000
     plan = plan_line(fk(np.zeros(4)).tip[0] + 3.0, None, P, step=1.0)
     assert os.path.getsize(an.plot_robot(plan, P, str(tmp_path / "r.png"))) > 10_000

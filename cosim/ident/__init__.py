@@ -12,9 +12,35 @@ a diagram.
 * :mod:`cosim.ident.cli` — ``microcosim identify data.csv --poles N --zeros M [--delay]``.
 """
 
-from .data import Experiment, as_experiments, read_csv
-from .tfest import TfEstimate, arx, residual_analysis, select_order, simulate_tf, tfest
-from .blocks import DelayedTransferFunction, Playback
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # what IDEs and type checkers see; at run time the names load on first use (PEP 562)
+    from .blocks import DelayedTransferFunction, Playback  # noqa: F401
+    from .data import Experiment, as_experiments, read_csv  # noqa: F401
+    from .tfest import TfEstimate, arx, residual_analysis, select_order, simulate_tf, tfest  # noqa: F401
+
+_WHERE = {
+    "Experiment": "data", "as_experiments": "data", "read_csv": "data",
+    "TfEstimate": "tfest", "arx": "tfest", "residual_analysis": "tfest", "select_order": "tfest",
+    "simulate_tf": "tfest", "tfest": "tfest",
+    "Playback": "blocks", "DelayedTransferFunction": "blocks",
+}
 
 __all__ = ["Experiment", "as_experiments", "read_csv", "TfEstimate", "arx", "residual_analysis",
            "select_order", "simulate_tf", "tfest", "Playback", "DelayedTransferFunction"]
+
+
+def __getattr__(name):
+    mod = _WHERE.get(name)
+    if mod is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{mod}", __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_WHERE))

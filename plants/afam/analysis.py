@@ -1,7 +1,7 @@
 """AFAM workspace, repeatability, Table I uncertainty grid, b0 bounds and plots (seed 3.2.2).
 
-Everything is in µm and uses the batched FK of :mod:`plants.afam` (docstring there: model,
-decisions on NOTES items 9, 11, 12, 13, and the numbers the model gives).
+Everything is in µm and uses the batched FK of :mod:`plants.afam.kkt` (:mod:`plants.afam`: model,
+decisions on NOTES items 9, 11, 12, 13; the numbers are in docs/reproduction.md).
 
 * :func:`workspace` - inputs x1, y1, x2, y2 each on ``levels`` points over 0 ... 50 µm
   (10 levels -> 10⁴ runs, as in the text), tip cloud (Fig. 3-6).
@@ -26,7 +26,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .afam import AFAMParams, TABLE_I, fk, kkt_params, plan_line, solve_kkt, tip_position
+from .kkt import fk, solve_kkt
+from .model import TABLE_I, AFAMParams, kkt_params, tip_position
+from .planner import plan_line
 
 __all__ = ["GRID_ORDER", "GridResult", "extent", "workspace", "repeatability", "grid_levels",
            "uncertainty_grid", "one_at_a_time", "b0_min", "b0_bounds", "plot_robot",
