@@ -242,7 +242,25 @@ def simulate(system: Block, t_end: float, *, step: float | None = None, master="
 
     ``values`` maps ``"block.variable"`` to a value (scalar, per-instance array of length ``n``).
     With ``output_dir``, results stream to ``<output_dir>/results.mcr`` as they are computed.
+    ``fuse=True`` runs the diagram as one compiled loop (:mod:`cosim.fuse`; every block must
+    provide a compiled kernel, else :class:`~cosim.fuse.FusionError` names the one that does not);
+    ``fuse="auto"`` fuses when possible and otherwise runs block by block.
     """
+    fuse = options.pop("fuse", False)
+    if fuse:
+        # one compiled loop (cosim.fuse); fuse=True raises FusionError naming the block that
+        # prevents it, fuse="auto" falls back to the block-by-block run
+        from .fuse import FusionError, simulate_fused
+        try:
+            if output_dir is not None or options:
+                raise FusionError(f"fused runs take no output_dir or master options ({sorted(options)})")
+            return simulate_fused(system, t_end, step=step, t0=t0, n=n, values=values, record=record,
+                                  interval=interval, master=master)
+        except FusionError as e:
+            if fuse != "auto":
+                raise
+            import logging
+            logging.getLogger("microcosim").info("not fused: %s", e)
     sim = Simulator(system, master=master, step=step, n=n, values=values, record=record,
                     interval=interval, output_dir=output_dir, progress=progress, **options)
     try:

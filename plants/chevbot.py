@@ -225,6 +225,11 @@ class ChevBot1D(Block):
         kernel_1d(s.u1, s.u2, s.v1, s.v2, z, vz, s.par, F0, dF, float(h), self.printed_signs,
                   self.flight, s.contact_out)
 
+    def fused_kernel(self, s):
+        """Compiled per-instance kernel for fused runs (:mod:`cosim.fuse`, :mod:`plants.fused_kernels`)."""
+        from .fused_kernels import body1d_kernel
+        return body1d_kernel(self, s)
+
     def output(self, s, t):
         D0 = np.sqrt(s.l0 ** 2 - s.h_d ** 2)
         s.x1 = s.u1.copy()

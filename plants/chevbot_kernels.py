@@ -10,7 +10,7 @@ per block, with the column layout given by :data:`P1D` / :data:`P2D`.
 
 :func:`body1d_advance` advances *one* instance of the 1D body over one master step; it is what the
 block's batched kernel :func:`kernel_1d` loops over and what the fused compiled loop of
-:mod:`plants.fused` calls, so both give the same numbers.
+:mod:`cosim.fuse` calls (through :mod:`plants.fused_kernels`), so both give the same numbers.
 """
 
 from __future__ import annotations
@@ -68,16 +68,21 @@ def _fly(r, m, z, vz, ds, e):
 
 # ================================================================================== 1D
 @njit(cache=True)
-def body1d_advance(st, p, F0, dF, h, printed, flight, out):
+def body1d_advance(X, ix, Pm, i, F0, dF, h, printed, flight):
     """Advance one 1D instance over a master step ``h`` with the force ``F0 + dF r``.
 
-    ``st`` (8,): u1, u2, v1, v2, z_feet, z_dimple, vz_feet, vz_dimple (updated in place); ``p`` the
-    packed parameter row (:data:`P1D`); ``out`` (8,) receives normal [2], friction [2], stuck [2],
-    lift-off [2] of the last sub-step (lift-off: any sub-step).
+    ``X[ix]`` (16,): u1, u2, v1, v2, z_feet, z_dimple, vz_feet, vz_dimple (updated in place), then
+    normal [2], friction [2], stuck [2], lift-off [2] of the last sub-step (lift-off: any
+    sub-step); ``Pm[i]`` the packed parameter row (:data:`P1D`). Whole tables and row indices, so
+    that no array views are made per call.
     """
-    m1, m2, k, b, hd, l0, g = p[0], p[1], p[2], p[3], p[4], p[5], p[6]
-    a1, a2, w1, w2, z1, z2, vz1, vz2 = st[0], st[1], st[2], st[3], st[4], st[5], st[6], st[7]
-    ns = max(1, int(math.ceil(h / p[7] - 1e-9)))
+    m1, m2, k, b, hd, l0, g = Pm[i, 0], Pm[i, 1], Pm[i, 2], Pm[i, 3], Pm[i, 4], Pm[i, 5], Pm[i, 6]
+    a1, a2, w1, w2 = X[ix, 0], X[ix, 1], X[ix, 2], X[ix, 3]
+    z1, z2, vz1, vz2 = X[ix, 4], X[ix, 5], X[ix, 6], X[ix, 7]
+    e_rest = Pm[i, 8]
+    mus0, mus1, mud0, mud1 = Pm[i, 9], Pm[i, 10], Pm[i, 11], Pm[i, 12]
+    kv0, kv1, vst0, vst1, eps0, eps1 = Pm[i, 13], Pm[i, 14], Pm[i, 15], Pm[i, 16], Pm[i, 17], Pm[i, 18]
+    ns = max(1, int(math.ceil(h / Pm[i, 7] - 1e-9)))
     ds = h / ns
     D0 = math.sqrt(l0 * l0 - hd * hd)
     lift0 = 0.0
@@ -106,32 +111,32 @@ def body1d_advance(st, p, F0, dF, h, printed, flight, out):
         if flight:
             # a contact whose reaction would pull it down into the substrate leaves the ground
             # and flies (vertical Newton's law, no friction) until it lands (restitution e)
-            n1, l_a, z1, vz1 = _fly(r1, m1, z1, vz1, ds, p[8])
-            n2, l_b, z2, vz2 = _fly(r2, m2, z2, vz2, ds, p[8])
+            n1, l_a, z1, vz1 = _fly(r1, m1, z1, vz1, ds, e_rest)
+            n2, l_b, z2, vz2 = _fly(r2, m2, z2, vz2, ds, e_rest)
         else:
             n1, l_a = clamp_normal(r1)
             n2, l_b = clamp_normal(r2)
         lift0 = max(lift0, l_a)
         lift1 = max(lift1, l_b)
         # contact 0: feet (mass m1)
-        mu = p[9] if w1 == 0.0 else stribeck_mu(abs(w1), p[9], p[11], p[15])
+        mu = mus0 if w1 == 0.0 else stribeck_mu(abs(w1), mus0, mud0, vst0)
         if printed:
-            vs1 = w1 + ds * (Fh1 + p[13] * abs(w1)) / m1      # -sign(v)(-k_v v) = +k_v|v|
+            vs1 = w1 + ds * (Fh1 + kv0 * abs(w1)) / m1      # -sign(v)(-k_v v) = +k_v|v|
             nw1 = slip_update(m1, vs1, mu * n1 * ds, 0.0)
         else:
             vs1 = w1 + ds * Fh1 / m1
-            nw1 = slip_update(m1, vs1, mu * n1 * ds, ds * p[13])
-        if nw1 != 0.0 and abs(nw1) < p[17] and abs(Fh1) <= p[9] * n1:
+            nw1 = slip_update(m1, vs1, mu * n1 * ds, ds * kv0)
+        if nw1 != 0.0 and abs(nw1) < eps0 and abs(Fh1) <= mus0 * n1:
             nw1 = 0.0
         # contact 1: dimple / frame (mass m2)
-        mu = p[10] if w2 == 0.0 else stribeck_mu(abs(w2), p[10], p[12], p[16])
+        mu = mus1 if w2 == 0.0 else stribeck_mu(abs(w2), mus1, mud1, vst1)
         if printed:
-            vs2 = w2 + ds * (Fh2 - p[14] * abs(w2)) / m2      # -sign(v)(+k_v v) = -k_v|v|
+            vs2 = w2 + ds * (Fh2 - kv1 * abs(w2)) / m2      # -sign(v)(+k_v v) = -k_v|v|
             nw2 = slip_update(m2, vs2, mu * n2 * ds, 0.0)
         else:
             vs2 = w2 + ds * Fh2 / m2
-            nw2 = slip_update(m2, vs2, mu * n2 * ds, ds * p[14])
-        if nw2 != 0.0 and abs(nw2) < p[18] and abs(Fh2) <= p[10] * n2:
+            nw2 = slip_update(m2, vs2, mu * n2 * ds, ds * kv1)
+        if nw2 != 0.0 and abs(nw2) < eps1 and abs(Fh2) <= mus1 * n2:
             nw2 = 0.0
         f1 = m1 * (nw1 - w1) / ds - Fh1
         f2 = m2 * (nw2 - w2) / ds - Fh2
@@ -139,40 +144,43 @@ def body1d_advance(st, p, F0, dF, h, printed, flight, out):
         w2 = nw2
         a1 += ds * w1
         a2 += ds * w2
-    st[0], st[1], st[2], st[3], st[4], st[5], st[6], st[7] = a1, a2, w1, w2, z1, z2, vz1, vz2
-    out[0] = n1
-    out[1] = n2
-    out[2] = f1
-    out[3] = f2
-    out[4] = 1.0 if w1 == 0.0 else 0.0
-    out[5] = 1.0 if w2 == 0.0 else 0.0
-    out[6] = lift0
-    out[7] = lift1
+    X[ix, 0], X[ix, 1], X[ix, 2], X[ix, 3] = a1, a2, w1, w2
+    X[ix, 4], X[ix, 5], X[ix, 6], X[ix, 7] = z1, z2, vz1, vz2
+    X[ix, 8] = n1
+    X[ix, 9] = n2
+    X[ix, 10] = f1
+    X[ix, 11] = f2
+    X[ix, 12] = 1.0 if w1 == 0.0 else 0.0
+    X[ix, 13] = 1.0 if w2 == 0.0 else 0.0
+    X[ix, 14] = lift0
+    X[ix, 15] = lift1
 
 
 @njit(cache=True)
 def kernel_1d(u1, u2, v1, v2, z, vz, par, F0, dF, h, printed, flight, out):
     """:func:`body1d_advance` over the batch. States ``u1, u2, v1, v2`` (n,), ``z, vz`` (n, 2) are
     updated in place; ``par`` (n, NP1D); ``out`` (n, 8)."""
-    st = np.empty(8)
+    st = np.empty((1, 16))
     for i in range(u1.shape[0]):
-        st[0] = u1[i]
-        st[1] = u2[i]
-        st[2] = v1[i]
-        st[3] = v2[i]
-        st[4] = z[i, 0]
-        st[5] = z[i, 1]
-        st[6] = vz[i, 0]
-        st[7] = vz[i, 1]
-        body1d_advance(st, par[i], F0[i], dF[i], h, printed, flight, out[i])
-        u1[i] = st[0]
-        u2[i] = st[1]
-        v1[i] = st[2]
-        v2[i] = st[3]
-        z[i, 0] = st[4]
-        z[i, 1] = st[5]
-        vz[i, 0] = st[6]
-        vz[i, 1] = st[7]
+        st[0, 0] = u1[i]
+        st[0, 1] = u2[i]
+        st[0, 2] = v1[i]
+        st[0, 3] = v2[i]
+        st[0, 4] = z[i, 0]
+        st[0, 5] = z[i, 1]
+        st[0, 6] = vz[i, 0]
+        st[0, 7] = vz[i, 1]
+        body1d_advance(st, 0, par, i, F0[i], dF[i], h, printed, flight)
+        u1[i] = st[0, 0]
+        u2[i] = st[0, 1]
+        v1[i] = st[0, 2]
+        v2[i] = st[0, 3]
+        z[i, 0] = st[0, 4]
+        z[i, 1] = st[0, 5]
+        vz[i, 0] = st[0, 6]
+        vz[i, 1] = st[0, 7]
+        for j in range(8):
+            out[i, j] = st[0, 8 + j]
 
 
 # ================================================================================== 2D

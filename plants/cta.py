@@ -120,6 +120,11 @@ class CTA(Block):
             return s.k
         return chevron_stiffness(s.N, s.A, s.E, s.theta, s.L)
 
+    def fused_kernel(self, s):
+        """Compiled per-instance kernel for fused runs (:mod:`cosim.fuse`, :mod:`plants.fused_kernels`)."""
+        from .fused_kernels import cta_kernel
+        return cta_kernel(self, s)
+
     def output(self, s, t):
         dL = elongation(s.dT, s.alpha, s.L)
         d = displacement(dL, s.L, s.theta)

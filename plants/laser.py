@@ -212,9 +212,10 @@ class LaserSource(Block):
         self.declare("pulses", Output(unit="1", depends_on=(), description="pulses emitted since the start"))
         K = self.levels.size
         # per-run working arrays (filled at init)
-        self.declare("timing", Local(0, type="int", shape=(lt.NT,),
-                                     description="tick timing row (laser_timing.T_*)"))
-        self.declare("edges", Local(0, type="int", shape=(K + 1,), description="pulse sub-interval boundaries (ticks)"))
+        self.declare("timing", Local(0, type="int", shape=(lt.T_EDGES + K + 1,),
+                                     description="tick timing row and pulse sub-interval boundaries "
+                                                 "(laser_timing.T_*)"))
+        self.declare("level_tab", Local(0.0, shape=(K,), description="relative levels of the pulse shape"))
         self.declare("gain", Local(1.0, description="level scale: mean 1 over an on-period"))
         self.declare("cum", Local(0.0, shape=(4,), description="cached (k, gi, gf, starts) of the last step end"))
         self.declare("edge_cache", Local(0, type="int", shape=(2,), description="[k_from, next edge] (row 0)"))
@@ -254,12 +255,14 @@ class LaserSource(Block):
         bnd = (j[None, :] * W[:, None]) // K                     # (n, K+1) sub-interval boundaries
         seg = np.diff(bnd, axis=1).astype(float)                # (n, K)
         S = seg @ self.levels                                   # level-weighted on-ticks per pulse
-        tm = np.zeros((n, lt.NT), np.int64)
+        tm = np.zeros((n, lt.T_EDGES + K + 1), np.int64)
         tm[:, lt.T_P], tm[:, lt.T_W], tm[:, lt.T_NB], tm[:, lt.T_B] = P, W, Nb, Nb * P + D
         tm[:, lt.T_T0] = np.rint(np.broadcast_to(s.t_start, (n,)) / TICK).astype(np.int64)
         tm[:, lt.T_CW] = ~pulsed
+        tm[:, lt.T_K] = K
+        tm[:, lt.T_EDGES:] = bnd
         s.timing = tm
-        s.edges = bnd
+        s.level_tab = np.broadcast_to(self.levels, (n, K)).copy()
         s.gain = np.where(pulsed, P / np.where(S > 0, S, 1.0), 1.0)   # mean 1 over a period
         s.cum = np.full((n, 4), -1.0)          # (k, gi, gf, starts) of the last step end: none yet
         s.cum[:, 0] = np.nan
@@ -267,9 +270,10 @@ class LaserSource(Block):
         s.edge_cache[0] = (1, 0)               # [k_from, edge]: empty
         s.frac_geom = np.full((n, 5), np.nan)  # spot-to-robot geometry of the cached fractions
 
-    def fused_timing(self, s):
-        """The per-instance timing (for compiled loops): ``(timing, edges, levels, gain)``."""
-        return s.timing, s.edges, self.levels, s.gain
+    def fused_kernel(self, s):
+        """Compiled per-instance kernel for fused runs (:mod:`cosim.fuse`, :mod:`plants.fused_kernels`)."""
+        from .fused_kernels import laser_kernel
+        return laser_kernel(self, s)
 
     def _p_avg(self, s):
         if self.power_from == "power":
@@ -283,7 +287,7 @@ class LaserSource(Block):
         n = s.n
         k = int(round(t / TICK))
         lev = np.empty(n)
-        lt.levels_batch(k, s.timing, s.edges, self.levels, s.gain, lev)
+        lt.levels_batch(k, s.timing, s.level_tab, s.gain, lev)
         open_ = (s.shutter > 0.5).astype(float)
         pw = self._p_avg(s) * lev * open_
         wx, wy = 0.5 * s.spot_dx, 0.5 * s.spot_dy      # 1/e^2 radii
@@ -311,13 +315,13 @@ class LaserSource(Block):
         k1 = int(round((t + h) / TICK))
         n = s.n
         on, starts = np.empty(n), np.empty(n)
-        lt.on_ticks_batch(k0, k1, s.timing, s.edges, self.levels, s.gain, s.cum, on, starts)
+        lt.on_ticks_batch(k0, k1, s.timing, s.level_tab, s.gain, s.cum, on, starts)
         open_ = (s.shutter > 0.5).astype(float)
         s.energy_acc = s.energy_acc + self._p_avg(s) * open_ * on * TICK
         s.pulse_acc = s.pulse_acc + open_ * starts
 
     def next_event(self, s, t):
-        e = int(lt.next_edge_batch(int(round(t / TICK)), s.timing, s.edges, s.edge_cache[0]))
+        e = int(lt.next_edge_batch(int(round(t / TICK)), s.timing, s.edge_cache[0]))
         if e == lt.BIG:
             return None
         return to_seconds(e)

@@ -1,8 +1,9 @@
 """Compiled pulse-train bookkeeping of :class:`plants.laser.LaserSource` on the integer tick grid.
 
-Per instance the timing is a row of integers ``(P, W, Nb, B, t0, cw)`` (period, pulse width, pulses
-per burst, burst period, start tick, 1 for continuous wave) plus the ``K + 1`` sub-interval
-boundaries ``bnd`` of a shaped pulse and the per-instance ``gain`` (mean level 1 over a period).
+Per instance the timing is a row of integers ``(P, W, Nb, B, t0, cw, K)`` (period, pulse width,
+pulses per burst, burst period, start tick, 1 for continuous wave, number of shape levels) followed
+by the ``K + 1`` sub-interval boundaries of a shaped pulse, plus the per-instance ``gain`` (mean
+level 1 over a period).
 The definitions are those of the block's docstring; every function here works on one instance
 (scalars, numba) so that the block's batched calls and the fused loop of :mod:`plants.fused` share
 them.
@@ -13,128 +14,156 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-#: columns of the integer timing row
-T_P, T_W, T_NB, T_B, T_T0, T_CW = range(6)
-NT = 6
+#: columns of the integer timing row; the ``K + 1`` sub-interval boundaries follow from T_EDGES
+T_P, T_W, T_NB, T_B, T_T0, T_CW, T_K = range(7)
+T_EDGES = 7
 BIG = np.iinfo(np.int64).max
 
+_EXACT = 2 ** 52
 
-@njit(cache=True)
-def level(k, tm, bnd, levels, gain):
+
+@njit(cache=True, inline="always")
+def divmod_nonneg(a, b):
+    """``(a // b, a % b)`` for 0 <= a and 0 < b: through a float quotient corrected by one step
+    (exact below 2**52 ticks, 75 min; a 64-bit integer division costs 40-90 cycles on many x86
+    cores, several of which every step needs), integer division above."""
+    if a >= _EXACT:
+        return a // b, a % b
+    q = np.int64(float(a) / float(b))
+    r = a - q * b
+    if r < 0:
+        q -= 1
+        r += b
+    elif r >= b:
+        q += 1
+        r -= b
+    return q, r
+
+
+# The functions take whole per-instance tables and the instance index (row) ``i``: ``T`` (n, 7 + K + 1)
+# int64 timing and edges, ``L`` (n, ...) float with the K levels from column ``lo`` on; no array
+# views are made in the hot path.
+
+
+@njit(cache=True, inline="always")
+def level(k, T, i, L, lo, gain):
     """Relative power (mean 1 over an on-period) on the tick interval [k, k + 1)."""
-    m = k - tm[T_T0]
+    m = k - T[i, T_T0]
     if m < 0:
         return 0.0
-    if tm[T_CW]:
+    if T[i, T_CW]:
         return 1.0
-    q = m % tm[T_B]
-    if q >= tm[T_NB] * tm[T_P]:
+    P = T[i, T_P]
+    q = divmod_nonneg(m, T[i, T_B])[1]
+    if q >= T[i, T_NB] * P:
         return 0.0
-    p = q % tm[T_P]
-    if p >= tm[T_W]:
+    p = divmod_nonneg(q, P)[1]
+    if p >= T[i, T_W]:
         return 0.0
-    K = levels.shape[0]
     j = 0
-    for i in range(1, K):
-        if p >= bnd[i]:
+    for r in range(1, T[i, T_K]):
+        if p >= T[i, T_EDGES + r]:
             j += 1
-    return levels[j] * gain
+    return L[i, lo + j] * gain
 
 
-@njit(cache=True)
-def cumulative(k, tm, bnd, levels, gain):
+@njit(cache=True, inline="always")
+def cumulative(k, T, i, L, lo, gain):
     """``(gi, gf, starts)``: integer and fractional parts of sum_{k' < k} level(k') since the start
     (ticks; the integer part counts whole on-periods, exact) and the number of pulses started."""
-    m = k - tm[T_T0]
+    m = k - T[i, T_T0]
     mm = m if m > 0 else 0
-    if tm[T_CW]:
+    if T[i, T_CW]:
         return mm, 0.0, 0
-    P, Nb, B = tm[T_P], tm[T_NB], tm[T_B]
-    q = mm % B
-    fb = mm // B
+    P, Nb, B = T[i, T_P], T[i, T_NB], T[i, T_B]
+    fb, q = divmod_nonneg(mm, B)
     inb = q < Nb * P
-    p = q % P
-    nfull = q // P if inb else Nb
+    ip_, p = divmod_nonneg(q, P)
+    nfull = ip_ if inb else Nb
     gi = (fb * Nb + nfull) * P
     gf = 0.0
     if inb:
         part = 0.0
-        K = levels.shape[0]
-        for j in range(K):
-            seg = bnd[j + 1] - bnd[j]
-            d = p - bnd[j]
+        for j in range(T[i, T_K]):
+            b0 = T[i, T_EDGES + j]
+            seg = T[i, T_EDGES + j + 1] - b0
+            d = p - b0
             if d < 0:
                 d = 0
             if d > seg:
                 d = seg
-            part += d * levels[j]
+            part += d * L[i, lo + j]
         gf = part * gain
-    c = (q + P - 1) // P
+    c = ip_ + (1 if p > 0 else 0)           # (q + P - 1) // P
     starts = fb * Nb + (c if c < Nb else Nb)
     return gi, gf, starts
 
 
-@njit(cache=True)
-def next_edge(k, tm, bnd):
+@njit(cache=True, inline="always")
+def next_edge(k, T, i):
     """First edge (tick) strictly after tick k; ``BIG`` when there is none (continuous wave)."""
-    m = k - tm[T_T0]
+    m = k - T[i, T_T0]
     if m < 0:
-        return tm[T_T0]
-    if tm[T_CW]:
+        return T[i, T_T0]
+    if T[i, T_CW]:
         return BIG
-    P, Nb, B = tm[T_P], tm[T_NB], tm[T_B]
-    q = m % B
+    P, Nb, B = T[i, T_P], T[i, T_NB], T[i, T_B]
+    q = divmod_nonneg(m, B)[1]
     if q >= Nb * P:
         return k - q + B
-    p = q % P
+    ip_, p = divmod_nonneg(q, P)
     base = k - p
-    for j in range(bnd.shape[0]):
-        if bnd[j] > p:
-            return base + bnd[j]
-    if q // P + 1 < Nb:
+    for j in range(T[i, T_K] + 1):
+        if T[i, T_EDGES + j] > p:
+            return base + T[i, T_EDGES + j]
+    if ip_ + 1 < Nb:
         return base + P
     return k - q + B
 
 
-@njit(cache=True)
-def levels_batch(k, tm, bnd, levels, gain, out):
-    for i in range(tm.shape[0]):
-        out[i] = level(k, tm[i], bnd[i], levels, gain[i])
+@njit(cache=True, inline="always")
+def advance(k0, k1, T, i, L, lo, gain, C, ci):
+    """Level-weighted on-ticks and pulses started over [k0, k1); ``C[i, ci:ci + 4]`` caches
+    ``(k, gi, gf, starts)`` of the last evaluation: when the step starts where the previous one
+    ended (the usual case) the start value is taken from it, so each step evaluates
+    :func:`cumulative` once. Returns (on_ticks, starts)."""
+    if C[i, ci] == k0:
+        gi0, gf0, c0 = C[i, ci + 1], C[i, ci + 2], C[i, ci + 3]
+    else:
+        a, b, c = cumulative(k0, T, i, L, lo, gain)
+        gi0, gf0, c0 = float(a), b, float(c)
+    a, b, c = cumulative(k1, T, i, L, lo, gain)
+    # integer parts differenced in integers (exact), as float afterwards
+    on = float(a - np.int64(gi0)) + (b - gf0)
+    C[i, ci] = k1
+    C[i, ci + 1] = float(a)
+    C[i, ci + 2] = b
+    C[i, ci + 3] = float(c)
+    return on, float(c) - c0
 
 
 @njit(cache=True)
-def on_ticks_batch(k0, k1, tm, bnd, levels, gain, cum, on, starts):
-    """On-ticks (level-weighted) and pulses started over [k0, k1) per instance.
-
-    ``cum`` (n, 4) caches ``(k, gi, gf, starts)`` of the last evaluation: when the step starts
-    where the previous one ended (the usual case) the start value is taken from it, so each step
-    evaluates :func:`cumulative` once.
-    """
-    for i in range(tm.shape[0]):
-        if cum[i, 0] == k0:
-            gi0, gf0, c0 = cum[i, 1], cum[i, 2], cum[i, 3]
-        else:
-            a, b, c = cumulative(k0, tm[i], bnd[i], levels, gain[i])
-            gi0, gf0, c0 = float(a), b, float(c)
-        a, b, c = cumulative(k1, tm[i], bnd[i], levels, gain[i])
-        # integer parts differenced in integers (exact), as float afterwards
-        on[i] = float(a - np.int64(gi0)) + (b - gf0)
-        starts[i] = float(c) - c0
-        cum[i, 0] = k1
-        cum[i, 1] = float(a)
-        cum[i, 2] = b
-        cum[i, 3] = float(c)
+def levels_batch(k, T, L, gain, out):
+    for i in range(T.shape[0]):
+        out[i] = level(k, T, i, L, 0, gain[i])
 
 
 @njit(cache=True)
-def next_edge_batch(k, tm, bnd, cache):
+def on_ticks_batch(k0, k1, T, L, gain, cum, on, starts):
+    """:func:`advance` per instance (``cum`` (n, 4))."""
+    for i in range(T.shape[0]):
+        on[i], starts[i] = advance(k0, k1, T, i, L, 0, gain[i], cum, 0)
+
+
+@njit(cache=True)
+def next_edge_batch(k, T, cache):
     """Minimum over the batch of :func:`next_edge`; ``cache`` = [k_from, edge] of the last call is
     reused while ``k_from <= k < edge`` (no edge lies in between)."""
     if cache[0] <= k < cache[1]:
         return cache[1]
     e = BIG
-    for i in range(tm.shape[0]):
-        v = next_edge(k, tm[i], bnd[i])
+    for i in range(T.shape[0]):
+        v = next_edge(k, T, i)
         if v < e:
             e = v
     cache[0] = k

@@ -112,6 +112,11 @@ class OptoThermalLumped(Block):
         """tau = rho V c / (h A_r) (s)."""
         return s.rho * s.V * s.c / (s.h * s.A_r)
 
+    def fused_kernel(self, s):
+        """Compiled per-instance kernel for fused runs (:mod:`cosim.fuse`, :mod:`plants.fused_kernels`)."""
+        from .fused_kernels import lumped_kernel
+        return lumped_kernel(self, s)
+
     def output(self, s, t):
         s.dT = s.x
         s.T = s.T_inf + s.x
@@ -165,6 +170,11 @@ class OptoThermalFirstOrder(Block):
         self.declare("K", Parameter(p.K, "m^3/W", min=0.0, description="steady-state displacement per irradiance",
                                     source=p.source))
         self.declare("tau", Parameter(p.tau, "s", min=0.0, description="time constant", source=p.source))
+
+    def fused_kernel(self, s):
+        """Compiled per-instance kernel for fused runs (:mod:`cosim.fuse`, :mod:`plants.fused_kernels`)."""
+        from .fused_kernels import first_order_kernel
+        return first_order_kernel(self, s)
 
     def output(self, s, t):
         s.d = s.x

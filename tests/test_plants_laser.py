@@ -235,7 +235,8 @@ class _ReferenceTiming:
         tm = s.timing
         self.P, self.W, self.Nb, self.B, self.t0 = (tm[:, i] for i in range(5))
         self.cw = tm[:, 5].astype(bool)
-        self.bnd, self.seg = s.edges, np.diff(s.edges, axis=1)
+        self.bnd = tm[:, 7:]
+        self.seg = np.diff(self.bnd, axis=1)
         self.gain, self.levels = s.gain, levels
 
     def cumulative(self, k):

@@ -1,0 +1,79 @@
+"""Fused compiled runs (cosim.fuse): equal to the block-by-block run, clear refusals."""
+
+import numpy as np
+import pytest
+
+from cosim import DiagramBuilder, simulate
+from cosim.fuse import FusionError, fusable
+from cosim.library import Constant, FirstOrder, Gain
+from plants import ChevBot2D
+from plants.systems.chevbot import chevbot_1d, chevbot_2d
+
+REC = ["body.x", "body.v", "body.normal", "body.stuck", "laser.energy", "laser.power", "actuator.F"]
+
+
+def _compare(a, b, names, rtol):
+    np.testing.assert_array_equal(a.time, b.time)
+    for name in names:
+        x, y = a.batched(name), b.batched(name)
+        scale = max(float(np.max(np.abs(x))), 1e-300)
+        np.testing.assert_allclose(y, x, rtol=0, atol=rtol * scale, err_msg=name)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kw", [dict(), dict(physics="lumped", contact="flight"),
+                                dict(duty=0.0, width=20e-9, mode=2, pulses_per_burst=3, burst_delay=2e-4)])
+def test_fused_chevbot_1d_equals_block_by_block(kw):
+    """Laser (events) -> actuator (linear extrapolation into the body) -> ChevBot 1D, two instances
+    with different friction, record interval not a multiple of the step: the fused loop replays
+    the Gauss-Seidel schedule (event steps Jacobi-style) with the same float operations. The
+    identified actuator's exp differs from numpy's vectorized exp in the last bit; stick-slip
+    amplifies that to ~1e-9 of the velocity scale. Compiles the loop once (~10 s, then cached)."""
+    d = chevbot_1d(**kw)
+    rec = [r for r in REC if not (r == "actuator.F" and kw.get("physics") == "lumped")]
+    vals = {"body.mu_s": np.array([[0.4, 0.4], [0.3, 0.35]])}
+    a = simulate(d, 1.2e-3, step=1e-6, n=2, values=vals, record=rec, interval=7e-6)
+    b = simulate(d, 1.2e-3, step=1e-6, n=2, values=vals, record=rec, interval=7e-6, fuse=True)
+    assert b.meta.get("fused") and not a.meta.get("fused")
+    _compare(a, b, rec, 1e-8)
+    assert a.batched("laser.energy")[-1].min() > 0
+    if not kw:
+        assert np.ptp(a.batched("body.x")) > 0          # the square wave moves the body
+
+
+def test_library_chain_fused_exactly():
+    """Constant -> Gain -> FirstOrder (linear extrapolation) runs fused with the same numbers."""
+    bld = DiagramBuilder("lib")
+    bld.add("c", Constant(2.0))
+    bld.add("g", Gain(3.0))
+    bld.add("f", FirstOrder(), tau=1e-3)
+    bld.connect("c.y", "g.u")
+    bld.connect("g.y", "f.u", extrapolation="linear")
+    d = bld.build()
+    a = simulate(d, 5e-3, step=1e-4, record=["f.y", "g.y"], interval=3e-4)
+    b = simulate(d, 5e-3, step=1e-4, record=["f.y", "g.y"], interval=3e-4, fuse=True)
+    _compare(a, b, ["f.y", "g.y"], 1e-14)      # numpy vs libm exp: last bit
+    np.testing.assert_allclose(a.batched("f.y")[-1, 0], 6.0 * (1 - np.exp(-5.0)), rtol=1e-12)
+
+
+def test_refusal_names_the_block():
+    d = chevbot_2d()
+    with pytest.raises(FusionError, match=r"block 'body' \(ChevBot2D\) provides no compiled kernel"):
+        simulate(d, 1e-5, step=1e-6, record=["body.x"], fuse=True)
+    ok, why = fusable(d)
+    assert not ok and "ChevBot2D" in why
+    # fuse="auto" falls back to the block-by-block run
+    r = simulate(d, 2e-6, step=1e-6, record=["body.x"], fuse="auto")
+    assert not r.meta.get("fused") and r.batched("body.x").shape == (3, 1)
+
+
+def test_refusal_of_geometry_inputs_and_unrecordable_signals():
+    d = chevbot_2d(tracking=True)
+    ok, why = fusable(d)
+    assert not ok
+    bld = DiagramBuilder("one")
+    bld.add("src", Constant(1e-7, unit="N"))
+    bld.add("body", ChevBot2D())
+    bld.connect("src.y", "body.F")
+    with pytest.raises(FusionError, match="ChevBot2D"):
+        simulate(bld.build(), 1e-6, step=1e-6, fuse=True)
