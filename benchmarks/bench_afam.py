@@ -17,13 +17,17 @@ Run: ``python benchmarks/bench_afam.py [--repeats 3] [--casadi-sample 400] [--sk
 Target: the full grid in ≤ 10 s on 2 cores.
 """
 
-import argparse
 import os
-import statistics
-import sys
-import time
 
-import numpy as np
+for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")      # BLAS pinned (numba's own threads still run the kernel)
+
+import argparse  # noqa: E402
+import statistics  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
@@ -101,8 +105,17 @@ def main(argv=None):
     print(f"\n{'method':48s} {'runs':>10s} {'KKT solves':>11s} {'time s':>9s} {'runs/s':>12s}")
     for name, runs, solves, t in rows:
         print(f"{name:48s} {runs:10,d} {solves:11,d} {t:9.3f} {runs / t:12,.0f}")
+    t_cas_reuse = t_cas_pt * len(q)
+    print("\nCasADi per point against ours, like for like:")
+    if not args.skip_none:
+        print(f"  one KKT solve per run, both      {t_cas / t_none:9.1f}x   (CasADi {t_cas:.1f} s / ours none "
+              f"{t_none:.2f} s)")
+    else:
+        print("  one KKT solve per run, both      n/a (--skip-none)")
+    print(f"  a0c0 reuse, both ({len(q):,d} solves) {t_cas_reuse / t_a0c0:6.1f}x   (CasADi {t_cas_reuse:.1f} s "
+          f"/ ours a0c0 {t_a0c0:.2f} s; CasADi's tip evaluations not counted)")
+    print(f"  CasADi without reuse vs ours with reuse (not like for like) {t_cas / t_a0c0:.0f}x")
     print("\nratios (time / ours a0c0):")
-    print(f"  CasADi per point (extrapolated)  {t_cas / t_a0c0:9.1f}x")
     print(f"  numpy batched (extrapolated)     {t_np / t_a0c0:9.1f}x")
     if not args.skip_none:
         print(f"  ours, no reuse                   {t_none / t_a0c0:9.1f}x")

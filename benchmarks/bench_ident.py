@@ -1,17 +1,30 @@
-"""Benchmark: first-order continuous-time fit on 10,000 samples (target <= 10 ms).
+"""Benchmark: first-order continuous-time fit on 10,000 and 1,000,000 samples (target <= 10 ms at 10k).
 
 Measured side by side in the same run, on the same data (K/(tau s + 1), tau = 7 ms, h = 0.1 ms,
 random binary input, 1 % output noise):
 
-* ``cosim.ident.tfest``             SRIVC start + Gauss-Newton on the exact-ZOH output error, analytic
+* ``cosim.ident.tfest``       SRIVC start + Gauss-Newton on the exact-ZOH output error, analytic
                               sensitivities, with covariance, residual tests and AIC/BIC;
-* baseline ``lsim + LM``      scipy ``least_squares`` whose model is ``scipy.signal.lsim`` per
-                              call, finite-difference Jacobian (the naive way);
+* baseline ``scipy plain``    what a careful scipy user writes: an ARX(1, 1) least-squares start,
+                              then ``least_squares`` on the exact-ZOH output error with the model
+                              discretised by ``cont2discrete`` and simulated by ``lfilter``
+                              (compiled recursion), finite-difference Jacobian -- the baseline to
+                              beat, at both sizes;
+* baseline ``lsim + LM``      ``least_squares`` whose model is ``scipy.signal.lsim`` per call,
+                              started from tfest's own estimate halved/doubled (the naive way;
+                              10k only);
 * baseline ``CasADi IPOPT``   single shooting of the exact-ZOH recursion with ``mapaccum``,
-                              solved by IPOPT (the anchors' 0.6-1.1 s figure);
+                              solved by IPOPT (10k only).
+
+BLAS threads are pinned to one (environment, before numpy is imported).
 
     python benchmarks/bench_ident.py [--repeats 21]
 """
+
+import os
+
+for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")
 
 import argparse
 import statistics
@@ -28,6 +41,20 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from cosim.ident import tfest  # noqa: E402
 
 TARGET_S = 10e-3
+
+
+def fit_scipy_plain(t, u, y):
+    """ARX(1, 1) start, then least_squares on the exact-ZOH output error (cont2discrete + lfilter)."""
+    h = float(t[1] - t[0])
+    A = np.column_stack([y[:-1], u[:-1]])
+    a, b = np.linalg.lstsq(A, y[1:], rcond=None)[0]
+    x0 = np.array([b / (1.0 - a), -h / np.log(a)])         # K, tau of the ARX model
+
+    def res(p):
+        num, den, _ = signal.cont2discrete(([p[0]], [p[1], 1.0]), h, method="zoh")
+        return signal.lfilter(np.ravel(num), den, u) - y
+    r = least_squares(res, x0, x_scale=np.abs(x0))
+    return r.x
 
 
 def data(N=10_000, seed=0):
@@ -76,6 +103,16 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=21)
     ap.add_argument("--baseline-repeats", type=int, default=3)
     args = ap.parse_args(argv)
+    for N in (10_000, 1_000_000):
+        t, u, y = data(N)
+        reps = args.repeats if N <= 10_000 else max(1, args.baseline_repeats)
+        tfest((t, u, y), 1, 0)
+        med, est = timed(lambda: tfest((t, u, y), 1, 0), reps)
+        med_sp, p_sp = timed(lambda: fit_scipy_plain(t, u, y), reps)
+        K, tau = est.dcgain, 1 / est.theta[0]
+        print(f"N = {N:>9,d}: tfest {med * 1e3:8.2f} ms (K = {K:.6f}, tau = {tau * 1e3:.5f} ms); "
+              f"scipy plain {med_sp * 1e3:8.2f} ms (K = {p_sp[0]:.6f}, tau = {p_sp[1] * 1e3:.5f} ms); "
+              f"scipy / tfest = {med_sp / med:.2f}; median of {reps}")
     t, u, y = data()
     tfest((t, u, y), 1, 0)                        # warm-up (numba cache load, imports)
     med, est = timed(lambda: tfest((t, u, y), 1, 0), args.repeats)

@@ -276,37 +276,34 @@ class LaserSource(Block):
         return laser_kernel(self, s)
 
     def _p_avg(self, s):
+        """The average-power setting before saturation to [0, P_max]."""
         if self.power_from == "power":
-            p = s.P_avg
-        else:
-            p = s.slope_eff * (s.current - s.I_th)
-        return np.clip(p, 0.0, s.P_max)
+            return np.asarray(s.P_avg, dtype=np.float64)
+        return s.slope_eff * (s.current - s.I_th)
 
     # ------------------------------------------------------------------ contract
     def output(self, s, t):
         n = s.n
         k = int(round(t / TICK))
-        lev = np.empty(n)
-        lt.levels_batch(k, s.timing, s.level_tab, s.gain, lev)
-        open_ = (s.shutter > 0.5).astype(float)
-        pw = self._p_avg(s) * lev * open_
-        wx, wy = 0.5 * s.spot_dx, 0.5 * s.spot_dy      # 1/e^2 radii
-        s.power = pw
-        s.irradiance = 2.0 * pw / (np.pi * wx * wy)
-        # spot centre in body coordinates
-        d = s.offset - s.robot_pos
-        c, sn = np.cos(s.robot_phi), np.sin(s.robot_phi)
-        bx = c * d[:, 0] + sn * d[:, 1]
-        by = -sn * d[:, 0] + c * d[:, 1]
         # the fraction of the power on each region depends on geometry only: recompute it only when
         # the spot-to-robot geometry changed (it is the expensive part: erf / quadrature)
-        geom = np.stack(np.broadcast_arrays(bx, by, s.robot_phi, wx, wy), axis=1)
-        if not np.array_equal(geom, s.frac_geom):
-            s.frac = gaussian_rect_power(np.ones_like(pw), bx, by, 0.5 * wx, 0.5 * wy, self.rects, s.robot_phi)
-            s.frac_geom = geom
-        Pr = pw[:, None] * s.frac
+        if lt.geometry_changed(_f64(s.offset, (n, 2)), _f64(s.robot_pos, (n, 2)), _f64(s.robot_phi, (n,)),
+                               _f64(s.spot_dx, (n,)), _f64(s.spot_dy, (n,)), s.frac_geom):
+            d = s.offset - s.robot_pos
+            c, sn = np.cos(s.robot_phi), np.sin(s.robot_phi)
+            bx = c * d[:, 0] + sn * d[:, 1]
+            by = -sn * d[:, 0] + c * d[:, 1]
+            s.frac = gaussian_rect_power(np.ones(n), bx, by, 0.25 * s.spot_dx, 0.25 * s.spot_dy, self.rects,
+                                         s.robot_phi)
+        R = self.rects.shape[0]
+        pw, irr, Pr, Er = np.empty(n), np.empty(n), np.empty((n, R)), np.empty((n, R))
+        lt.power_batch(k, s.timing, s.level_tab, s.gain, _f64(self._p_avg(s), (n,)), _f64(s.shutter, (n,)),
+                       _f64(s.P_max, (n,)), _f64(s.spot_dx, (n,)), _f64(s.spot_dy, (n,)), s.frac, self.areas,
+                       pw, irr, Pr, Er)
+        s.power = pw
+        s.irradiance = irr
         s.P_regions = Pr
-        s.E_regions = Pr / self.areas
+        s.E_regions = Er
         s.energy = s.energy_acc
         s.pulses = s.pulse_acc
 
@@ -317,7 +314,7 @@ class LaserSource(Block):
         on, starts = np.empty(n), np.empty(n)
         lt.on_ticks_batch(k0, k1, s.timing, s.level_tab, s.gain, s.cum, on, starts)
         open_ = (s.shutter > 0.5).astype(float)
-        s.energy_acc = s.energy_acc + self._p_avg(s) * open_ * on * TICK
+        s.energy_acc = s.energy_acc + np.minimum(np.maximum(self._p_avg(s), 0.0), s.P_max) * open_ * on * TICK
         s.pulse_acc = s.pulse_acc + open_ * starts
 
     def next_event(self, s, t):
@@ -325,3 +322,11 @@ class LaserSource(Block):
         if e == lt.BIG:
             return None
         return to_seconds(e)
+
+
+def _f64(a, shape):
+    """``a`` as a C-contiguous float64 array of ``shape`` (no copy when it already is one)."""
+    a = np.asarray(a, dtype=np.float64)
+    if a.shape != shape:
+        a = np.broadcast_to(a, shape)
+    return np.ascontiguousarray(a)

@@ -11,6 +11,8 @@ them.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
@@ -169,3 +171,42 @@ def next_edge_batch(k, T, cache):
     cache[0] = k
     cache[1] = e
     return e
+
+
+# ------------------------------------------------------------------ emitted power (block outputs)
+@njit(cache=True)
+def power_batch(k, T, L, gain, pa, shutter, P_max, spot_dx, spot_dy, frac, areas, power, irr, Pr, Er):
+    """The block's outputs at tick k: ``power = clip(pa, 0, P_max) level open``, the peak
+    irradiance ``2 P / (pi w_x w_y)`` (w = half the 1/e^2 diameters) and the power / mean
+    irradiance on each region (``frac`` of the power lands on region r of area ``areas[r]``)."""
+    for i in range(T.shape[0]):
+        p = pa[i]
+        if p < 0.0:
+            p = 0.0
+        if p > P_max[i]:
+            p = P_max[i]
+        open_ = 1.0 if shutter[i] > 0.5 else 0.0
+        pw = p * level(k, T, i, L, 0, gain[i]) * open_
+        power[i] = pw
+        irr[i] = 2.0 * pw / (math.pi * (0.5 * spot_dx[i]) * (0.5 * spot_dy[i]))
+        for r in range(frac.shape[1]):
+            Pr[i, r] = pw * frac[i, r]
+            Er[i, r] = Pr[i, r] / areas[r]
+
+
+@njit(cache=True)
+def geometry_changed(offset, robot_pos, robot_phi, spot_dx, spot_dy, cache):
+    """Whether the spot-to-robot geometry (spot centre in body coordinates, heading, spot size)
+    differs from ``cache`` (n, 5); updates the cache."""
+    changed = False
+    for i in range(offset.shape[0]):
+        dx = offset[i, 0] - robot_pos[i, 0]
+        dy = offset[i, 1] - robot_pos[i, 1]
+        c, s = math.cos(robot_phi[i]), math.sin(robot_phi[i])
+        g0, g1 = c * dx + s * dy, -s * dx + c * dy
+        g = (g0, g1, robot_phi[i], spot_dx[i], spot_dy[i])
+        for j in range(5):
+            if not (cache[i, j] == g[j]):
+                changed = True
+                cache[i, j] = g[j]
+    return changed
