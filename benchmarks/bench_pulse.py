@@ -9,7 +9,8 @@ Side by side in one run (medians, BLAS pinned to one thread):
 
 * ours: ``LaserSource`` (pulsed, duty 0.5, its ``power`` output as the square wave) -> two
   ``cosim.library.TransferFunction`` blocks -> ``Sum``, ``cosim.simulate`` at a 2 us step,
-  recorded every step;
+  recorded every step, block by block and fused into one compiled loop (``fuse=True``; compile
+  time excluded, the loop is cached on disk);
 * ``scipy.signal.lsim`` with ``interp=False`` (ZOH) on the order-3 state-space model (the floor:
   one compiled recursion);
 * ``control.forced_response`` (python-control) on the same model.
@@ -89,8 +90,8 @@ def ours(lag, mode):
     b.connect("mode.y", "sum.u1")
     d = b.build()
 
-    def run():
-        return simulate(d, T_END, step=H, record=["sum.y"], interval=H)
+    def run(fuse=False):
+        return simulate(d, T_END, step=H, record=["sum.y"], interval=H, fuse=fuse)
     return run
 
 
@@ -117,7 +118,11 @@ def main(argv=None):
     run()
     dt, res = _median(run, args.repeats)
     y = res.batched("sum.y")[:, 0]
-    rows.append(("ours (LaserSource + 2 TransferFunction + Sum)", dt, np.max(np.abs(y - y_ref)) / peak))
+    rows.append(("ours, block by block", dt, np.max(np.abs(y - y_ref)) / peak))
+    run(True)                                           # compile (cached on disk afterwards)
+    dt, res = _median(lambda: run(True), args.repeats)
+    y = res.batched("sum.y")[:, 0]
+    rows.append(("ours, fused (simulate(..., fuse=True))", dt, np.max(np.abs(y - y_ref)) / peak))
     dt, out = _median(lambda: signal.lsim(ss, u, t, interp=False), args.repeats)
     rows.append(("scipy.signal.lsim, ZOH", dt, np.max(np.abs(out[1] - y_ref)) / peak))
     try:
@@ -127,7 +132,7 @@ def main(argv=None):
         rows.append(("python-control forced_response", dt, np.max(np.abs(out.outputs - y_ref)) / peak))
     except ImportError:          # pragma: no cover
         pass
-    floor = rows[1][1]
+    floor = rows[2][1]
     print(f"pulse benchmark: 5 kHz square wave, 1/(2 ms s + 1) + 10 kHz zeta 0.05 mode, 0.1 s, "
           f"output every 2 us ({t.size} samples), median of {args.repeats}, BLAS 1 thread")
     print(f"  {'':48s} {'time':>9s} {'/ lsim':>8s} {'max error / peak':>17s}")

@@ -71,6 +71,7 @@ class FusedKernel:
 
 
 _ADAPTERS: dict[type, Callable] = {}
+_NOMINAL_STEP: dict = {}      # the run's communication step while kernels are built
 
 
 def register_kernel(cls: type, factory: Callable) -> None:
@@ -124,6 +125,34 @@ def _register_library():
                            np.zeros((s.n, 1), np.int64), k.state_output, k.first_order_step,
                            writeback=writeback)
 
+    def state_space(block, s):
+        A, B, C, D = block.A, block.B, block.C, block.D
+        nx, m = B.shape
+        p = C.shape[0]
+        H = _NOMINAL_STEP.get("h")
+        if H is None:
+            return None
+        Phi, G0, G1 = block.discretize(H)
+        row = np.concatenate([[nx, m, p, to_ticks(H)], Phi.ravel(), G0.ravel(), G1.ravel(),
+                              C.T.ravel(), D.T.ravel(), A.ravel(), B.ravel()])
+        x = np.asarray(s.x, float).reshape(s.n, nx)
+        scalar = isinstance(block, lib.TransferFunction)
+
+        def writeback(ctx, xf):
+            ctx.x = xf.copy()
+        return FusedKernel((("u", 1 if scalar else m),), (("y", 1 if scalar else p),), x.copy(),
+                           np.ascontiguousarray(np.broadcast_to(row, (s.n, row.size))),
+                           np.zeros((s.n, 1), np.int64), k.ss_output, k.ss_step, writeback=writeback)
+
+    def sum_(block, s):
+        size = int(np.prod(block.variables["y"].shape, dtype=int))
+        signs = np.broadcast_to(np.asarray(block.signs, float), (s.n, len(block.signs)))
+        return FusedKernel(tuple((name, size) for name in block._names), (("y", size),), np.zeros((s.n, 1)),
+                           np.ascontiguousarray(signs), np.full((s.n, 1), size, np.int64), k.sum_output)
+
+    register_kernel(lib.Sum, sum_)
+    register_kernel(lib.StateSpace, state_space)
+    register_kernel(lib.TransferFunction, state_space)
     register_kernel(lib.Constant, constant)
     register_kernel(lib.Gain, gain)
     register_kernel(lib.FirstOrder, first_order)
@@ -482,7 +511,11 @@ def simulate_fused(system, t_end: float, *, step: float, t0: float = 0.0, n: int
     eng.grid_origin = to_ticks(t0)
     with _fp_guard():
         eng.initialize(t0)
-    plan = _plan(d, eng)
+    _NOMINAL_STEP["h"] = float(step)
+    try:
+        plan = _plan(d, eng)
+    finally:
+        _NOMINAL_STEP.clear()
     # recorded signals: kernel outputs (block.port) or exported outputs
     if record is None or record == "outputs":
         names = [f"{b}.{p}" for b, blk in d.blocks.items() for p in blk.outputs]

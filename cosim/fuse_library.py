@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 from numba import njit
 
 
@@ -49,3 +50,127 @@ def floordiv_nonneg(a, b):
     elif r >= b:
         q += 1
     return q
+
+
+# ----------------------------------------------------------------------------- linear systems
+# StateSpace / TransferFunction. P row: [nx, m, p, H_ticks, Phi (nx*nx), G0 (m*nx), G1 (m*nx),
+# C^T (nx*p), D^T (m*p), A (nx*nx), B (nx*m)] with Phi, G0, G1 the block's discretisation for the
+# nominal step (as ``StateSpace.discretize`` returns them, transposed, row-major); other step sizes
+# (steps cut at events or record points) are discretised in the kernel.
+_OFF = 4
+
+
+@njit(cache=True)
+def _expm_small(M, out):
+    """exp(M) of a small square matrix: scaling and squaring with an order-18 Taylor series."""
+    n = M.shape[0]
+    norm = 0.0
+    for j in range(n):
+        c = 0.0
+        for i in range(n):
+            c += abs(M[i, j])
+        norm = max(norm, c)
+    s = 0
+    while norm > 0.5:
+        norm *= 0.5
+        s += 1
+    scale = 0.5 ** s
+    A = M * scale
+    term = np.eye(n)
+    for i in range(n):
+        for j in range(n):
+            out[i, j] = 1.0 if i == j else 0.0
+    for k in range(1, 19):
+        term = (term @ A) / k
+        out += term
+    for _ in range(s):
+        out[:, :] = out @ out
+
+
+@njit(cache=True)
+def _disc(i, P, h, Phi, G0, G1):
+    nx, m = int(P[i, 0]), int(P[i, 1])
+    p = int(P[i, 2])
+    a0 = _OFF + nx * nx + 2 * m * nx + nx * p + m * p
+    b0 = a0 + nx * nx
+    N = nx + 2 * m
+    M = np.zeros((N, N))
+    for r in range(nx):
+        for c in range(nx):
+            M[r, c] = P[i, a0 + r * nx + c] * h
+        for c in range(m):
+            M[r, nx + c] = P[i, b0 + r * m + c] * h
+    for c in range(m):
+        M[nx + c, nx + m + c] = 1.0
+    E = np.empty((N, N))
+    _expm_small(M, E)
+    for r in range(nx):
+        for c in range(nx):
+            Phi[r, c] = E[c, r]
+        for c in range(m):
+            G0[c, r] = E[r, nx + c]
+            G1[c, r] = h * E[r, nx + m + c]
+
+
+@njit(cache=True)
+def ss_output(t, i, X, P, IP, U, Y, yo):
+    """y = C x + D u."""
+    nx, m, p = int(P[i, 0]), int(P[i, 1]), int(P[i, 2])
+    c0 = _OFF + nx * nx + 2 * m * nx
+    d0 = c0 + nx * p
+    for j in range(p):
+        acc = 0.0
+        for r in range(nx):
+            acc += X[i, r] * P[i, c0 + r * p + j]
+        dd = 0.0
+        for r in range(m):
+            dd += U[i, r] * P[i, d0 + r * p + j]
+        Y[i, yo + j] = acc + dd
+
+
+@njit(cache=True)
+def ss_step(t, h, i, X, P, IP, U, DU):
+    """x+ = Phi x + G0 u + G1 du, exact for the held or ramping input."""
+    nx, m = int(P[i, 0]), int(P[i, 1])
+    hk = int(np.floor(h / 1e-12 + 0.5))
+    x = np.empty(nx)
+    if hk == int(P[i, 3]):
+        f0 = _OFF
+        g0 = f0 + nx * nx
+        g1 = g0 + m * nx
+        for j in range(nx):
+            acc = 0.0
+            for r in range(nx):
+                acc += X[i, r] * P[i, f0 + r * nx + j]
+            for r in range(m):
+                acc += U[i, r] * P[i, g0 + r * nx + j]
+            for r in range(m):
+                acc += DU[i, r] * P[i, g1 + r * nx + j]
+            x[j] = acc
+    else:
+        Phi = np.empty((nx, nx))
+        G0 = np.empty((m, nx))
+        G1 = np.empty((m, nx))
+        _disc(i, P, hk * 1e-12, Phi, G0, G1)
+        for j in range(nx):
+            acc = 0.0
+            for r in range(nx):
+                acc += X[i, r] * Phi[r, j]
+            for r in range(m):
+                acc += U[i, r] * G0[r, j]
+            for r in range(m):
+                acc += DU[i, r] * G1[r, j]
+            x[j] = acc
+    for j in range(nx):
+        X[i, j] = x[j]
+
+
+@njit(cache=True)
+def sum_output(t, i, X, P, IP, U, Y, yo):
+    """Sum: y = sum_r sign_r u_r (P = signs, IP[i, 0] = elements per input)."""
+    size = IP[i, 0]
+    for j in range(size):
+        acc = P[i, 0] * U[i, j]
+        for r in range(1, P.shape[1]):
+            acc = acc + P[i, r] * U[i, r * size + j]
+        Y[i, yo + j] = acc

@@ -77,3 +77,29 @@ def test_refusal_of_geometry_inputs_and_unrecordable_signals():
     bld.connect("src.y", "body.F")
     with pytest.raises(FusionError, match="ChevBot2D"):
         simulate(bld.build(), 1e-6, step=1e-6, fuse=True)
+
+
+@pytest.mark.slow
+def test_fused_transfer_functions_equal_block_by_block_with_cut_steps():
+    """Laser square wave -> first-order lag + lightly damped mode (TransferFunction) -> Sum: the
+    fused loop uses the block's exact ZOH discretisation for the nominal step and its own for
+    steps cut by record points (3.3 us against a 2 us step)."""
+    from cosim.library import Sum, TransferFunction
+    from plants import LaserSource
+    w = 2 * np.pi * 10e3
+    b = DiagramBuilder("pulse")
+    b.add("laser", LaserSource(), rate=5e3, duty=0.5)
+    b.add("power", Constant(0.5, unit="W"))
+    b.connect("power.y", "laser.P_avg")
+    b.add("lag", TransferFunction([1.0], [2e-3, 1.0], unit_in="W", unit_out="W"))
+    b.add("mode", TransferFunction([w * w], [1.0, 0.1 * w, w * w], unit_in="W", unit_out="W"))
+    b.add("sum", Sum((1, 1), unit="W"))
+    b.connect("laser.power", "lag.u")
+    b.connect("laser.power", "mode.u")
+    b.connect("lag.y", "sum.u0")
+    b.connect("mode.y", "sum.u1")
+    d = b.build()
+    for interval in (2e-6, 3.3e-6):
+        a = simulate(d, 2e-3, step=2e-6, record=["sum.y", "lag.y"], interval=interval)
+        f = simulate(d, 2e-3, step=2e-6, record=["sum.y", "lag.y"], interval=interval, fuse=True)
+        _compare(a, f, ["sum.y", "lag.y"], 1e-10)
