@@ -217,11 +217,10 @@ def b0_bounds(p: AFAMParams = AFAMParams()):
 
 # ---------------------------------------------------------------------------------------- plots
 
-def _plt():
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    return plt
+def _figure(**kw):
+    """A matplotlib Figure built directly (no pyplot, the user's backend is left alone)."""
+    from matplotlib.figure import Figure
+    return Figure(**kw)
 
 
 def _box(ax, pts, **kw):
@@ -235,7 +234,6 @@ def _box(ax, pts, **kw):
 def plot_cloud(points, path, title="AFAM tip", unit="µm", scale=1.0, projection="xy",
                max_points=20000, seed=0):
     """3-D scatter with its bounding box plus a 2-D projection (like Figs. 3-5 ... 3-7). Writes PNG."""
-    plt = _plt()
     pts = np.asarray(points, float).reshape(-1, 3)
     if len(pts) > max_points:
         idx = np.random.default_rng(seed).choice(len(pts), max_points, replace=False)
@@ -243,7 +241,7 @@ def plot_cloud(points, path, title="AFAM tip", unit="µm", scale=1.0, projection
         pts = pts[idx]
     pts = (pts - pts.mean(axis=0)) * scale if unit == "nm" else pts
     ext = extent(pts)
-    fig = plt.figure(figsize=(11, 4.8))
+    fig = _figure(figsize=(11, 4.8))
     ax = fig.add_subplot(1, 2, 1, projection="3d")
     ax.scatter(pts[:, 0], pts[:, 1], pts[:, 2], s=1, c=pts[:, 2], cmap="viridis")
     _box(ax, pts, color="k", lw=0.6)
@@ -260,14 +258,12 @@ def plot_cloud(points, path, title="AFAM tip", unit="µm", scale=1.0, projection
     ax2.grid(True, lw=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path
 
 
 def plot_robot(plan, p: AFAMParams, path):
     """Robot poses at the start and end of a plan and the tip line in green (like Fig. 3-3)."""
-    plt = _plt()
-    fig = plt.figure(figsize=(10, 5))
+    fig = _figure(figsize=(10, 5))
     for k, (view, lim) in enumerate(((None, None), ("zoom", None))):
         ax = fig.add_subplot(1, 2, k + 1, projection="3d")
         for idx, col in ((0, "tab:blue"), (len(plan.X) - 1, "tab:red")):
@@ -288,14 +284,13 @@ def plot_robot(plan, p: AFAMParams, path):
         ax.set_title("AFAM poses, tip line (green)" if view is None else "arm, zoomed", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path
 
 
 def plot_stage_trajectories(plan, path):
     """XY trajectories of stage 1 (top) and stage 2 (bottom) along a plan (like Fig. 3-4)."""
-    plt = _plt()
-    fig, axs = plt.subplots(2, 1, figsize=(5, 7))
+    fig = _figure(figsize=(5, 7))
+    axs = fig.subplots(2, 1)
     for ax, (i, j), name in zip(axs, ((0, 1), (2, 3)), ("stage 1 (x1, y1)", "stage 2 (x2, y2)")):
         ax.plot(plan.X[:, i], plan.X[:, j], "o-", ms=2)
         ax.set_xlabel("x (µm)")
@@ -305,7 +300,6 @@ def plot_stage_trajectories(plan, path):
         ax.set_aspect("equal", adjustable="datalim")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path
 
 
