@@ -326,3 +326,22 @@ def test_flight_variant_equals_clamp_below_liftoff_and_lands():
     t_land = np.argmin(airborne) * 1e-6
     assert t_land == pytest.approx(0.5 * np.pi / omega, rel=0.15)
     assert s.height[0, 0] == 0.0 and s.vz[0, 0] == 0.0 and airborne[-1] == 0.0
+
+
+def test_2d_study_sub_step_converges_to_the_fine_step_solution():
+    """Fig. 4-9 setting (identified actuator, force ramped over each 10 us master step, friction
+    Monte Carlo): the implicit stick-slip sub-steps converge, so a 100 ns sub-step (20x fewer
+    than the default 5 ns) puts the final positions within 1 % of the body's displacement."""
+    from plants.systems.chevbot import chevbot_2d
+    from plants.systems.montecarlo import friction_samples
+    d = chevbot_2d()
+    out = {}
+    for dti in (5e-9, 1e-7):
+        vals = dict(friction_samples(4, 3))
+        vals["body.dt_internal"] = dti
+        r = simulate(d, 0.6e-3, step=1e-5, n=4, values=vals, record=["body.x", "body.y"], interval=1e-4)
+        out[dti] = np.stack([r.batched("body.x")[-1], r.batched("body.y")[-1]])
+    ref, coarse = out[5e-9], out[1e-7]
+    disp = np.hypot(*ref)
+    assert np.all(disp > 1e-9)
+    assert np.max(np.hypot(*(coarse - ref)) / disp) < 0.01

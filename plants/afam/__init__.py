@@ -77,13 +77,14 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING
 
-if TYPE_CHECKING:  # noqa: F401 - what IDEs and type checkers see; at run time the names load on first use
+if TYPE_CHECKING:  # what IDEs and type checkers see; at run time the names load on first use
     from .block import AFAMArm  # noqa: F401
-    from .casadi_routes import IKResult, fk_casadi, fk_ipopt, ik
-    from .kkt import FKResult, fk, solve_kkt
-    from .model import (INPUTS, TABLE_I, AFAMParams, initial_guess, kkt_jacobian, kkt_params,
-                        kkt_residual, reduced_curve, second_order_max, tip_position, tip_residuals)
-    from .planner import PlanResult, plan_line
+    from .casadi_routes import IKResult, fk_casadi, fk_ipopt, ik  # noqa: F401
+    from .kkt import FKResult, fk, solve_kkt  # noqa: F401
+    from .model import (INPUTS, TABLE_I, AFAMParams, initial_guess, kkt_jacobian,  # noqa: F401
+                        kkt_params, kkt_residual, reduced_curve, second_order_max,  # noqa: F401
+                        tip_position, tip_residuals)  # noqa: F401
+    from .planner import PlanResult, plan_line  # noqa: F401
 
 _WHERE = {
     "INPUTS": "model", "TABLE_I": "model", "AFAMParams": "model", "kkt_params": "model",
