@@ -330,8 +330,9 @@ def test_flight_variant_equals_clamp_below_liftoff_and_lands():
 
 def test_2d_study_sub_step_converges_to_the_fine_step_solution():
     """Fig. 4-9 setting (identified actuator, force ramped over each 10 us master step, friction
-    Monte Carlo): the implicit stick-slip sub-steps converge, so a 100 ns sub-step (20x fewer
-    than the default 5 ns) puts the final positions within 1 % of the body's displacement."""
+    Monte Carlo): the implicit stick-slip sub-steps converge to the 5 ns solution; over 0.6 ms a
+    100 ns sub-step is within 1 % of the displacement (the error grows with the run length:
+    benchmarks/bench_fig49.py --verify measures it)."""
     from plants.systems.chevbot import chevbot_2d
     from plants.systems.montecarlo import friction_samples
     d = chevbot_2d()
