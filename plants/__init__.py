@@ -8,6 +8,7 @@ numba kernels or import scipy. Add a block by adding its module to ``_WHERE``.
 from __future__ import annotations
 
 import importlib
+import importlib.util
 import sys
 from typing import TYPE_CHECKING
 
@@ -55,6 +56,8 @@ def __getattr__(name):
         return importlib.import_module(f".{name}", __name__)
     mod = _WHERE.get(name)
     if mod is None:
+        if importlib.util.find_spec(f"{__name__}.{name}") is not None:   # a submodule: plants.laser
+            return importlib.import_module(f".{name}", __name__)
         raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
     value = getattr(importlib.import_module(f".{mod}", __name__), name)
     globals()[name] = value
