@@ -5,8 +5,9 @@ The body's stick-slip sub-steps are implicit (maximum-dissipation friction, neve
 with the actuator force ramped over each master step (identified first-order actuator, linear
 extrapolation) they converge to the 5 ns solution, with an error that grows with the run length
 (measured, largest over the 16 variants, relative to the displacement: 2 ms: 7e-4 at 20 ns, 2.5e-3
-at 50 ns, 5.5e-3 at 100 ns; 20 ms: 7.2e-3 at 20 ns, 1.7e-2 at 50 ns, 4.0e-2 at 100 ns; CPU time
-for 16 x 20 ms: 110 s at 5 ns, 21 s at 20 ns, 12 s at 50 ns, 7 s at 100 ns). ``--verify T`` measures it
+at 50 ns, 5.5e-3 at 100 ns; 20 ms: 7.2e-3 at 20 ns, 1.7e-2 at 50 ns, 4.0e-2 at 100 ns; the whole
+0.1 s: 9.0e-3 at 20 ns; CPU time for 16 x 20 ms: 110 s at 5 ns, 21 s at 20 ns, 12 s at 50 ns,
+7 s at 100 ns). ``--verify T`` measures it
 over T seconds. The study runs as ``--workers`` processes (batches of the 16 variants).
 
 Run: ``python benchmarks/bench_fig49.py [--dt 2e-8] [--workers 2] [--verify 2e-3]``.
