@@ -32,6 +32,7 @@ from __future__ import annotations
 import hashlib
 import logging
 import math
+import os
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -409,7 +410,6 @@ _COMPILED: dict = {}
 
 
 def _cache_dir():
-    import os
     from pathlib import Path
     base = os.environ.get("MICROCOSIM_CACHE_DIR") or os.path.join(
         os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"), "microcosim")
@@ -436,6 +436,31 @@ def _sources_digest(funcs) -> str:
     return h.hexdigest()
 
 
+def _load_cached(src, key, funcs, refs):
+    """Write the generated loop into the cache directory and import it (numba caches its machine
+    code next to it); returns the compiled function."""
+    import importlib.util
+    digest = _sources_digest(funcs)[:12]
+    header = ["import math", "from numba import njit", "from cosim.fuse_library import floordiv_nonneg",
+              f"NO_EVENT = {int(NO_EVENT)}"]
+    header += [f"from {m} import {n} as {k}" for k, (m, n) in sorted(refs.items())]
+    text = "\n".join(header) + "\n\n\n" + src.replace("def fused_loop(", "@njit(cache=True)\ndef fused_loop(", 1)
+    path = _cache_dir() / f"fused_{key}_{digest}.py"
+    if not path.exists() or path.read_text() != text:
+        tmp = path.with_suffix(f".tmp{os.getpid()}")
+        tmp.write_text(text)
+        tmp.replace(path)
+    import sys
+    modname = f"microcosim_fused_{key}_{digest}"
+    mod = sys.modules.get(modname)
+    if mod is None:
+        spec = importlib.util.spec_from_file_location(modname, path)
+        mod = importlib.util.module_from_spec(spec)
+        sys.modules[modname] = mod         # numba's cache rebuilds the environment by name
+        spec.loader.exec_module(mod)
+    return mod.fused_loop
+
+
 def _compile(plan: _Plan):
     """The compiled loop for this plan: generated source written to the cache directory (keyed by
     the source and the kernels' source files) and imported, so numba's on-disk cache applies and
@@ -458,27 +483,13 @@ def _compile(plan: _Plan):
         return fn
     importable = all(m and n and getattr(importlib.import_module(m), n, None) is funcs[k]
                      for k, (m, n) in refs.items())
+    fn = None
     if importable:
-        digest = _sources_digest(funcs)[:12]
-        header = ["import math", "from numba import njit", "from cosim.fuse_library import floordiv_nonneg",
-                  f"NO_EVENT = {int(NO_EVENT)}"]
-        header += [f"from {m} import {n} as {k}" for k, (m, n) in sorted(refs.items())]
-        text = "\n".join(header) + "\n\n\n" + src.replace("def fused_loop(", "@njit(cache=True)\ndef fused_loop(", 1)
-        path = _cache_dir() / f"fused_{key}_{digest}.py"
-        if not path.exists() or path.read_text() != text:
-            tmp = path.with_suffix(f".tmp{id(plan)}")
-            tmp.write_text(text)
-            tmp.replace(path)
-        import sys
-        modname = f"microcosim_fused_{key}_{digest}"
-        mod = sys.modules.get(modname)
-        if mod is None:
-            spec = importlib.util.spec_from_file_location(modname, path)
-            mod = importlib.util.module_from_spec(spec)
-            sys.modules[modname] = mod         # numba's cache rebuilds the environment by name
-            spec.loader.exec_module(mod)
-        fn = mod.fused_loop
-    else:                          # kernels not importable by name: compile in memory
+        try:
+            fn = _load_cached(src, key, funcs, refs)
+        except OSError as e:          # read-only home, full disk: compile in memory
+            log.info("fused loop not cached on disk (%s)", e)
+    if fn is None:                 # kernels not importable by name, or no cache: compile in memory
         from numba import njit
         from .fuse_library import floordiv_nonneg
         ns = {"math": math, "NO_EVENT": NO_EVENT, "floordiv_nonneg": floordiv_nonneg, **funcs}
