@@ -13,10 +13,11 @@ from __future__ import annotations
 import numpy as np
 from scipy.special import ndtr
 
-from cosim import Block, Input, Output, Parameter, State
+from cosim import Block, Input, Local, Output, Parameter, State
 from cosim.errors import ParameterError
 from cosim.timebase import TICK, to_seconds
 
+from . import laser_timing as lt
 from .presets import LASER_RIG
 
 __all__ = ["LaserSource", "gaussian_rect_power", "CW", "PULSED", "BURST", "MODES"]
@@ -209,6 +210,17 @@ class LaserSource(Block):
                                          description="mean irradiance on each region"))
         self.declare("energy", Output(unit="J", depends_on=(), description="emitted energy since the start"))
         self.declare("pulses", Output(unit="1", depends_on=(), description="pulses emitted since the start"))
+        K = self.levels.size
+        # per-run working arrays (filled at init)
+        self.declare("timing", Local(0, type="int", shape=(lt.T_EDGES + K + 1,),
+                                     description="tick timing row and pulse sub-interval boundaries "
+                                                 "(laser_timing.T_*)"))
+        self.declare("level_tab", Local(0.0, shape=(K,), description="relative levels of the pulse shape"))
+        self.declare("gain", Local(1.0, description="level scale: mean 1 over an on-period"))
+        self.declare("cum", Local(0.0, shape=(4,), description="cached (k, gi, gf, starts) of the last step end"))
+        self.declare("edge_cache", Local(0, type="int", shape=(2,), description="[k_from, next edge] (row 0)"))
+        self.declare("frac", Local(0.0, shape=(R,), description="fraction of the power on each region"))
+        self.declare("frac_geom", Local(0.0, shape=(5,), description="geometry of the cached fractions"))
 
     # ------------------------------------------------------------------ timing on the tick grid
     def init(self, s, t0):
@@ -243,109 +255,78 @@ class LaserSource(Block):
         bnd = (j[None, :] * W[:, None]) // K                     # (n, K+1) sub-interval boundaries
         seg = np.diff(bnd, axis=1).astype(float)                # (n, K)
         S = seg @ self.levels                                   # level-weighted on-ticks per pulse
-        s._P, s._W, s._Nb, s._B = P, W, Nb, Nb * P + D
-        s._t0 = np.rint(np.broadcast_to(s.t_start, (n,)) / TICK).astype(np.int64)
-        s._bnd, s._seg = bnd, seg
-        s._gain = np.where(pulsed, P / np.where(S > 0, S, 1.0), 1.0)   # mean 1 over a period
-        s._cw = ~pulsed
+        tm = np.zeros((n, lt.T_EDGES + K + 1), np.int64)
+        tm[:, lt.T_P], tm[:, lt.T_W], tm[:, lt.T_NB], tm[:, lt.T_B] = P, W, Nb, Nb * P + D
+        tm[:, lt.T_T0] = np.rint(np.broadcast_to(s.t_start, (n,)) / TICK).astype(np.int64)
+        tm[:, lt.T_CW] = ~pulsed
+        tm[:, lt.T_K] = K
+        tm[:, lt.T_EDGES:] = bnd
+        s.timing = tm
+        s.level_tab = np.broadcast_to(self.levels, (n, K)).copy()
+        s.gain = np.where(pulsed, P / np.where(S > 0, S, 1.0), 1.0)   # mean 1 over a period
+        s.cum = np.full((n, 4), -1.0)          # (k, gi, gf, starts) of the last step end: none yet
+        s.cum[:, 0] = np.nan
+        s.edge_cache = np.zeros((n, 2), np.int64)
+        s.edge_cache[0] = (1, 0)               # [k_from, edge]: empty
+        s.frac_geom = np.full((n, 5), np.nan)  # spot-to-robot geometry of the cached fractions
 
-    def _phase(self, s, k):
-        """Within-pulse position ``p`` (ticks) and whether tick k lies in a pulse period of a burst."""
-        m = k - s._t0
-        started = m >= 0
-        mm = np.maximum(m, 0)
-        q = mm % s._B
-        inb = q < s._Nb * s._P
-        p = q % s._P
-        return mm, q, inb, p, started
-
-    def _level(self, s, k):
-        """Relative power (mean 1 over an on-period) on the tick interval [k, k+1)."""
-        mm, q, inb, p, started = self._phase(s, k)
-        K = self.levels.size
-        if K == 1:
-            lev = np.full(s.n, self.levels[0])
-        else:
-            j = np.sum(p[:, None] >= s._bnd[:, 1:K], axis=1)
-            lev = self.levels[j]
-        on = started & inb & (p < s._W)
-        g = np.where(on, lev * s._gain, 0.0)
-        return np.where(s._cw, started.astype(float), g)
-
-    def _cumulative(self, s, k):
-        """(integer, fractional) parts of sum_{k' < k} level(k') since t_start, in ticks."""
-        mm, q, inb, p, started = self._phase(s, k)
-        fb = mm // s._B
-        nfull = np.where(inb, q // s._P, s._Nb)
-        gi = (fb * s._Nb + nfull) * s._P
-        part = np.clip(p[:, None] - s._bnd[:, :-1], 0, s._seg.astype(np.int64)) @ self.levels
-        gf = np.where(inb, part * s._gain, 0.0)
-        gi = np.where(s._cw, mm, gi)
-        gf = np.where(s._cw, 0.0, gf)
-        starts = np.where(s._cw, 0, fb * s._Nb + np.minimum((q + s._P - 1) // s._P, s._Nb))
-        return gi, gf, starts
+    def fused_kernel(self, s):
+        """Compiled per-instance kernel for fused runs (:mod:`cosim.fuse`, :mod:`plants.fused_kernels`)."""
+        from .fused_kernels import laser_kernel
+        return laser_kernel(self, s)
 
     def _p_avg(self, s):
+        """The average-power setting before saturation to [0, P_max]."""
         if self.power_from == "power":
-            p = s.P_avg
-        else:
-            p = s.slope_eff * (s.current - s.I_th)
-        return np.clip(p, 0.0, s.P_max)
+            return np.asarray(s.P_avg, dtype=np.float64)
+        return s.slope_eff * (s.current - s.I_th)
 
     # ------------------------------------------------------------------ contract
     def output(self, s, t):
+        n = s.n
         k = int(round(t / TICK))
-        open_ = (s.shutter > 0.5).astype(float)
-        pw = self._p_avg(s) * self._level(s, k) * open_
-        wx, wy = 0.5 * s.spot_dx, 0.5 * s.spot_dy      # 1/e^2 radii
-        s.power = pw
-        s.irradiance = 2.0 * pw / (np.pi * wx * wy)
-        # spot centre in body coordinates
-        d = s.offset - s.robot_pos
-        c, sn = np.cos(s.robot_phi), np.sin(s.robot_phi)
-        bx = c * d[:, 0] + sn * d[:, 1]
-        by = -sn * d[:, 0] + c * d[:, 1]
         # the fraction of the power on each region depends on geometry only: recompute it only when
         # the spot-to-robot geometry changed (it is the expensive part: erf / quadrature)
-        key = (bx.tobytes(), by.tobytes(), np.asarray(s.robot_phi).tobytes(), wx.tobytes(), wy.tobytes())
-        if s.__dict__.get("_frac_key") != key:
-            s._frac = gaussian_rect_power(np.ones_like(pw), bx, by, 0.5 * wx, 0.5 * wy, self.rects, s.robot_phi)
-            s._frac_key = key
-        Pr = pw[:, None] * s._frac
+        if lt.geometry_changed(_f64(s.offset, (n, 2)), _f64(s.robot_pos, (n, 2)), _f64(s.robot_phi, (n,)),
+                               _f64(s.spot_dx, (n,)), _f64(s.spot_dy, (n,)), s.frac_geom):
+            d = s.offset - s.robot_pos
+            c, sn = np.cos(s.robot_phi), np.sin(s.robot_phi)
+            bx = c * d[:, 0] + sn * d[:, 1]
+            by = -sn * d[:, 0] + c * d[:, 1]
+            s.frac = gaussian_rect_power(np.ones(n), bx, by, 0.25 * s.spot_dx, 0.25 * s.spot_dy, self.rects,
+                                         s.robot_phi)
+        R = self.rects.shape[0]
+        pw, irr, Pr, Er = np.empty(n), np.empty(n), np.empty((n, R)), np.empty((n, R))
+        lt.power_batch(k, s.timing, s.level_tab, s.gain, _f64(self._p_avg(s), (n,)), _f64(s.shutter, (n,)),
+                       _f64(s.P_max, (n,)), _f64(s.spot_dx, (n,)), _f64(s.spot_dy, (n,)), s.frac, self.areas,
+                       pw, irr, Pr, Er)
+        s.power = pw
+        s.irradiance = irr
         s.P_regions = Pr
-        s.E_regions = Pr / self.areas
+        s.E_regions = Er
         s.energy = s.energy_acc
         s.pulses = s.pulse_acc
 
     def step(self, s, t, h):
         k0 = int(round(t / TICK))
         k1 = int(round((t + h) / TICK))
-        gi0, gf0, c0 = self._cumulative(s, k0)
-        gi1, gf1, c1 = self._cumulative(s, k1)
+        n = s.n
+        on, starts = np.empty(n), np.empty(n)
+        lt.on_ticks_batch(k0, k1, s.timing, s.level_tab, s.gain, s.cum, on, starts)
         open_ = (s.shutter > 0.5).astype(float)
-        on_ticks = (gi1 - gi0).astype(float) + (gf1 - gf0)
-        s.energy_acc = s.energy_acc + self._p_avg(s) * open_ * on_ticks * TICK
-        s.pulse_acc = s.pulse_acc + open_ * (c1 - c0)
+        s.energy_acc = s.energy_acc + np.minimum(np.maximum(self._p_avg(s), 0.0), s.P_max) * open_ * on * TICK
+        s.pulse_acc = s.pulse_acc + open_ * starts
 
     def next_event(self, s, t):
-        k = int(round(t / TICK))
-        m = k - s._t0
-        mm = np.maximum(m, 0)
-        q = mm % s._B
-        inb = q < s._Nb * s._P
-        p = q % s._P
-        base = k - p
-        bnd = s._bnd
-        later = bnd > p[:, None]
-        has = np.any(later, axis=1)
-        nxt_in = np.where(later, bnd, np.iinfo(np.int64).max).min(axis=1)
-        i = q // s._P
-        next_period = np.where(i + 1 < s._Nb, base + s._P, k - q + s._B)
-        ev = np.where(inb, np.where(has, base + nxt_in, next_period), k - q + s._B)
-        big = np.iinfo(np.int64).max
-        ev = np.where(s._cw, big, ev)
-        ev = np.where(m < 0, s._t0, ev)
-        e = int(ev.min())
-        if e == big:
+        e = int(lt.next_edge_batch(int(round(t / TICK)), s.timing, s.edge_cache[0]))
+        if e == lt.BIG:
             return None
         return to_seconds(e)
+
+
+def _f64(a, shape):
+    """``a`` as a C-contiguous float64 array of ``shape`` (no copy when it already is one)."""
+    a = np.asarray(a, dtype=np.float64)
+    if a.shape != shape:
+        a = np.broadcast_to(a, shape)
+    return np.ascontiguousarray(a)
