@@ -317,6 +317,15 @@ class Block:
             cache["_names"] = frozenset(self.variables) | frozenset(self.work)
         return cache["_names"]
 
+    def __getstate__(self):
+        """Pickled without the derived look-up caches (rebuilt on use): a block pickles to the
+        same bytes in every process (the caches hold sets, whose order depends on the hash seed)."""
+        state = self.__dict__.copy()
+        state.pop("_cache", None)
+        if state.get("_work") == _collect_work(type(self)):
+            state.pop("_work")           # the class's own working values: derived too
+        return state
+
     def _by(self, causality: str) -> dict[str, Variable]:
         cache = self.__dict__.setdefault("_cache", {})
         if causality not in cache:

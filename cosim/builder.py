@@ -20,8 +20,8 @@ from . import units as _units
 from .block import Block
 from .errors import (DiagramError, ParameterError, ShapeMismatchError, UnconnectedInputError,
                      UnitMismatchError)
-from .ports import (_TYPE_RANK, EXTRAPOLATIONS, BlockHandle, Connection, ExportedInput,
-                    ExportedOutput, PortRef, _unknown_msg)
+from .ports import (EXTRAPOLATIONS, BlockHandle, Connection, ExportedInput,
+                    ExportedOutput, PortRef, _unknown_msg, widens)
 from .variables import Input, Output, Variable, check_range, check_type, per_instance
 
 if TYPE_CHECKING:
@@ -168,7 +168,7 @@ class DiagramBuilder:
                         if s_shape and not d_shape else "")
                 raise ShapeMismatchError(f"connection {c}: source {c.src} has shape {s_shape or 'scalar'} "
                                          f"but destination {c.dst} has shape {d_shape or 'scalar'}{hint}")
-            if _TYPE_RANK[sv.type] > _TYPE_RANK[dv.type]:
+            if not widens(sv.type, dv.type):
                 raise DiagramError(
                     f"connection {c}: {c.src} ({self._blocks[c.src.block].type_name}) is a {sv.type} "
                     f"output but {c.dst} ({self._blocks[c.dst.block].type_name}) is a {dv.type} input; "

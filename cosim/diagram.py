@@ -139,8 +139,7 @@ class Diagram(Block):
                 continue
             blk, _, var = k.partition(".")
             overrides.setdefault(blk, {})[var] = v
-        ctx._engine = Engine(self, n=int(n), values=overrides, path=path,
-                             master=getattr(self, "inner_master", None))
+        ctx._engine = Engine(self, n=int(n), values=overrides, path=path)
         for name in self.exported_outputs:
             ctx.__dict__[name] = self.variables[name].initial(ctx._n)
         return ctx
@@ -204,9 +203,3 @@ class Diagram(Block):
     @property
     def type_name(self) -> str:
         return f"Diagram[{self.name}]"
-
-    def with_inner_master(self, master) -> "Diagram":
-        """This diagram, stepping its blocks with ``master`` when used as a block (default: one
-        Gauss-Seidel step per outer communication step)."""
-        self.inner_master = master
-        return self

@@ -25,7 +25,7 @@ import sys
 
 import numpy as np
 
-from .block import Context
+from .block import Context, context_error
 from .errors import (
     BlockError,
     EarlyReturn,
@@ -36,6 +36,7 @@ from .errors import (
     SimulationError,
 )
 from .timebase import HALF_TICK, TICK, to_ticks
+from .variables import check_range, check_type, per_instance
 
 
 class Engine:
@@ -579,6 +580,8 @@ def located(exc: BaseException, path: str, type_name: str, method: str, t) -> Ba
     """
     if isinstance(exc, EarlyReturn):
         return exc
+    if isinstance(exc, AttributeError):          # an undeclared name read on a context
+        exc = context_error(exc) or exc
     if getattr(exc, "block", None) is not None:
         return exc
     ts = "?" if t is None else f"{t:.12g}"
@@ -618,7 +621,9 @@ def validate_values(diagram, values: dict, path: str = "") -> None:
 
 
 def check_assignment(path: str, var, value, connected: bool = False) -> None:
-    """One value for variable ``var`` of block ``path`` (see :func:`validate_values`)."""
+    """One value for variable ``var`` of block ``path`` (see :func:`validate_values`): settable here,
+    then the declaration's own type and range checks (:func:`cosim.variables.check_type`,
+    :func:`~cosim.variables.check_range`)."""
     what = f"block {path!r}: {var.causality} {var.name!r}"
     if var.causality == "output":
         raise ParameterError(f"{what} is an output, computed by the block; it cannot be set "
@@ -626,28 +631,19 @@ def check_assignment(path: str, var, value, connected: bool = False) -> None:
     if var.causality == "input" and connected:
         raise ParameterError(f"{what} is connected; a value set on it would be overwritten by its "
                              f"source (set the source, or disconnect the input)")
+    if isinstance(value, per_instance):
+        value = value.values
     try:
         arr = np.asarray(value)
     except Exception:  # noqa: BLE001 - ragged or odd objects
         raise ParameterError(f"{what} = {value!r}: not a number or array") from None
-    kind = arr.dtype.kind
-    if var.type in ("float", "int") and kind == "b":
-        raise ParameterError(f"{what} = {value!r}: a bool given for a {var.type} [{var.unit}] variable")
-    if kind not in "biuf" or arr.dtype == object:
+    if arr.dtype == object:
         raise ParameterError(f"{what} = {value!r}: not a number (expected {var.type} [{var.unit}])")
-    if var.type == "int" and kind == "f":
-        if not np.all(np.isfinite(arr)) or np.any(arr != np.round(arr)):
-            raise ParameterError(f"{what} = {value!r}: not an integer (declared type int)")
-    if var.type == "bool" and kind in "iuf" and np.any((arr != 0) & (arr != 1)):
-        raise ParameterError(f"{what} = {value!r}: not a bool (declared type bool)")
-    if var.causality == "parameter" and kind in "iuf":
-        lo, hi = var.min, var.max
-        rng = f"[{'-inf' if lo is None else repr(lo)}, {'inf' if hi is None else repr(hi)}] {var.unit}"
-        if kind == "f" and not np.all(np.isfinite(arr)):
-            raise ParameterError(f"{what} = {value!r} is not finite (allowed range {rng})")
-        if (lo is not None and np.any(arr < lo)) or (hi is not None and np.any(arr > hi)):
-            bad = arr[(arr < lo) if lo is not None and np.any(arr < lo) else (arr > hi)].ravel()[0].item()
-            raise ParameterError(f"{what} = {bad!r} [{var.unit}] is outside its allowed range {rng}")
+    try:
+        check_type(var, arr)
+        check_range(var, arr)
+    except ValueError as e:
+        raise ParameterError(f"block {path!r}: {e}") from None
 
 
 def _pull_ref(dd, port, sd, sp):

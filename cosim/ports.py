@@ -145,5 +145,12 @@ class ExportedOutput:
 
 
 EXTRAPOLATIONS = ("hold", "linear")
-#: bool -> int -> float widen without loss; a connection may not narrow
-_TYPE_RANK = {"bool": 0, "int": 1, "float": 2}
+#: what a connection may carry: a type into itself or into a wider one (bool -> int/uint -> float);
+#: never narrowing, and never between int and uint (negatives, values >= 2**63)
+_WIDENS_TO = {"bool": {"bool", "int", "uint", "float"}, "int": {"int", "float"}, "uint": {"uint", "float"},
+              "float": {"float"}}
+
+
+def widens(src_type: str, dst_type: str) -> bool:
+    """True when a ``src_type`` output may drive a ``dst_type`` input."""
+    return dst_type in _WIDENS_TO.get(src_type, {src_type})

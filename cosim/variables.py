@@ -367,9 +367,12 @@ def check_type(var: Variable, a: np.ndarray) -> None:
     if var.type == "float":
         if kind == "b":
             raise ValueError(f"{var._kind.lower()} {var.name!r} is a float but got the bool {_show(a)}")
-    elif var.type == "int":
+    elif var.type in ("int", "uint"):
         if kind == "b":
-            raise ValueError(f"{var._kind.lower()} {var.name!r} is an int but got the bool {_show(a)}")
+            raise ValueError(f"{var._kind.lower()} {var.name!r} is an {var.type} but got the bool {_show(a)}")
+        if var.type == "uint" and kind in "if" and a.size and np.any(a < 0):
+            raise ValueError(f"{var._kind.lower()} {var.name!r} is a uint but got the negative "
+                             f"{a[a < 0].ravel()[0].item()!r}")
         if kind == "f" and a.size and not np.all(np.isfinite(a) & (a == np.round(a))):
             bad = a[~(np.isfinite(a) & (a == np.round(a)))].ravel()[0].item()
             raise ValueError(f"{var._kind.lower()} {var.name!r} is an int but got the non-integer {bad!r}")

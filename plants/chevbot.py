@@ -2,7 +2,7 @@
 model (eqs. 4-11 ... 4-16), with the Table III presets.
 
 Both blocks take the chevron thermal actuator (CTA) force on input ``F`` (N), e.g. from a CTA block
-with ``F = k d`` (NOTES item 3), hold it over the master step (or ramp it with the connection's
+with ``F = k d`` (decision D3), hold it over the master step (or ramp it with the connection's
 slope) and sub-step internally with a fixed ``dt_internal`` (default 5 ns): the actuator mode is
 ~141 kHz and the stick/slip switching needs ~10 ns resolution, while the master step is 0.1-1 us.
 The sub-steps are symplectic (semi-implicit) Euler for the spring-damper and the implicit
@@ -33,17 +33,17 @@ r_11,r_12  feet distance to centre      50 um                           5.0e-5 m
 th_11/12   feet configuration angle     +/-1.5708 rad                   +/-pi/2
 =========  ===========================  ==============================  ============
 
-NOTES item 8: Table III lists ``m_2`` twice, 3.3054 ug (1D frame) and 1.5098 ug (2D frame): the
+decision D8: Table III lists ``m_2`` twice, 3.3054 ug (1D frame) and 1.5098 ug (2D frame): the
 lumpings differ (1D: m1 + m2 = 4.40 ug, 2D: m11 + m12 + m2 = 3.77 ug). Each block uses its own
 row; both are parameters.
 
-NOTES item 5 (damping): with b = 6.8e-5 kg/s and k = 645.578 N/m the actuator mode of the 1D
+decision D5 (damping): with b = 6.8e-5 kg/s and k = 645.578 N/m the actuator mode of the 1D
 body (reduced mass m1 m2/(m1+m2) = 0.8225 ug) has f = 141 kHz and damping ratio
 zeta = b / (2 sqrt(k m_red)) = 0.047 (0.040 with the frame stuck, mass m1 alone): lightly damped,
 not the "overdamped" response the text says b was chosen for. We keep b as printed;
 :func:`damping_ratio_1d` computes zeta for any parameter set.
 
-NOTES item 6: implemented as printed (Table III, no tuning). With the actuator force smoothed by
+decision D6: implemented as printed (Table III, no tuning). With the actuator force smoothed by
 the CTA lag of eq. 4-19 (ms time constant) the 1D body only creeps (well under 1 um/s, no
 lift-off). With an instantaneous 5 kHz square-wave force the lightly
 damped actuator rings, the CTA push exceeds the weights by orders of magnitude, contacts lift off
@@ -85,7 +85,7 @@ TABLE_III_2D = dict(b=_B, k=_K, m11=1.1324 * UG, m12=1.1324 * UG, m2=1.5098 * UG
 def damping_ratio_1d(k=TABLE_III_1D["k"], b=TABLE_III_1D["b"], m1=TABLE_III_1D["m1"],
                      m2=TABLE_III_1D["m2"]):
     """(zeta, f_n): damping ratio and natural frequency (Hz) of the free two-mass actuator mode
-    (NOTES item 5); pass ``m2=np.inf`` for the frame held fixed."""
+    (decision D5); pass ``m2=np.inf`` for the frame held fixed."""
     m_red = m1 if np.isinf(m2) else m1 * m2 / (m1 + m2)
     return b / (2.0 * math.sqrt(k * m_red)), math.sqrt(k / m_red) / (2.0 * math.pi)
 
@@ -106,7 +106,7 @@ class ChevBot1D(Block):
     mass displacement ``(m1 u1 + m2 u2)/(m1 + m2)`` (over a drive period it has the same mean
     velocity as the frame; the frame itself is ``x2`` / ``v2``).
 
-    NOTES item 4, decisions (default ``printed_signs=False``):
+    decision D4, decisions (default ``printed_signs=False``):
 
     * Normal forces: ``N1 = m1 g - P sin(beta)`` (eq. 4-8 as printed) and
       ``N2 = m2 g + P sin(beta)``: the CTA push is an internal force pair along the line, so its
@@ -135,7 +135,7 @@ class ChevBot1D(Block):
 
     Outputs ``normal``, ``friction`` (friction force, mean over the last sub-step), ``stuck`` and
     ``liftoff`` (shape (2,), [feet, dimple]) describe the last sub-step of the last step (at
-    ``t0``: the unloaded body, F = 0). NOTES items 5, 6, 8: see the module docstring.
+    ``t0``: the unloaded body, F = 0). decisions D5, D6, D8: see the module docstring.
     """
 
     m1 = Parameter(TABLE_III_1D["m1"], unit="kg", min=0.0, description="mass of CTA and feet", source="Table III (1.095 ug)")
@@ -292,7 +292,7 @@ class ChevBot2D(Block):
     +y in the body frame.
 
     Normal forces (``tilt_loading=True``): the 2D equations print none; we use the 1D tilt loading
-    (decision of :class:`ChevBot1D`, NOTES item 4): the axial internal push ``P_h`` (horizontal
+    (decision of :class:`ChevBot1D`, decision D4): the axial internal push ``P_h`` (horizontal
     component along the body axis of actuator plus spring force on m2) with
     ``tan(beta) = h_d / D`` (D = axial separation) loads the dimple, ``N2 = m2 g + P_h tan(beta)``,
     and unloads the feet, ``N_1j = m1j g - P_h tan(beta) m1j / (m11 + m12)``; negative values are

@@ -26,7 +26,7 @@ For a rigid body touching the substrate at two points (the ChevBot feet, eq. 4-1
 minimisation in the body's 3 velocities is solved exactly by :func:`two_contact_body` (cases:
 both stuck / pivot on one / both slipping). Normal forces that would go negative are outside the
 model (the contact lifts off); :func:`clamp_normal` clamps them to 0 and returns a flag
-(NOTES item 4).
+(decision D4).
 
 "Dynamic (Stribeck/Coulomb)" friction: :func:`stribeck_mu` gives
 ``mu(v) = mu_d + (mu_s - mu_d) exp(-(v/v_s)^2)``; ``v_s = 0`` is the pure Coulomb law that the

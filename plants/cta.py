@@ -3,9 +3,9 @@
 Equations (seed section 4.2.2):
 
 * eq. 4-3: beam elongation ``dL = alpha L dT``;
-* eq. 4-4 (corrected, NOTES.md item 2): shuttle displacement
+* eq. 4-4 (corrected, decision D2): shuttle displacement
   ``d_T = sqrt((L + dL)^2 - L^2 cos^2(theta)) - L sin(theta)``;
-* eq. 4-5 / Table III (NOTES.md item 3): force ``F = k d_T``.
+* eq. 4-5 / Table III (decision D3): force ``F = k d_T``.
 
 The geometric functions are plain vectorized numpy functions (:func:`elongation`,
 :func:`displacement`, :func:`displacement_printed`, :func:`chevron_stiffness`) for reuse and tests.
@@ -30,7 +30,7 @@ def elongation(dT, alpha, L):
 
 def displacement(dL, L, theta):
     """Shuttle displacement of a chevron whose beams (length L, angle theta to the shuttle's normal
-    plane) lengthen by dL, NOTES.md item 2:
+    plane) lengthen by dL, decision D2:
 
         d_T = sqrt((L + dL)^2 - L^2 cos^2 theta) - L sin theta
 
@@ -47,8 +47,7 @@ def displacement(dL, L, theta):
 
 def displacement_printed(dL, L, theta):
     """Eq. 4-4 exactly as printed, ``sqrt(L^2 + 2 L dL - L cos^2 theta) - L sin theta``: dimensionally
-    inconsistent (``L cos^2 theta`` is a length, ``L^2`` an area), kept only to document NOTES.md
-    item 2 (it is not used by :class:`CTA`)."""
+    inconsistent (``L cos^2 theta`` is a length, ``L^2`` an area), kept only to document decision D2 (it is not used by :class:`CTA`)."""
     dL, L, theta = np.asarray(dL, float), np.asarray(L, float), np.asarray(theta, float)
     return np.sqrt(L ** 2 + 2.0 * L * dL - L * np.cos(theta) ** 2) - L * np.sin(theta)
 
@@ -61,7 +60,7 @@ def displacement_linear(dT, alpha, L, theta):
 def chevron_stiffness(N, A, E, theta, L):
     """Axial stiffness of the chevron, eq. 4-5: ``k = 2 N A E sin^2 theta / L`` (N/m). With Table II
     geometry (N = 12, A = 5 um x 20 um, E = 165 GPa, theta = 2.86 deg, L = 200.25 um) this is
-    4.92e3 N/m, 7.6x the FEA value k_b = 645.578 N/m of Table III (NOTES.md item 3)."""
+    4.92e3 N/m, 7.6x the FEA value k_b = 645.578 N/m of Table III (decision D3)."""
     return 2.0 * np.asarray(N) * np.asarray(A) * np.asarray(E) * np.sin(np.asarray(theta)) ** 2 / np.asarray(L)
 
 
@@ -73,7 +72,7 @@ class CTA(Block):
     ``d`` (m), force ``F`` (N) and beam elongation ``dL`` (m). Static (no state; direct feed-through
     from ``dT``). Eqs. 4-3, 4-4 (corrected), 4-5.
 
-    Decisions (NOTES.md):
+    Decisions (docs/decisions.md):
 
     * item 2 -- eq. 4-4 as printed is dimensionally wrong; this block uses the geometric relation
       ``d_T = sqrt((L+dL)^2 - L^2 cos^2 theta) - L sin theta`` (the printed form, read with ``L^2``

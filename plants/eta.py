@@ -20,7 +20,7 @@ text says the spring is much thicker than wide, so the stiff axis is out of plan
 ``t_b h^3/12``, 16x stiffer, makes the resonance 4x higher still.) ``N = 8``, ``N_s = 2``.
 The resonance uses ``k_y`` (Table VI lists ``f_ky``).
 
-**NOTES item 7 (Table VI).** With Table V as printed (masses in ug) the formulas give
+**decision D7 (Table VI).** With Table V as printed (masses in ug) the formulas give
 
 =========  ==========  ==========  ===============  =====================
 leg        k_y [N/m]   k_x [N/m]   f (5-7) [kHz]    Table VI [kHz]
@@ -53,7 +53,7 @@ stiffness, unstable). We use the restoring force ``-k (L - L0)``, and we read th
 exactly. The mechanics in the expansion ``x = L - L0`` of the serpentine springs then read
 ``m x'' + b x' + N_s k x = N_s k alpha L0 dT``. Damping is given as a ratio ``zeta``
 (``b = 2 zeta sqrt(N_s k m)``). Table V gives no damping. The default 0.05 is the ratio
-NOTES item 5 finds for the ChevBot actuator (Table III), the only damping in the seed.
+decision D5 finds for the ChevBot actuator (Table III), the only damping in the seed.
 
 **Table VII and beta.** Table VII prints dL = 0.8318 / 0.8239 um (l_a motion), "beta dL" =
 0.5854 / 0.6125 um (l_b motion) and beta = 1.4211 / 1.3451. Its columns give
@@ -69,7 +69,7 @@ serpentine length, 630 / 540 um.
 with ``w_n = 2 pi f``. With the Table V presets and zeta = 0.05 they are
 -9.144e4 +- 1.8265e6j rad/s (left) and -9.513e4 +- 1.9003e6j rad/s (right). The third, real
 pole is thermal, ``-1/tau_th``, and comes from the thermal block upstream, e.g.
--556.8 rad/s for tau = 1/556.8 s (NOTES item 1). It is 3.3 decades slower than the
+-556.8 rad/s for tau = 1/556.8 s (decision D1). It is 3.3 decades slower than the
 mechanical pair. As the Fig. 5-3 text says, longer serpentine beams (larger l_o) lower w_n and
 move the complex pair towards the imaginary ("Y") axis. This holds at constant zeta (tested). At
 constant b the real part ``-b/(2m)`` would not move, and only the imaginary part would shrink.
@@ -236,7 +236,7 @@ class ETA(Block):
     L0 = Parameter(PRESET_LEFT["L0"], unit="m", min=0.0, description="equivalent serpentine length",
                    source="Table VII dL / (alpha * 475 K)")
     zeta = Parameter(0.05, unit="1", min=0.0, description="damping ratio (not in Table V)",
-                     source="NOTES item 5 (Table III)")
+                     source="decision D5 (Table III)")
     lever_in_mass = Parameter(False, type="bool", description="effective mass beta*m (5-6) "
                               "instead of m (5-7)")
 

@@ -1,6 +1,6 @@
 """The laser rig: a Q-switched Nd:YAG source (Spectra-Physics Explorer One, 532 nm) with shutter and
 an elliptical Gaussian spot over named rectangular regions of the robot (sections 4.4.1, 5.3.3,
-6.4.1; NOTES.md rig row and item 10).
+6.4.1; decision D14 and item 10).
 
 The emitted power is piecewise constant in time. Every edge is announced to the master through
 ``next_event`` and the block works on the master's integer picosecond grid
@@ -102,7 +102,7 @@ class LaserSource(Block):
     * ``PULSED`` (the rig's "continuous mode": a free-running pulse train): pulses start at
       ``t_start + k / rate``. Each pulse has the shape given by the constructor's ``shape``: the
       relative levels of ``K`` equal sub-intervals of the pulse width (``(1.0,)`` = rectangular).
-      The width is ``width`` (s), or ``duty / rate`` when ``duty > 0`` -- NOTES.md item 10: the rig's
+      The width is ``width`` (s), or ``duty / rate`` when ``duty > 0`` -- decision D10: the rig's
       duty cycle is below 0.3 %, the thesis simulations behave like a much longer on-phase, so both
       are a parameter. The power in sub-interval j is ``P_avg * l_j * T / sum_i(l_i * w_i)``: for a
       rectangular pulse the peak is ``P_avg / (rate * width)``, and always pulse energy x rate =
@@ -154,7 +154,7 @@ class LaserSource(Block):
     width = Parameter(20e-9, unit="s", min=0.0, description="pulse width (used when duty == 0)",
                       source="section 4.4.1 (10-40 ns)")
     duty = Parameter(0.0, unit="1", min=0.0, max=1.0, description="on-fraction of the period; > 0 overrides width",
-                     source="NOTES.md item 10")
+                     source="decision D10")
     pulses_per_burst = Parameter(50, unit="1", min=1, type="int", description="pulses per burst",
                                  source="section 6.5.2 (50 pulses per burst)")
     burst_delay = Parameter(0.3, unit="s", min=0.0, description="silence between bursts",

@@ -9,7 +9,7 @@ not printed in the seed are marked ``source="not in seed: ..."`` with where they
   original CTA length ``l_0``). The body rows (masses, friction, inertia, feet geometry) belong to
   the body blocks and live in their modules.
 * :data:`FIRST_ORDER` -- the identified first-order models (eqs. 4-18, 4-19, 4-20) under the
-  reading decided in NOTES.md item 1 (see :class:`plants.thermal.OptoThermalFirstOrder`).
+  reading decided in decision D1 (see :class:`plants.thermal.OptoThermalFirstOrder`).
 * :data:`LASER_RIG` -- the Explorer One Nd:YAG rig of sections 4.4.1 / 6.4.1 and the spot size.
 * :func:`cta_values`, :func:`lumped_thermal_values`, :func:`first_order_values` -- ``values``
   dicts ready for ``create_context`` / ``simulate(values=...)``.
@@ -87,7 +87,7 @@ SI_REFLECTANCE_532NM = Quantity(((4.15 - 1) ** 2 + 0.044 ** 2) / ((4.15 + 1) ** 
 
 @dataclass(frozen=True)
 class FirstOrderPreset:
-    """``d(s)/E(s) = K / (tau s + 1)``: ``K`` in m per W/m^2, ``tau`` in s (NOTES.md item 1)."""
+    """``d(s)/E(s) = K / (tau s + 1)``: ``K`` in m per W/m^2, ``tau`` in s (decision D1)."""
 
     K: float
     tau: float
@@ -98,7 +98,7 @@ class FirstOrderPreset:
 
 _E_FEA = FEA_IRRADIANCE.value
 #: Identified first-order models, read as K/(tau s + 1) with K = printed steady-state displacement
-#: at the FEA irradiance 2e7 W/m^2 and tau = 1/(printed pole) (NOTES.md item 1).
+#: at the FEA irradiance 2e7 W/m^2 and tau = 1/(printed pole) (decision D1).
 FIRST_ORDER: dict[str, FirstOrderPreset] = {
     "tethered": FirstOrderPreset(
         0.280e-6 / _E_FEA, 1.0 / 143.7, "0.280/(s+143.7)", "eq. 4-18",
@@ -125,9 +125,9 @@ LASER_RIG: dict[str, Quantity] = {
     "width_max": Quantity(40e-9, "s", "w_max", "longest pulse width", "40 ns", "section 4.4.1, 6.4.1"),
     "power_max": Quantity(2.0, "W", "P_max", "maximum average power", "2 W", "section 4.4.1, 6.4.1"),
     "spot_dx": Quantity(800e-6, "m", "D_x", "spot 1/e^2 diameter along x (ChevBot)", "800 um",
-                        "NOTES.md rig row (spot 800 x 600 um)"),
+                        "decision D14 (spot 800 x 600 um)"),
     "spot_dy": Quantity(600e-6, "m", "D_y", "spot 1/e^2 diameter along y (ChevBot)", "600 um",
-                        "NOTES.md rig row (spot 800 x 600 um)"),
+                        "decision D14 (spot 800 x 600 um)"),
 }
 
 
@@ -146,7 +146,7 @@ def cta_geometry() -> dict[str, float]:
 
 def cta_values(stiffness: str = "table") -> dict[str, float]:
     """Parameter values for :class:`plants.cta.CTA`. ``stiffness="table"``: k = Table III k_b
-    (645.578 N/m, NOTES.md item 3); ``"eq4-5"``: k from eq. 4-5 with Table II geometry (~4.92e3 N/m)."""
+    (645.578 N/m, decision D3); ``"eq4-5"``: k from eq. 4-5 with Table II geometry (~4.92e3 N/m)."""
     g = cta_geometry()
     if stiffness == "table":
         k = TABLE_III_CTA["k_b"].value

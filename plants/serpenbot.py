@@ -52,8 +52,7 @@ nature of surface forces" for the behaviour, and this parameter is where such fo
 
 **Default parameters.** The legs are Tables V/VII referred to the leg through the lever
 (:mod:`plants.eta`): leg mass ``m / beta^2``, stiffness ``N_s k_y / beta^2``, so the
-frame-fixed leg resonance is the 5-7 value (291 / 303 kHz). The damping is zeta = 0.05 (NOTES
-item 5). The body mass is 11.8 x the two actuator masses (the frame/leg ratio of 5.2.2). The legs
+frame-fixed leg resonance is the 5-7 value (291 / 303 kHz). The damping is zeta = 0.05 (decision D5). The body mass is 11.8 x the two actuator masses (the frame/leg ratio of 5.2.2). The legs
 sit at the rear corners of the 647 x 445 um body of 6.1, at (-323.5, +-222.5) um. The inertia is
 that of a uniform plate. These are the model's only sources; the seed gives no other numbers.
 
@@ -71,7 +70,7 @@ move equally fast at ``f_eq = sqrt(2 / (f_nL^-2 + f_nR^-2))``: 800 Hz (design 28
 
 **What the printed dynamics give (forward simulation, not tuned).** Setup: both legs driven
 at 1 kHz with an instant-heating / exponential-cooling force ``F = k_leg d0 exp(-t_p/tau)``,
-tau = 1/556.8 s (NOTES item 1), d0 = beta alpha L0 x 100 K = 0.249 um (left-leg preset). Run
+tau = 1/556.8 s (decision D1), d0 = beta alpha L0 x 100 K = 0.249 um (left-leg preset). Run
 10 ms with the default parameters; sub-steps 2e-8 s, with 1e-8 s agreeing within 3%.
 With gravity-only normal loads (the model as printed) the body moves -1.2 um/s at -0.10 deg/s.
 Friction at this scale is ~1e-10 N against ~1e-7 N ETA forces, so the robot mostly vibrates
@@ -217,7 +216,7 @@ class SerpenBotDynamics(Block):
     k_lat = Parameter(np.array([_KL, _KR]), unit="N/m", min=0.0, shape=(2,),
                       description="leg stiffness across X_R (printed: isotropic)")
     b = Parameter(np.array([_BL, _BR]), unit="kg/s", min=0.0, shape=(2,), description="leg damping b1, b2",
-                  source="zeta = 0.05 (NOTES item 5)")
+                  source="zeta = 0.05 (decision D5)")
     l0 = Parameter(_L0, unit="m", shape=(2, 2), description="leg attachment/rest offsets in body axes",
                    source="6.1 body 647x445 um (Fig. 6-3 missing)")
     mu_s = Parameter(0.4, unit="1", min=0.0, source="Table III")
@@ -324,7 +323,7 @@ class LegSpeeds(Block):
                     description="laser gain (empirical)")
     f_n = Parameter(np.array(TABLE_VIII[28]["f_n"]), unit="Hz", min=0.0, shape=(2,),
                     description="leg resonances", source="Table VIII (design 28), our reading")
-    zeta = Parameter(np.array([0.05, 0.05]), unit="1", min=0.0, shape=(2,), source="NOTES item 5")
+    zeta = Parameter(np.array([0.05, 0.05]), unit="1", min=0.0, shape=(2,), source="decision D5")
     I_L = Input(None, unit="W", description="laser power on the left leg")
     I_R = Input(None, unit="W", description="laser power on the right leg")
     f = Input(None, unit="Hz")

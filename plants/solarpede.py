@@ -51,7 +51,7 @@ parameter ``phase`` (shape 4). Per-leg drive scaling ``leg_scale`` steers.
 
 **Defaults not in the seed.** ``M`` = 10 ug (about the SerpenBot body, 13 ug). ``m_f`` = 1.095 ug,
 ``c`` = 6.8e-5 kg/s, ``mu_s``/``mu_d`` = 0.4/0.33 (Table III, ChevBot feet). ``f_BW`` = 556.8/(2 pi)
-= 88.6 Hz (the untethered CTA time constant 1/556.8 s, NOTES item 1). ``lambda`` = 4e-8 m/V^2
+= 88.6 Hz (the untethered CTA time constant 1/556.8 s, decision D1). ``lambda`` = 4e-8 m/V^2
 (1 um free stroke at 5 V; empirical, the seed gives no value). The leg layout is +-200 um
 lateral, +-200 um fore/aft.
 
@@ -207,7 +207,7 @@ class SolarPede(Block):
     A = Parameter(5e-6 * 20e-6, unit="m^2", min=0.0, description="beam cross-section", source="Table II")
     L = Parameter(200.25e-6, unit="m", min=0.0, description="beam length", source="Table II")
     lam = Parameter(4e-8, unit="m/V^2", min=0.0, description="stroke per V^2 (empirical)")
-    f_BW = Parameter(556.8 / (2 * np.pi), unit="Hz", min=0.0, source="NOTES item 1 (eq. 4-19)")
+    f_BW = Parameter(556.8 / (2 * np.pi), unit="Hz", min=0.0, source="decision D1 (eq. 4-19)")
     duty = Parameter(0.5, unit="1", min=0.0, max=1.0, description="heated (stance) fraction")
     phase = Parameter(np.array(GAITS["wave"]), unit="1", shape=(4,), description="leg phases [cycles]")
     leg_scale = Parameter(np.ones(4), unit="1", min=0.0, shape=(4,), variability="tunable",

@@ -63,7 +63,7 @@ class OptoThermalLumped(Block):
     from Table II (Si); A_r = N l_b W_b (CTA beam footprint, Table II), V = A_r tau_b; A_l = A_r.
     R is not printed in the seed: Fresnel reflectance of Si at 532 nm, 0.374. T_inf = 293.15 K.
 
-    Decision on h (the seed calls it "thermal conductivity constant"; no NOTES item): the text says
+    Decision D15 on h (the seed calls it "thermal conductivity constant"): the text says
     conduction dominates, so the default is conduction across the 2 um air gap of Table II,
     ``h = k_air / tau_air = 13 120 W/(m^2 K)``, giving tau = rho c tau_b / h = 2.49 ms -- close to
     the FEA (1.8 ms untethered) and measured (1.9 ms) time constants. The alternative, Table II's
@@ -130,7 +130,7 @@ class OptoThermalLumped(Block):
 class OptoThermalFirstOrder(Block):
     """Identified first-order opto-thermal-mechanical model, irradiance ``E`` (W/m^2) -> actuator
     displacement ``d`` (m): ``D(s)/E(s) = K / (tau s + 1)`` (eqs. 4-18, 4-19, 4-20), plus the force
-    ``F = k d`` (N) with k = Table III k_b (NOTES.md item 3). Propagated exactly (held or ramping
+    ``F = k d`` (N) with k = Table III k_b (decision D3). Propagated exactly (held or ramping
     input); state ``x`` = d.
 
     Presets (constructor ``preset=``, values in :data:`plants.presets.FIRST_ORDER`):
@@ -144,7 +144,7 @@ class OptoThermalFirstOrder(Block):
     corrected      section 4.4.2 "time constant of 2 ms"  untethered gain            2 ms
     =============  =====================================  ========================  ============
 
-    Decision, NOTES.md item 1: the printed functions are read as ``K/(tau s + 1)`` with K the
+    Decision D1: the printed functions are read as ``K/(tau s + 1)`` with K the
     steady-state displacement the text states (0.280 um, 0.094 um) at the FEA irradiance 2e7 W/m^2
     and tau = 1/pole (6.96 ms, 1.796 ms; the text rounds to 7 ms and 1.8 ms). The alternative, the
     literal ``b/(s + a)`` per unit of volumetric heat generation (pW/um^3), has DC gain b/a

@@ -74,10 +74,10 @@ SET_CASES = [
     ("no-dot", "K=1", "expects block.variable=value"),
     ("output", "f.y=1", "'y' is an output"),
     ("connected-input", "f.u=1", "'u' is connected"),
-    ("bool-for-float", "f.K=True", "a bool given for a float"),
-    ("text-for-float", "f.tau=abc", "not a number"),
-    ("below-min", "f.tau=-1", "outside its allowed range [0.0, inf] s"),
-    ("not-finite", "f.K=float('nan')", "not a number"),
+    ("bool-for-float", "f.K=True", "is a float but got the bool True"),
+    ("text-for-float", "f.tau=abc", "non-numeric value"),
+    ("below-min", "f.tau=-1", "= -1 [s] is below its minimum 0.0"),
+    ("not-finite", "f.K=float('nan')", "non-numeric value"),
     ("nan-literal", "f.K=1e999", "not finite"),
     ("unknown-variable", "f.zz=1", "has no variable 'zz'"),
     ("unknown-block", "zz.K=1", "has no block(s) ['zz']"),
@@ -85,10 +85,10 @@ SET_CASES = [
 ]
 
 INT_CASES = [
-    ("fraction-for-int", "k.reps=2.7", "not an integer"),
-    ("bool-for-int", "k.reps=False", "a bool given for a int"),
-    ("above-max", "k.reps=11", "outside its allowed range [1, 10] 1"),
-    ("below-min-int", "k.reps=0", "outside its allowed range [1, 10] 1"),
+    ("fraction-for-int", "k.reps=2.7", "non-integer 2.7"),
+    ("bool-for-int", "k.reps=False", "is an int but got the bool False"),
+    ("above-max", "k.reps=11", "= 11 [1] is above its maximum 10"),
+    ("below-min-int", "k.reps=0", "= 0 [1] is below its minimum 1"),
 ]
 
 
@@ -172,7 +172,7 @@ def test_error_in_step_keeps_rows(capsys, tmp_path):
     s = json.loads((out / "summary.json").read_text())
     res = Result.load(out / "results.arrow")
     assert s["status"] == "failed" and s["samples"] == len(res) == 51
-    assert res.time[-1] == pytest.approx(0.5) and res["k.y"][-1] == pytest.approx(0.5)
+    assert res.time[-1] == pytest.approx(0.5) and res.single("k.y")[-1] == pytest.approx(0.5)
 
 
 def test_debug_prints_traceback(capsys, tmp_path):
@@ -255,7 +255,7 @@ def test_disk_full_mid_run_keeps_every_row_in_the_error(tmp_path, monkeypatch):
         sim.advance_to(1.0)
     res = e.value.result
     assert len(res) == 4 and res.time[-1] == pytest.approx(0.003)   # the row that failed to write too
-    np.testing.assert_allclose(res["f.y"], 6.0 * (1 - np.exp(-res.time / 0.1)), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(res.single("f.y"), 6.0 * (1 - np.exp(-res.time / 0.1)), rtol=1e-9, atol=1e-12)
     assert len(Result.load(tmp_path / "results.arrow")) == 3     # what reached the disk stays readable
 
 
@@ -459,7 +459,7 @@ def test_sigint_sigterm_keep_every_row(sig, code, reason, tmp_path):
     assert not res.meta["truncated"]
     assert s["samples"] == len(res) and s["t_reached_s"] == pytest.approx(res.time[-1])
     # every computed step is on disk: the counter's state equals the recorded time at every row
-    np.testing.assert_allclose(res["k.y"], res.time, atol=1e-12)
+    np.testing.assert_allclose(res.single("k.y"), res.time, atol=1e-12)
     assert s["block_steps"] == len(res) - 1
 
 
@@ -474,7 +474,7 @@ def test_sigkill_loses_at_most_about_a_second(tmp_path):
     p.communicate(timeout=30)
     res = Result.load(out / "results.arrow")        # opens: the schema was flushed at open
     assert len(res) > 2
-    lost_wall = t_kill - float(res["k.wall"][-1])
+    lost_wall = t_kill - float(res.single("k.wall")[-1])
     assert lost_wall < 1.0 + 0.6, f"{lost_wall:.2f} s of rows lost"
 
 
@@ -496,4 +496,4 @@ print(json.dumps({{'rows': len(df), 'n': info['n'], 'unit': units['f.y'], 'last'
     assert out.returncode == 0, out.stderr
     got = json.loads(out.stdout)
     assert got["rows"] == 21 * 3 and got["n"] == 3 and got["unit"] == "K"
-    np.testing.assert_allclose(got["last"], r["f.y"][-1], rtol=1e-15)
+    np.testing.assert_allclose(got["last"], r.batched("f.y")[-1], rtol=1e-15)

@@ -145,14 +145,12 @@ CASES = {
     "plants.controllers.pid_rfl.PIDNRFL": (_pid, {"x": lambda t: 1e-4 * t, "y": lambda t: 5e-5 * t,
                                                   "theta": wave(0.2, 1.0)},
                                            1.0, 0.05, {"values": {"goal": np.array([1e-3, 2e-3])}}),
-    "plants.afam.AFAMArm": (_afam, {}, 3e-3, 1e-3, {}),
+    "plants.afam.block.AFAMArm": (_afam, {}, 3e-3, 1e-3, {}),
 }
 
 
 def _all_classes():
-    names = set(block_classes())
-    names.add("plants.afam.AFAMArm")          # created by a factory on first access
-    return sorted(names)
+    return sorted(block_classes())
 
 
 def test_every_block_class_has_a_case():

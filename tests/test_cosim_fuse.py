@@ -31,7 +31,8 @@ def test_fused_chevbot_1d_equals_block_by_block(kw):
     amplifies that to ~1e-9 of the velocity scale. Compiles the loop once (~10 s, then cached)."""
     d = chevbot_1d(**kw)
     rec = [r for r in REC if not (r == "actuator.F" and kw.get("physics") == "lumped")]
-    vals = {"body.mu_s": np.array([[0.4, 0.4], [0.3, 0.35]])}
+    mu_s = np.array([[0.4, 0.4], [0.3, 0.35]])
+    vals = {"body.mu_s": mu_s, "body.mu_d": 0.825 * mu_s}      # mu_d <= mu_s (Table III ratio)
     a = simulate(d, 1.2e-3, step=1e-6, n=2, values=vals, record=rec, interval=7e-6)
     b = simulate(d, 1.2e-3, step=1e-6, n=2, values=vals, record=rec, interval=7e-6, fuse=True)
     assert b.meta.get("fused") and not a.meta.get("fused")

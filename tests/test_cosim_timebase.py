@@ -64,7 +64,7 @@ def test_past_8192_s_the_clock_keeps_going():
     sim = Simulator(clock(), step=0.1, interval=100.0, progress=False)
     res = sim.run(9000.0)
     assert res.time[-1] == 9000.0
-    assert res["c.y"][-1] == 90_000                   # every step taken exactly once
+    assert res.single("c.y")[-1] == 90_000                   # every step taken exactly once
     np.testing.assert_array_equal(res.time, np.arange(91) * 100.0)
     assert sim.engine.k == 9000 * 10 ** 12
 
@@ -76,15 +76,15 @@ def test_1e5_s_at_1_ms_final_time():
     sim = Simulator(clock(), step=1e-3, interval=0.5, progress=False)
     res = sim.run(1e5, t0=t0)
     assert sim.engine.k == 10 ** 17 and res.time[-1] == 1e5
-    assert res["c.y"][-1] == 2000
-    np.testing.assert_array_equal(res["c.y"], [0, 500, 1000, 1500, 2000])
+    assert res.single("c.y")[-1] == 2000
+    np.testing.assert_array_equal(res.single("c.y"), [0, 500, 1000, 1500, 2000])
 
 
 @pytest.mark.skipif(not __import__("os").environ.get("MICROCOSIM_SLOW"), reason="1e8 steps: set MICROCOSIM_SLOW=1")
 def test_1e5_s_at_1_ms_full_run():
     sim = Simulator(clock(), step=1e-3, interval=1e4, progress=False)
     res = sim.run(1e5)
-    assert res.time[-1] == 1e5 and res["c.y"][-1] == 10 ** 8
+    assert res.time[-1] == 1e5 and res.single("c.y")[-1] == 10 ** 8
 
 
 @pytest.mark.parametrize("master", [GaussSeidel(step=0.01), Jacobi(step=0.01), MultiRate(step=0.01),
@@ -105,9 +105,9 @@ def test_recording_inside_the_loop_enters_the_master_once(master, monkeypatch):
     assert len(calls) == 1
     assert len(res) == 101 and res.time[-1] == pytest.approx(1.0)
     if smooth:
-        np.testing.assert_allclose(res["f.y"], 1 - np.exp(-res.time / 0.1), atol=1e-3)
+        np.testing.assert_allclose(res.single("f.y"), 1 - np.exp(-res.time / 0.1), atol=1e-3)
     else:
-        np.testing.assert_array_equal(res["c.y"], np.arange(101))
+        np.testing.assert_array_equal(res.single("c.y"), np.arange(101))
 
 
 def lag():
@@ -136,7 +136,7 @@ def test_record_every_step_equals_record_at_end():
 def test_interval_not_a_multiple_of_the_step_cuts_steps():
     res = Simulator(clock(), step=0.3, interval=0.5, progress=False).run(1.0)
     np.testing.assert_allclose(res.time, [0.0, 0.5, 1.0])
-    assert res["c.y"][-1] == 5          # 0.3, 0.5 | 0.6, 0.9, 1.0
+    assert res.single("c.y")[-1] == 5          # 0.3, 0.5 | 0.6, 0.9, 1.0
 
 
 def test_subclass_keeps_fast_path_unless_it_changes_the_macro_step(monkeypatch):
@@ -158,7 +158,7 @@ def test_subclass_keeps_fast_path_unless_it_changes_the_macro_step(monkeypatch):
     assert fast == [1]
     m = Custom(step=0.1)
     r = Simulator(clock(), master=m, progress=False).run(1.0)
-    assert fast == [1] and m.calls == 10 and r["c.y"][-1] == 10
+    assert fast == [1] and m.calls == 10 and r.single("c.y")[-1] == 10
 
 
 def test_master_holds_no_run_state():

@@ -2,11 +2,11 @@
 
 Data are simulated independently of the estimator's discretization: scipy.signal.lsim (its own
 matrix exponential) for uniform data, closed-form per-interval mode recursions for irregular
-timestamps, and a 10x finer grid for fractional delays. Published forms (NOTES.md item 1):
+timestamps, and a 10x finer grid for fractional delays. Published forms (decision D1):
 eqs. 4-18 / 4-19 are read as K/(tau s + 1) with K = 0.280 um, tau = 7 ms and K = 0.094 um,
 tau = 1/556.8 s (the text's 1.8 ms; the printed 0.094/(s + 556.8) would have DC gain 1.7e-4);
 eq. 4-20 is used as printed, 154.1/(s + 524). The lightly damped actuator mode uses zeta = 0.05
-(NOTES.md item 5) at 10 kHz.
+(decision D5) at 10 kHz.
 """
 
 import numpy as np

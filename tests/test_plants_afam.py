@@ -48,7 +48,7 @@ def test_fk_solves_kkt_and_is_the_maximum():
         F = np.stack(kkt_residual(res.w, q, scaled=True), axis=-1)
         assert np.abs(F).max() < 1e-9                    # residuals of 3-4 ... 3-12
         assert (second_order_max(res.w, q) < 0).all()     # a maximum of xb - x2 - xc2 (3-3)
-        assert np.abs(res.lam[:, 3]).max() < 1e-15        # λ4 vanishes (NOTES item 12)
+        assert np.abs(res.lam[:, 3]).max() < 1e-15        # λ4 vanishes (decision D12)
         # independent check: brute-force maximum of xb over the reduced curve (φ grid + both ψ)
         b, _ = reduced_curve(q[:5], np.linspace(-np.pi, np.pi, 20001))
         xb_brute = np.nanmax(b[..., 0].reshape(5, -1), axis=1)
@@ -81,7 +81,7 @@ def test_tip_satisfies_3_16_3_18_3_19_on_both_branches():
 
 
 def test_common_stage_motion_translates_the_tip():
-    """NOTES item 13: moving both stages by the same vector only translates the mechanism."""
+    """decision D13: moving both stages by the same vector only translates the mechanism."""
     X = RNG.uniform(0, 40, (10, 4))
     d = RNG.uniform(-5, 5, (10, 2))
     a = fk(X, P).tip
@@ -141,7 +141,7 @@ def test_grid_count_and_subgrid_reuse_modes_agree():
     lv = an.grid_levels(P)
     counts = [len(lv[k]) for k in an.GRID_ORDER]
     assert counts == [3, 3, 3, 3, 21, 7, 7, 7, 7]
-    assert np.prod(counts) == 3 ** 4 * 21 * 7 ** 4 == 4_084_101      # NOTES item 9
+    assert np.prod(counts) == 3 ** 4 * 21 * 7 ** 4 == 4_084_101      # decision D9
     assert np.allclose(lv["l0"] - P.l0, np.arange(-50, 51, 5))
     sub = {"l0": 5, "xc1": 3, "yc1": 3, "xc2": 3, "yc2": 3}
     g = {m: an.uncertainty_grid(P, reuse=m, subset=sub) for m in ("none", "a0c0", "translation")}
@@ -182,7 +182,7 @@ def test_workspace_and_repeatability():
     rep, _ = an.repeatability(P, levels=4)
     e_ws, e_rep = an.extent(ws), an.extent(rep)
     assert np.allclose(e_ws / e_rep, 5000.0, rtol=0.02)      # linear at the nm scale
-    assert (e_rep[:2] >= 0.01 - 1e-9).all()                  # ≥ 10 nm in x, y (NOTES item 13)
+    assert (e_rep[:2] >= 0.01 - 1e-9).all()                  # ≥ 10 nm in x, y (decision D13)
     assert len(ws) == 4 ** 4
 
 

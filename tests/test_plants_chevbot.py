@@ -63,16 +63,16 @@ def run_2d(force, t_end, h, n=1, tilt_loading=True, spring_torque=False, record_
 
 def test_table_iii_presets_and_damping_ratio():
     b = ChevBot1D()
-    assert b.variables["m2"].start == pytest.approx(3.3054e-9)        # NOTES item 8: 1D row
+    assert b.variables["m2"].start == pytest.approx(3.3054e-9)        # decision D8: 1D row
     assert ChevBot2D().variables["m2"].start == pytest.approx(1.5098e-9)  # 2D row
     zeta, fn = damping_ratio_1d()
-    assert zeta == pytest.approx(0.0467, abs=5e-4)       # NOTES item 5: not overdamped
+    assert zeta == pytest.approx(0.0467, abs=5e-4)       # decision D5: not overdamped
     assert fn == pytest.approx(141e3, rel=0.01)
 
 
 def test_free_oscillation_matches_zeta_and_frequency():
     """Frictionless (mu = 0), untilted (h_d = 0) body: the actuator mode rings at f_n with the
-    damping ratio of damping_ratio_1d (independent check of the integrator and of NOTES item 5)."""
+    damping ratio of damping_ratio_1d (independent check of the integrator and of decision D5)."""
     zeta, fn = damping_ratio_1d()
     h = 2e-8
     t, r = run_1d(lambda t: 0.0, 60e-6, h, h_d=0.0, mu_s=0.0, mu_d=0.0, k_v=0.0, u1=-10e-9,
@@ -138,7 +138,7 @@ def test_friction_never_adds_energy():
 
 
 def test_printed_viscous_sign_pushes():
-    """NOTES item 4: as printed, -sign(x1') (mu N1 - k_v x1') accelerates a sliding foot when
+    """decision D4: as printed, -sign(x1') (mu N1 - k_v x1') accelerates a sliding foot when
     k_v |v| > mu N1; the default (resisting) viscous term decelerates it."""
     kw = dict(h_d=0.0, k=0.0, b=0.0, mu_s=[0.01, 1e6], mu_d=[0.01, 1e6], k_v=[1e-5, 0.0], v1=1e-3)
     _, r_phys = run_1d(lambda t: 0.0, 2e-6, 1e-6, **kw)

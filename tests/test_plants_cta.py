@@ -1,4 +1,4 @@
-"""CTA: eq. 4-3, corrected eq. 4-4 (NOTES item 2), force mapping (NOTES item 3), presets vs seed."""
+"""CTA: eq. 4-3, corrected eq. 4-4 (decision D2), force mapping (decision D3), presets vs seed."""
 
 import os
 import re
@@ -51,7 +51,7 @@ def test_small_dT_linearization():
 
 
 def test_printed_eq_4_4_is_not_the_geometric_relation():
-    # NOTES item 2: as printed (L cos^2 theta next to L^2) the result depends on the unit system:
+    # decision D2: as printed (L cos^2 theta next to L^2) the result depends on the unit system:
     # in metres the radicand is negative; in micrometres it is ~ L, not a sub-micron displacement
     dL = elongation(100.0, ALPHA, L)
     with np.errstate(invalid="ignore"):
@@ -67,7 +67,7 @@ def test_force_mapping_table_and_eq_4_5():
     k45 = chevron_stiffness(g["N"], g["A"], g["E"], g["theta"], g["L"])
     by_hand = 2 * 12 * (5e-6 * 20e-6) * 165e9 * np.sin(np.radians(2.86)) ** 2 / 200.25e-6
     assert k45 == pytest.approx(by_hand, rel=1e-12)
-    assert k45 == pytest.approx(4.92e3, rel=2e-3)                       # NOTES item 3: ~4.9e3 N/m
+    assert k45 == pytest.approx(4.92e3, rel=2e-3)                       # decision D3: ~4.9e3 N/m
     assert k45 / TABLE_III_CTA["k_b"].value == pytest.approx(7.6, rel=1e-2)  # 7.6x stiffer
     for stiffness, k in (("table", 645.578), ("eq4-5", k45)):
         blk = CTA(stiffness)

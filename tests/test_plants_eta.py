@@ -46,7 +46,7 @@ def test_resonance_and_table_vi_gap():
         k = serpentine_ky(P["E"], I, I, P["l_o"], P["l_p"], P["N"])
         f = resonance_frequency(k, P["m"], P["N_s"])
         assert f == pytest.approx(np.sqrt(2 * k / P["m"]) / (2 * np.pi), rel=1e-14)
-        assert f == pytest.approx(f_expect, rel=1e-4)      # NOTES 7: printed Table VI is 86.5/87.7 kHz
+        assert f == pytest.approx(f_expect, rel=1e-4)      # decision D7: printed Table VI is 86.5/87.7 kHz
     assert lever_ratio(1.4211, 1.0) == pytest.approx(1.4211)
     assert leg_displacement(1.5, 2.6e-6, 1e-3, 100.0) == pytest.approx(1.5 * thermal_expansion(2.6e-6, 1e-3, 100.0))
     # L0 preset reproduces Table VII dL at the 475 K FEA load

@@ -68,7 +68,7 @@ def test_table_iv_jacobian_study_equals_burst_velocities(tmp_path):
 
 
 def test_afam_grid_study_equals_uncertainty_grid(tmp_path):
-    from plants.afam_analysis import uncertainty_grid
+    from plants.afam.analysis import uncertainty_grid
     subset = {"a0": 2, "c0": 2, "d0": 1, "h0": 2, "l0": 3, "xc1": 1, "yc1": 2, "xc2": 1, "yc2": 2}
     st = afam_grid_study(subset)
     f = st.run(tmp_path, progress=False).load()

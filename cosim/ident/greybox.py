@@ -633,7 +633,7 @@ def _shooting(sym, exps, params, init, vals, output, method, x0, estimate_x0, se
             wk, rk, Jk, ck, Ck = wt, rt, Jt, ct, Ct
             mu = max(mu / 10, 1e-12)
             if verbose:
-                print(f"  GN {iters}: cost {0.5 * rk @ rk:.6g}, |c| {np.max(np.abs(ck)) if ck.size else 0:.2e}")
+                log.info("GN %d: cost %.6g, |c| %.2e", iters, 0.5 * rk @ rk, np.max(np.abs(ck)) if ck.size else 0.0)
             if step_small and (ck.size == 0 or np.max(np.abs(ck)) < 1e-9):
                 break
     rk, Jk = (np.array(a) for a in rf(wk))

@@ -26,7 +26,7 @@ control point ``b``, the pivot ``r = (xr, yr, h0)`` and four multipliers.
 
 * constraints (``h = 0``): cable 3-4 ``|b - P1|² = l0²``, arm 3-5 ``|b - r|² = b0²``, flexible link
   3-6 ``|r - P2|² = d0²`` (horizontal), arm-plane yaw 3-7 ``(r - P2) × (b - r) · ez = 0``;
-* objective (3-3): **maximize** ``f = xb - x2 - xc2`` (NOTES item 12: the text prints "minimize",
+* objective (3-3): **maximize** ``f = xb - x2 - xc2`` (decision D12: the text prints "minimize",
   but 3.1.2 derives it as maximizing cos θ, i.e. the smallest joint angle). With ``L = f - λ·h``
   the stationarity rows are 3-8 ... 3-12, with 3-11 read as ``... - λ4[(yb - yr) + (yr - Y2)]``
   (the printed minus sign inside is a typo: it is what ∂h4/∂xr gives). λ4 is kept as an unknown
@@ -40,15 +40,14 @@ control point ``b``, the pivot ``r = (xr, yr, h0)`` and four multipliers.
   maximum, not on one of the other stationary points.
 * tip (3-13 ... 3-19): ``t = r + (a0/b0)(b - r)``; the tip is ``t + s·c0·n`` with ``n`` the unit
   normal to the arm in its vertical plane (3-16 perpendicular, 3-18 same vertical plane, 3-19 the
-  distance). 3-16/3-18/3-19 have exactly two solutions, ``s = ±1`` (NOTES item 12). **We take
+  distance). 3-16/3-18/3-19 have exactly two solutions, ``s = ±1`` (decision D12). **We take
   s = -1, the offset toward the substrate** (``tip_side=-1``): at the nominal configuration it
   keeps the tip just above the substrate, which is what an end-effector for nano-object pushing
   does; ``tip_side=+1`` gives the other branch. The closed form replaces the Newton solve of
   3-16/3-18/3-19 suggested in the text (same roots, no iteration).
 
 IK. Three tip coordinates cannot fix four stage inputs: the seed's IK (3-13 ... 3-23) leaves one
-degree of freedom (3-20 ... 3-23 moreover force λ1 = 0, so they cannot be used as printed, NOTES
-item 12). :func:`ik` solves the FK optimality system 3-4 ... 3-12 *together with* the tip
+degree of freedom (3-20 ... 3-23 moreover force λ1 = 0, so they cannot be used as printed, decision D12). :func:`ik` solves the FK optimality system 3-4 ... 3-12 *together with* the tip
 equations for ``(w, X)`` with CasADi, and closes the redundancy either by ``fix={"y2": value}``
 (one input held, a square 13×13 system) or, by default, by taking the inputs nearest to a reference
 ``x_ref`` (the exact form of the minimum-norm update of Algorithm 3-1's pseudo-inverse; the 25×25
@@ -56,11 +55,11 @@ optimality system of that least-distance problem is solved). ``fk(ik(target)) ==
 
 Planner (Algorithm 3-2, eq. 3-25): ``Y(t) = Y0 + t·d`` with ``d`` the unit direction and a step
 length ``step`` in µm. As printed the loop ``while ‖Y(t) - Y‖ > tol: Y += step·d`` terminates only
-when ``step`` divides the line length (otherwise it overshoots and runs away, NOTES item 12);
+when ``step`` divides the line length (otherwise it overshoots and runs away, decision D12);
 :func:`plan_line` makes ``ceil(L/step)`` steps, the last one shortened to land on the target, and
 solves the IK at each via point starting from (and nearest to) the previous inputs.
 
-b0 (NOTES item 11) is never given; it is :attr:`AFAMParams.b0`. **Default b0 = a0/2**: "middle
+b0 (decision D11) is never given; it is :attr:`AFAMParams.b0`. **Default b0 = a0/2**: "middle
 control point" (3.1.2) reads as the arm's midpoint, and it lies inside the window the geometry
 leaves: the cable must reach the arm (:func:`plants.afam.analysis.b0_min`,
 :func:`~plants.afam.analysis.b0_bounds` give the bounds, checked against the FK in the tests), 3-19

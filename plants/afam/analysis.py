@@ -1,18 +1,18 @@
 """AFAM workspace, repeatability, Table I uncertainty grid, b0 bounds and plots (seed 3.2.2).
 
 Everything is in µm and uses the batched FK of :mod:`plants.afam.kkt` (:mod:`plants.afam`: model,
-decisions on NOTES items 9, 11, 12, 13; the numbers are in docs/reproduction.md).
+decisions on decisions D9, D11, D12, D13; the numbers are in docs/reproduction.md).
 
 * :func:`workspace` - inputs x1, y1, x2, y2 each on ``levels`` points over 0 ... 50 µm
   (10 levels -> 10⁴ runs, as in the text), tip cloud (Fig. 3-6).
 * :func:`repeatability` - the same over 0 ... 10 nm around X = 0 (Fig. 3-7).
 * :func:`uncertainty_grid` - the Table I Monte Carlo grid, levels (3, 3, 3, 3, 21, 7, 7, 7, 7)
-  = 4,084,101 runs (NOTES item 9), tip cloud (Fig. 3-5). a0 and c0 enter only the tip formula
+  = 4,084,101 runs (decision D9), tip cloud (Fig. 3-5). a0 and c0 enter only the tip formula
   (3-13 ... 3-19), so ``reuse="a0c0"`` (default) solves the 9×9 KKT system 3⁰·3²·21·7⁴ = 453,789
   times and evaluates the tip 4,084,101 times. ``reuse="translation"`` also uses that the
   mechanism depends only on P1 - P2 (xc1 - xc2 and yc1 - yc2 take 13 values each):
   31,941 solves, the solutions translated. ``reuse="none"`` solves all 4,084,101.
-* :func:`b0_min` / :func:`b0_bounds` - NOTES item 11: the smallest b0 for which the cable can
+* :func:`b0_min` / :func:`b0_bounds` - decision D11: the smallest b0 for which the cable can
   reach the arm, at X = 0, over the workspace and over the Table I grid.
 * :func:`plot_robot` (Fig. 3-3), :func:`plot_stage_trajectories` (Fig. 3-4), :func:`plot_cloud`
   (Figs. 3-5 ... 3-7), :func:`write_figures` (all five).
@@ -90,7 +90,7 @@ class GridResult:
 
 def uncertainty_grid(p: AFAMParams = AFAMParams(), X=(0.0, 0.0, 0.0, 0.0), reuse="a0c0",
                      backend="numba", subset=None) -> GridResult:
-    """Table I uncertainty grid at stage inputs ``X`` (NOTES item 9: 3⁴·21·7⁴ = 4,084,101 runs)."""
+    """Table I uncertainty grid at stage inputs ``X`` (decision D9: 3⁴·21·7⁴ = 4,084,101 runs)."""
     if reuse not in ("none", "a0c0", "translation"):
         raise ValueError("reuse must be 'none', 'a0c0' or 'translation'")
     lv = grid_levels(p, subset)
@@ -198,7 +198,7 @@ def b0_min(q, n_phi=361, n_refine=101):
 
 
 def b0_bounds(p: AFAMParams = AFAMParams()):
-    """NOTES item 11 numbers (µm): lower bounds on b0 at X = 0, over the 0-50 µm workspace
+    """decision D11 numbers (µm): lower bounds on b0 at X = 0, over the 0-50 µm workspace
     (5⁴ input grid) and over the whole Table I grid (all 31,941 distinct relative geometries), and
     the upper bound a0 from 3-19; plus the chosen value."""
     X0 = np.zeros(4)

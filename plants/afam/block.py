@@ -24,15 +24,15 @@ class AFAMArm(Block):
     """AFAM arm kinematics as a co-simulation block (eqs. 3-4 ... 3-19).
 
     Inputs: stage displacements x1, y1, x2, y2 (m). Output ``tip`` (3,) in m, direct
-    feed-through. Parameters: Table I in m; ``b0`` = a0/2 (NOTES item 11) and ``tip_side`` = -1
-    (offset toward the substrate, NOTES item 12) as in :class:`plants.afam.AFAMParams`. Each
+    feed-through. Parameters: Table I in m; ``b0`` = a0/2 (decision D11) and ``tip_side`` = -1
+    (offset toward the substrate, decision D12) as in :class:`plants.afam.AFAMParams`. Each
     output call solves the 9×9 KKT system per instance (batched numba Newton of
     :mod:`plants.afam.kkt`, in µm internally for scaling) warm-started from the last solution; no
     states.
     """
 
     a0 = Parameter(_table_i("a0"), unit="m", min=0.0, source=_SRC)
-    b0 = Parameter(0.5 * _table_i("a0"), unit="m", min=0.0, source="NOTES item 11: a0/2")
+    b0 = Parameter(0.5 * _table_i("a0"), unit="m", min=0.0, source="decision D11: a0/2")
     c0 = Parameter(_table_i("c0"), unit="m", source=_SRC)
     d0 = Parameter(_table_i("d0"), unit="m", min=0.0, source=_SRC)
     h0 = Parameter(_table_i("h0"), unit="m", min=0.0, source=_SRC)
@@ -42,7 +42,7 @@ class AFAMArm(Block):
     xc2 = Parameter(_table_i("xc2"), unit="m", source=_SRC)
     yc2 = Parameter(_table_i("yc2"), unit="m", source=_SRC)
     tip_side = Parameter(-1.0, unit="1", description="-1: tip offset toward the substrate, +1: away",
-                         source="NOTES item 12")
+                         source="decision D12")
     x1 = Input(0.0, unit="m")
     y1 = Input(0.0, unit="m")
     x2 = Input(0.0, unit="m")

@@ -89,7 +89,7 @@ def add_parser(subparsers):
     s.add_argument("--plot", default=None, help="PNG path")
     s.add_argument("--save", default=None, help="write tips to this .npz")
     _common(s)
-    s = sub.add_parser("bounds", help="b0 feasibility bounds (NOTES item 11)")
+    s = sub.add_parser("bounds", help="b0 feasibility bounds (decision D11)")
     _common(s)
     s = sub.add_parser("figures", help="write PNGs like Figs. 3-3 ... 3-7 to a folder")
     s.add_argument("outdir")

@@ -38,8 +38,8 @@ TABLE_I = {
 class AFAMParams:
     """AFAM geometry in µm (Table I nominal values) plus the two choices the text leaves open.
 
-    ``b0`` (NOTES item 11): pivot-to-middle-control-point length, default a0/2 = 805 µm.
-    ``tip_side`` (NOTES item 12): -1 = tip offset c0 toward the substrate (default), +1 = away.
+    ``b0`` (decision D11): pivot-to-middle-control-point length, default a0/2 = 805 µm.
+    ``tip_side`` (decision D12): -1 = tip offset c0 toward the substrate (default), +1 = away.
     """
 
     a0: float = 1610.0

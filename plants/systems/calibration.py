@@ -21,7 +21,7 @@ displacement per burst settles within ~25 ms after the last pulse; the velocity 
 over the burst period ``N / rate + delay``. Simulating the burst and the settling (not the idle rest
 of the delay) makes one evaluation of all four tests one batched run of ~35 ms.
 
-Calibration (reported as a fit, NOTES item 6): the free parameters are the **actuator gain factor
+Calibration (reported as a fit, decision D6): the free parameters are the **actuator gain factor
 G** (multiplying the FEA gain K of eq. 4-19, i.e. the steady-state displacement per irradiance;
 the lumped physical model of Table II gives ~78× the FEA value, so G ~ 10²  is within the seed's own
 spread) and the **friction coefficient μ_s** (μ_d = 0.825 μ_s, the Table III ratio). They are

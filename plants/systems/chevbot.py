@@ -2,11 +2,11 @@
 
 ``chevbot_1d`` is the setting of Fig. 4-5 (section 4.4): a 5 kHz laser with peak irradiance
 1.74e7 W/m² on the actuator, the identified untethered transfer function (eq. 4-19, read as
-``K/(tau s + 1)``, NOTES item 1) giving the CTA displacement and force ``F = k d`` (NOTES item 3),
+``K/(tau s + 1)``, decision D1) giving the CTA displacement and force ``F = k d`` (decision D3),
 driving the two-mass stick-slip body (eqs. 4-6 … 4-10, Algorithm 4-1, Table III).
 
 The thesis does not give the pulse shape of its Simulink simulation; its behaviour needs a long
-"on" phase (NOTES item 10). ``duty`` (default 0.5: a square wave) selects that; ``duty=0`` with
+"on" phase (decision D10). ``duty`` (default 0.5: a square wave) selects that; ``duty=0`` with
 ``width`` (10–40 ns) is the rig's real pulse train. ``E_peak`` is the irradiance *during* a pulse;
 the average laser power follows from the spot size: ``P_avg = duty · E_peak · π w_x w_y / 8``
 (``w`` the 1/e² diameters; the peak of an elliptical Gaussian is ``2P/(π r_x r_y)``).
@@ -24,7 +24,7 @@ from cosim.library import Constant
 from plants import CTA, LaserSource, OptoThermalFirstOrder, OptoThermalLumped
 from plants.chevbot import ChevBot1D, ChevBot2D
 
-SPOT = (800e-6, 600e-6)          # 1/e² diameters, ChevBot (NOTES rig row)
+SPOT = (800e-6, 600e-6)          # 1/e² diameters, ChevBot (decision D14)
 E_FIG_4_5 = 1.74e7               # W/m², peak irradiance of the Fig. 4-5 simulation (section 4.4)
 
 

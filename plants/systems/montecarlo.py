@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from cosim import simulate
 
 from .chevbot import chevbot_2d
 
@@ -22,20 +21,13 @@ def friction_samples(n: int, seed: int = 0, low: float = 0.1, high: float = 0.3,
     return {"body.mu_s": mu, "body.mu_d": ratio * mu}
 
 
-def friction_monte_carlo(n: int = 16, duration: float = 2e-3, seed: int = 0, step: float = 1e-5, **system):
-    """Run ``n`` friction variants of ``chevbot_2d`` as one batched run; returns the Result."""
-    return simulate(chevbot_2d(**system), duration, step=step, n=n, values=friction_samples(n, seed),
-                    record=["body.x", "body.y", "body.theta"], interval=duration / 200, progress=None)
-
-
 def plot_trajectories(result, path, title="ChevBot 2D, friction Monte Carlo (cf. Fig. 4-9)"):
     """x-y trajectories of every instance (µm), starting at the origin."""
-    import matplotlib
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
     x = (result.batched("body.x") - result.batched("body.x")[0]) * 1e6
     y = (result.batched("body.y") - result.batched("body.y")[0]) * 1e6
-    fig, ax = plt.subplots(figsize=(6, 5))
+    fig = Figure(figsize=(6, 5))
+    ax = fig.add_subplot()
     for i in range(result.n):
         ax.plot(x[:, i], y[:, i], lw=1)
         ax.plot(x[-1, i], y[-1, i], "k.", ms=3)
@@ -48,5 +40,4 @@ def plot_trajectories(result, path, title="ChevBot 2D, friction Monte Carlo (cf.
     ax.legend()
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path

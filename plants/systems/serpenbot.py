@@ -43,7 +43,7 @@ tau_air (the plants default): tau = rho c t / h = 2.49 ms, gain (1 - R)/h = 4.8e
 (Alternative: the CTA footprint defaults of the ChevBot; same tau, A_l/A_r ratio from Table II.)
 
 **ETA per leg (5-1 … 5-7).** :class:`plants.eta.ETA` with the left / right presets of Tables V,
-VII (resonances 291 / 303 kHz, NOTES item 7). Its force ``F`` goes to the body's ``F_L`` / ``F_R``.
+VII (resonances 291 / 303 kHz, decision D7). Its force ``F`` goes to the body's ``F_L`` / ``F_R``.
 The body (:class:`plants.serpenbot.SerpenBotDynamics`) carries its own leg spring/damper with the
 same referred stiffness, so the ETA block here is the force law 5-1/5-3 with its own second-order
 state reported (``eta_*.d``).
@@ -250,7 +250,7 @@ def serpenbot(P_avg: float = 0.1, rate: float = 1000.0, offset=(0.0, 0.0), spot_
     ``P_avg`` [W] average laser power (block ``power``), ``rate`` [Hz] repetition rate,
     ``offset`` [m] spot centre (body frame by default, block ``spot``; :data:`LEFT_LEG` /
     :data:`RIGHT_LEG` irradiate one leg), ``laser_mode`` "pulsed" | "burst" | "cw", ``width`` /
-    ``duty`` pulse shape (NOTES item 10), ``adhesion`` [N] extra normal load dimple / left / right
+    ``duty`` pulse shape (decision D10), ``adhesion`` [N] extra normal load dimple / left / right
     (surface forces; 0 = gravity only, as printed), ``heat_gain`` multiplies the heated area A_l of
     both ETAs (1 = the 160 x 160 um region; the steady rise is proportional to it),
     ``calibrated=True`` takes :data:`DYNAMIC_CALIBRATED` (a fit) for adhesion and heat_gain.

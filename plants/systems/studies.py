@@ -8,7 +8,7 @@
   the Jacobian of the log-velocities that :func:`~plants.systems.calibration.calibrate` uses.
 * :func:`afam_grid_study` — the Table I uncertainty grid of the AFAM arm (seed 3.2.2, Fig. 3-5;
   4,084,101 variants in full), one KKT solve per variant through the :class:`plants.afam.AFAMArm`
-  block, the same grid and order as :func:`plants.afam_analysis.uncertainty_grid`.
+  block, the same grid and order as :func:`plants.afam.analysis.uncertainty_grid`.
 * :func:`power_friction_study` — ChevBot 1D friction and laser-power Monte Carlo (the sweep
   benchmark's study).
 
@@ -108,7 +108,7 @@ def afam_grid_study(subset: dict | None = None, X=(0.0, 0.0, 0.0, 0.0), chunk_si
     7, 7, 7, 7) in the order a0, c0, d0, h0, l0, xc1, yc1, xc2, yc2 (4,084,101 variants); ``subset``
     maps a name to fewer levels (1 = nominal). Metric: the tip [µm] (columns tip_um[0..2])."""
     from plants.afam import TABLE_I, AFAMParams
-    from plants.afam_analysis import GRID_ORDER
+    from plants.afam.analysis import GRID_ORDER
     p = AFAMParams()
     params = {}
     for name in GRID_ORDER:
