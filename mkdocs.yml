@@ -1,11 +1,16 @@
 site_name: microcosim
 site_description: Component-based co-simulation of laser-driven microrobots for the wafer-scale microfactory
 docs_dir: docs
+exclude_docs: |
+  reproduce.py
 site_dir: build/site
 strict: true
 nav:
   - Home: index.md
   - Engine: engine.md
+  - Studies (sweeps, Monte Carlo, Dask): studies.md
+  - Identification: identification.md
+  - Hardware in the loop: hardware.md
   - Modelling decisions: decisions.md
   - Reproducing the dissertation: reproduction.md
   - Performance: performance.md

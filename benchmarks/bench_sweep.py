@@ -15,7 +15,8 @@ the wall time the workers were not computing chunks, per chunk and as a fraction
 (``1 - Σ chunk compute / (workers · wall)``: dispatch, transfer, writing the Parquet file, idle tail)
 — the scaling efficiency ``T_local / (2 · T_dask)``, whether both datasets are equal, and the
 machine load (``os.getloadavg``) before and after, and the CPU share of each chunk's wall time
-(``time.process_time`` / wall inside the chunk: below 1 when other processes share the cores). Targets: overhead ≤ 5 % at chunks of ≥ 1 s of
+(``time.process_time`` / wall inside the chunk: below 1 when other processes share the cores). Targets: overhead ≤ 5 %
+at chunks of ≥ 1 s of
 work; efficiency ≥ 0.8 when the cores are idle.
 
 Run: ``python benchmarks/bench_sweep.py [--n 10000] [--chunk-size 625] [--duration 1e-3] [--repeats 1]``

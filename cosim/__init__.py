@@ -9,7 +9,8 @@ from ._version import __version__
 from .block import Block, Context, require
 from .diagram import Connection, Diagram, DiagramBuilder, PortRef
 from .engine import Engine
-from .errors import (AlgebraicLoopError, ContextError, ContractError, DeclarationError, DiagramError, LoopConvergenceError, MicrocosimError,
+from .errors import (AlgebraicLoopError, ContextError, ContractError, DeclarationError, DiagramError,
+                     LoopConvergenceError, MicrocosimError,
                      NonFiniteError, ParameterError, ShapeMismatchError, SimulationError,
                      StepRejectedError, UnconnectedInputError, UnitMismatchError)
 from .masters import GaussSeidel, Jacobi, Master, MultiRate, VariableStep, make_master
@@ -21,7 +22,8 @@ from .variables import Input, Local, Output, Parameter, State, Variable, Work, p
 __all__ = [
     "__version__",
     "Block", "Context", "require", "Connection", "Diagram", "DiagramBuilder", "PortRef", "Engine",
-    "AlgebraicLoopError", "ContextError", "ContractError", "DeclarationError", "DiagramError", "LoopConvergenceError", "MicrocosimError", "NonFiniteError",
+    "AlgebraicLoopError", "ContextError", "ContractError", "DeclarationError", "DiagramError",
+    "LoopConvergenceError", "MicrocosimError", "NonFiniteError",
     "ParameterError", "ShapeMismatchError", "SimulationError", "StepRejectedError",
     "UnconnectedInputError", "UnitMismatchError", "GaussSeidel", "Jacobi", "Master", "MultiRate",
     "VariableStep", "make_master", "Result", "Simulator", "as_diagram", "simulate", "TICK",

@@ -22,15 +22,19 @@ def _tarjan(nodes, edges) -> list[list]:
         if root in index:
             continue
         work = [(root, iter(edges.get(root, ())))]
-        index[root] = low[root] = counter[0]; counter[0] += 1
-        stack.append(root); on.add(root)
+        index[root] = low[root] = counter[0]
+        counter[0] += 1
+        stack.append(root)
+        on.add(root)
         while work:
             v, it = work[-1]
             advanced = False
             for w in it:
                 if w not in index:
-                    index[w] = low[w] = counter[0]; counter[0] += 1
-                    stack.append(w); on.add(w)
+                    index[w] = low[w] = counter[0]
+                    counter[0] += 1
+                    stack.append(w)
+                    on.add(w)
                     work.append((w, iter(edges.get(w, ()))))
                     advanced = True
                     break
@@ -44,7 +48,9 @@ def _tarjan(nodes, edges) -> list[list]:
             if low[v] == index[v]:
                 comp = []
                 while True:
-                    w = stack.pop(); on.discard(w); comp.append(w)
+                    w = stack.pop()
+                    on.discard(w)
+                    comp.append(w)
                     if w == v:
                         break
                 out.append(comp)
@@ -211,7 +217,8 @@ def exported_dependencies(d, ex: ExportedOutput) -> tuple[str, ...]:
         n = todo.pop()
         for m in reverse.get(n, ()):
             if m not in seen:
-                seen.add(m); todo.append(m)
+                seen.add(m)
+                todo.append(m)
     deps = []
     for name, inp in d.exported_inputs.items():
         if any((t.block, "in", t.port) in seen for t in inp.targets):

@@ -41,8 +41,10 @@ def to_dot(d) -> str:
         outs = "|".join(f"<o_{p}> {p}" for p in block.outputs) or " "
         out.append(f'  "{name}" [label="{{{{{ins}}}|{name}\\n{block.type_name}|{{{outs}}}}}"];')
     for c in d.connections:
-        label = "" if str(c).endswith(str(c.dst)) and c.src.index is None and c.dst.index is None else \
-            f' [label="{_index_text(c.src.index) if c.src.index else ""}→{_index_text(c.dst.index) if c.dst.index else ""}"]'
+        plain = str(c).endswith(str(c.dst)) and c.src.index is None and c.dst.index is None
+        src_i = _index_text(c.src.index) if c.src.index else ""
+        dst_i = _index_text(c.dst.index) if c.dst.index else ""
+        label = "" if plain else f' [label="{src_i}→{dst_i}"]'
         out.append(f'  "{c.src.block}":o_{c.src.port} -> "{c.dst.block}":i_{c.dst.port}{label};')
     for e in d.exported_inputs.values():
         out.append(f'  "in:{e.name}" [shape=cds, label="{e.name}"];')

@@ -35,6 +35,8 @@ from .realtime import make_pacer
 from .recording import RecordPoints, Recorder, Result, SignalSpec
 from .timebase import TICK, TimeRangeError, check_span, to_ticks
 
+log = logging.getLogger("microcosim")
+
 
 def _auto_name(system: Block) -> str:
     return getattr(system, "name", None) or system.type_name.lower()
@@ -537,8 +539,7 @@ def simulate(system: Block, t_end: float, *, step: float | None = None, master="
         except FusionError as e:
             if fuse != "auto":
                 raise
-            import logging
-            logging.getLogger("microcosim").info("not fused: %s", e)
+            log.info("not fused: %s", e)
     sim = Simulator(system, master=master, step=step, n=n, values=values, record=record,
                     interval=interval, output_dir=output_dir, progress=progress, inputs=inputs,
                     check=check, **options)
@@ -548,8 +549,7 @@ def simulate(system: Block, t_end: float, *, step: float | None = None, master="
         try:
             sim.close()
         except Exception as exc:    # noqa: BLE001 - never replace the error that ended the run
-            logging.getLogger("microcosim").warning("closing after a failed run: %s: %s",
-                                                    type(exc).__name__, exc)
+            log.warning("closing after a failed run: %s: %s", type(exc).__name__, exc)
         raise
     sim.close()
     return res

@@ -108,7 +108,8 @@ def _solarpede() -> str:
     rows = [["a) voltage (50 Hz)", fmt(V, vv, " V"),
              f"{trend(vv)}; v(8 V)/v(5 V) = {vv[-1] / vv[-2]:.2f} (V² gives 2.56)"],
             ["b) frequency (5 V)", fmt(f, vf, " Hz"),
-             f"{trend(vf)}; step per cycle {vf[3] / f[3] * 1e6:.2f} µm at 50 Hz, {vf[-1] / f[-1] * 1e6:.2f} µm at 400 Hz"],
+             f"{trend(vf)}; step per cycle {vf[3] / f[3] * 1e6:.2f} µm at 50 Hz, "
+             f"{vf[-1] / f[-1] * 1e6:.2f} µm at 400 Hz"],
             ["c) friction μ_s (μ_d = 0.825 μ_s)", fmt(mu, vm, ""), trend(vm)],
             ["conveyor payload (1, 10, 100 µg)", fmt([1, 10, 100], vp, " µg"),
              "moves against the crawler's direction" if (np.sign(vp) == -np.sign(vv[4])).all()

@@ -51,7 +51,8 @@ def kinematic():
     print(f"     held out: design 29 backward v {h['v_backward'] * 1e6:.2f} um/s vs -57 "
           f"(error {h['error'] * 1e6:+.2f} um/s, {h['rel_error'] * 100:+.1f} % of 57)")
     print(f"     held out: design 28 at 1000 Hz (Table VIII: straight) omega {h['omega_forward'] / DEG:+.3f} deg/s")
-    print("     design 29 turns (not fitted): " + ", ".join(f"{k} {v / DEG:.2f} deg/s" for k, v in c["design29"].items()))
+    turns = ", ".join(f"{k} {v / DEG:.2f} deg/s" for k, v in c["design29"].items())
+    print("     design 29 turns (not fitted): " + turns)
 
 
 def dynamic():

@@ -8,7 +8,8 @@ the system C compiler (``gcc``/``cc``) against the FMI headers that FMPy ships:
   RK4 substeps with event location as the in-process block, see :mod:`fmus.symbolic`) and *Model
   Exchange* (derivatives, event indicators, resets in ``fmi2NewDiscreteStates``).
 * **FMI 3.0**: the same two interfaces (event indicators are variables there); Co-Simulation
-  declares ``mightReturnEarlyFromDoStep``: when the importer allowed early return, ``fmi3DoStep`` stops at a state event (after applying the reset) and reports
+  declares ``mightReturnEarlyFromDoStep``: when the importer allowed early return, ``fmi3DoStep`` stops at a state
+  event (after applying the reset) and reports
   ``earlyReturn`` / ``lastSuccessfulTime``.
 
 Both support get/set of the FMU state (``canGetAndSetFMUstate``). The modelDescription (built with
@@ -168,7 +169,8 @@ def platform_dir(fmi_version: str) -> str:
     machine = _pf.machine().lower()
     if fmi_version.startswith("3"):
         arch = {"amd64": "x86_64", "arm64": "aarch64"}.get(machine, machine)
-        osn = {"linux": "linux", "darwin": "darwin", "win32": "windows"}[sys.platform if sys.platform != "linux2" else "linux"]
+        plat = sys.platform if sys.platform != "linux2" else "linux"
+        osn = {"linux": "linux", "darwin": "darwin", "win32": "windows"}[plat]
         return f"{arch}-{osn}"
     if sys.platform.startswith("linux"):
         return "linux64" if machine in ("x86_64", "amd64", "aarch64") else "linux32"

@@ -7,7 +7,8 @@ becomes an FMI 2.0 co-simulation FMU.
                   default_experiment={"stop": 1.0, "step": 1e-3})
 
 Inside the FMU, pythonfmu's native FMI layer runs a small ``Fmi2Slave`` (``resources/mc_slave_<guid>.py``)
-(module name unique per export) that unpickles the block (``resources/block.pkl``) and advances it as a one-block diagram with
+(module name unique per export) that unpickles the block (``resources/block.pkl``) and advances it as a one-block
+diagram with
 microcosim's own Gauss-Seidel master (batch n = 1), so announced time events are landed on and
 early returns are rolled back *inside* ``fmi2DoStep``; one ``fmi2DoStep(t, h)`` equals one master
 step ``h`` of the in-process block, hence identical results.

@@ -328,7 +328,8 @@ def read_ssp(path, *, extract_dir=None, validate: bool = True, loops: str = "err
                     b.set(f"{name}.{local}", val.strip().lower() in ("true", "1"))
                 else:
                     raise FmuError(f"{path}: parameter {pname!r} has unsupported type {kind}")
-    sys_kinds = {c.get("name"): c.get("kind") for c in system.findall(f"{_q('ssd', 'Connectors')}/{_q('ssd', 'Connector')}")}
+    connectors = system.findall(f"{_q('ssd', 'Connectors')}/{_q('ssd', 'Connector')}")
+    sys_kinds = {c.get("name"): c.get("kind") for c in connectors}
     conns = system.find(_q("ssd", "Connections"))
     exported_in: dict[str, list] = {}
     taken_ports: set = set()

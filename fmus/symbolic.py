@@ -90,16 +90,20 @@ class SymbolicBlock(Block):
         i = 0
         self._der = {}
         for n in pk["der"]:
-            self._der[n] = res[i]; i += 1
+            self._der[n] = res[i]
+            i += 1
         self._outs = []
         for n in pk["outs"]:
-            self._outs.append((n, res[i])); i += 1
+            self._outs.append((n, res[i]))
+            i += 1
         self._events = []
         for keys, direction in pk["events"]:
-            z = res[i]; i += 1
+            z = res[i]
+            i += 1
             reset = {}
             for k in keys:
-                reset[k] = res[i]; i += 1
+                reset[k] = res[i]
+                i += 1
             self._events.append((z, reset, direction))
         self._funcs = None
         self._maps = {}

@@ -3,11 +3,13 @@
 Each is a drop-in for the simulated block it stands for: same port names, shapes and units, so
 ``diagram.replace(name, hw_block)`` on a built-in system changes nothing else:
 
-| hardware block | replaces | inputs | outputs |
-|---|---|---|---|
-| :class:`LaserController` | ``plants.laser.LaserSource`` | ``P_avg``, ``shutter``, ``robot_pos``, ``robot_phi`` | ``power``, ``irradiance``, ``P_regions``, ``E_regions``, ``energy``, ``pulses`` (+ ``power_meas``, ``interlock_state``) |
-| :class:`StageController` | ``plants.stage.Stage`` (velocity mode) | ``v_cmd`` (m/s, 2) | ``pos``, ``vel``, ``encoder`` |
-| :class:`Tracker` | ``plants.camera.Camera`` | ``pos``, ``heading``, ``stage`` | ``px``, ``heading_meas``, ``in_view``, ``frame``, ``q_frame`` |
+* :class:`LaserController` replaces ``plants.laser.LaserSource``: inputs ``P_avg``, ``shutter``,
+  ``robot_pos``, ``robot_phi``; outputs ``power``, ``irradiance``, ``P_regions``, ``E_regions``,
+  ``energy``, ``pulses`` (plus ``power_meas``, ``interlock_state``).
+* :class:`StageController` replaces ``plants.stage.Stage`` (velocity mode): input ``v_cmd``
+  (m/s, 2); outputs ``pos``, ``vel``, ``encoder``.
+* :class:`Tracker` replaces ``plants.camera.Camera``: inputs ``pos``, ``heading``, ``stage``;
+  outputs ``px``, ``heading_meas``, ``in_view``, ``frame``, ``q_frame``.
 
 What the hardware cannot do is an error when the diagram is built or the run starts, never a
 silent zero: the rig's spot is fixed (``LaserController.offset`` is a parameter, so a connection to

@@ -18,6 +18,9 @@ from __future__ import annotations
 
 import os
 import time as _time
+from dataclasses import dataclass, field
+
+import numpy as np
 
 from cosim import Block
 
@@ -61,9 +64,6 @@ def send_signal(signum):
 
 
 # ---------------------------------------------------------------------------- the fault matrix
-from dataclasses import dataclass, field
-
-import numpy as np
 
 
 @dataclass

@@ -41,6 +41,8 @@ _WHERE = {
     "AFAMArm": "afam.block",
 }
 _SUBMODULES = ("contact", "presets")
+#: modules outside the physics blocks that define blocks too (listed by ``microcosim list --blocks``)
+_BLOCKS_ELSEWHERE = ("systems.serpenbot", "controllers.pid_rfl", "controllers.pose")
 
 __all__ = sorted(_WHERE) + list(_SUBMODULES)
 
@@ -49,7 +51,7 @@ def __getattr__(name):
     if name == "all_blocks":
         # the package with every block module imported: the "microcosim.blocks" entry point, so
         # that the registry's listing of Block subclasses sees them all
-        for mod in sorted(set(_WHERE.values())):
+        for mod in sorted(set(_WHERE.values())) + list(_BLOCKS_ELSEWHERE):
             importlib.import_module(f".{mod}", __name__)
         return sys.modules[__name__]
     if name in _SUBMODULES:

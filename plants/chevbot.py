@@ -138,7 +138,8 @@ class ChevBot1D(Block):
     ``t0``: the unloaded body, F = 0). decisions D5, D6, D8: see the module docstring.
     """
 
-    m1 = Parameter(TABLE_III_1D["m1"], unit="kg", min=0.0, description="mass of CTA and feet", source="Table III (1.095 ug)")
+    m1 = Parameter(TABLE_III_1D["m1"], unit="kg", min=0.0, description="mass of CTA and feet",
+                   source="Table III (1.095 ug)")
     m2 = Parameter(TABLE_III_1D["m2"], unit="kg", min=0.0, description="mass of frame and dimple (1D lumping)",
                    source="Table III, 1D row (3.3054 ug)")
     k = Parameter(TABLE_III_1D["k"], unit="N/m", min=0.0, description="CTA spring constant k_b", source="Table III")
@@ -149,12 +150,13 @@ class ChevBot1D(Block):
                      source="Table III")
     mu_d = Parameter(TABLE_III_1D["mu_d"], shape=(2,), min=0.0, description="dynamic friction [feet, dimple]",
                      source="Table III")
-    k_v = Parameter(TABLE_III_1D["k_v"], unit="N*s/m", shape=(2,), min=0.0, description="viscous friction [feet, dimple]",
+    k_v = Parameter(TABLE_III_1D["k_v"], unit="N*s/m", shape=(2,), min=0.0,
+                    description="viscous friction [feet, dimple]",
                     source="Table III")
     v_stribeck = Parameter(0.0, unit="m/s", shape=(2,), min=0.0,
                            description="Stribeck velocity (0: Coulomb, as printed)")
     eps_v = Parameter(0.0, unit="m/s", shape=(2,), min=0.0, description="Algorithm 4-1 stick threshold epsilon")
-    g = Parameter(GRAVITY, unit="m/s^2", description="gravity")
+    g = Parameter(GRAVITY, unit="m/s^2", min=0.0, description="gravity (magnitude, pointing down)")
     dt_internal = Parameter(5e-9, unit="s", min=1e-15, description="internal sub-step")
 
     def check_parameters(self, s):
@@ -344,7 +346,7 @@ class ChevBot2D(Block):
                      description="dynamic friction [foot 11, foot 12, dimple]")
     k_v = Parameter(TABLE_III_2D["k_v"], unit="N*s/m", shape=(3,), min=0.0, source="Table III")
     v_stribeck = Parameter(0.0, unit="m/s", shape=(3,), min=0.0)
-    g = Parameter(GRAVITY, unit="m/s^2")
+    g = Parameter(GRAVITY, unit="m/s^2", min=0.0, description="gravity (magnitude, pointing down)")
     dt_internal = Parameter(5e-9, unit="s", min=1e-15)
 
     def check_parameters(self, s):

@@ -47,7 +47,8 @@ def displacement(dL, L, theta):
 
 def displacement_printed(dL, L, theta):
     """Eq. 4-4 exactly as printed, ``sqrt(L^2 + 2 L dL - L cos^2 theta) - L sin theta``: dimensionally
-    inconsistent (``L cos^2 theta`` is a length, ``L^2`` an area), kept only to document decision D2 (it is not used by :class:`CTA`)."""
+    inconsistent (``L cos^2 theta`` is a length, ``L^2`` an area), kept only to document decision D2 (it is not used
+    by :class:`CTA`)."""
     dL, L, theta = np.asarray(dL, float), np.asarray(L, float), np.asarray(theta, float)
     return np.sqrt(L ** 2 + 2.0 * L * dL - L * np.cos(theta) ** 2) - L * np.sin(theta)
 

@@ -278,8 +278,13 @@ class LaserSource(Block):
     def _p_avg(self, s):
         """The average-power setting before saturation to [0, P_max]."""
         if self.power_from == "power":
-            return np.asarray(s.P_avg, dtype=np.float64)
-        return s.slope_eff * (s.current - s.I_th)
+            p = np.asarray(s.P_avg, dtype=np.float64)
+            if (p < 0).any():          # a power setting below zero is a wiring or sign error
+                i = int(np.flatnonzero(np.ravel(p) < 0)[0])
+                raise ParameterError(f"input 'P_avg' = {float(np.ravel(p)[i])!r} W (instance {i}) is negative; "
+                                     f"the average power setting must be >= 0")
+            return p
+        return s.slope_eff * (s.current - s.I_th)      # below threshold: no emission (saturates at 0)
 
     # ------------------------------------------------------------------ contract
     def output(self, s, t):

@@ -52,7 +52,8 @@ nature of surface forces" for the behaviour, and this parameter is where such fo
 
 **Default parameters.** The legs are Tables V/VII referred to the leg through the lever
 (:mod:`plants.eta`): leg mass ``m / beta^2``, stiffness ``N_s k_y / beta^2``, so the
-frame-fixed leg resonance is the 5-7 value (291 / 303 kHz). The damping is zeta = 0.05 (decision D5). The body mass is 11.8 x the two actuator masses (the frame/leg ratio of 5.2.2). The legs
+frame-fixed leg resonance is the 5-7 value (291 / 303 kHz). The damping is zeta = 0.05 (decision D5). The body mass is
+11.8 x the two actuator masses (the frame/leg ratio of 5.2.2). The legs
 sit at the rear corners of the 647 x 445 um body of 6.1, at (-323.5, +-222.5) um. The inertia is
 that of a uniform plate. These are the model's only sources; the seed gives no other numbers.
 

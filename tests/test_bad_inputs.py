@@ -497,3 +497,22 @@ print(json.dumps({{'rows': len(df), 'n': info['n'], 'unit': units['f.y'], 'last'
     got = json.loads(out.stdout)
     assert got["rows"] == 21 * 3 and got["n"] == 3 and got["unit"] == "K"
     np.testing.assert_allclose(got["last"], r.batched("f.y")[-1], rtol=1e-15)
+
+
+@pytest.mark.parametrize("setting, code, words", [
+    ("body.m1=0", 2, "m1 > 0 and m2 > 0"),
+    ("body.mu_d=[0.5,0.5]", 2, "mu_d <= mu_s"),
+    ("body.g=-9.81", 2, "below its minimum 0.0"),
+    ("power.value=-1", 1, "'P_avg' = -1.0 W (instance 0) is negative"),
+])
+def test_physical_nonsense_on_a_robot_is_refused(setting, code, words, tmp_path):
+    """Relations and ranges declared on the ChevBot blocks: no silent run with a massless body,
+    dynamic friction above static, gravity pointing up, or a negative laser power."""
+    from cosim.cli import main
+    import contextlib
+    import io
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        rc = main(["run", "chevbot_1d", "--duration", "1e-4", "--out", str(tmp_path / "o"), "--no-plot",
+                   "--quiet", "--set", setting])
+    assert rc == code and words in err.getvalue(), err.getvalue()

@@ -125,6 +125,14 @@ CASES = {
                                    0.02, 1e-3, {}),
     "plants.serpenbot.SerpenBotDynamics": (lambda: __import__("plants").SerpenBotDynamics(),
                                            {"F_L": wave(1e-5, 1e-5), "F_R": wave(0.5e-5, 1.3e-5)}, 3e-5, 1e-6, {}),
+    "plants.controllers.pose.PoseEstimator": (
+        lambda: __import__("plants.controllers.pose").controllers.pose.PoseEstimator(),
+        {"px": lambda t: np.array([320.0 + 100 * t, 240.0 - 50 * t]), "heading": wave(0.3, 0.1),
+         "q": lambda t: np.array([1e-4 * t, -2e-5]), "frame": lambda t: float(np.floor(t / 0.02))},
+        0.2, 1e-2, {}),
+    "plants.controllers.pose.OffsetToPixels": (
+        lambda: __import__("plants.controllers.pose").controllers.pose.OffsetToPixels(),
+        {"offset": lambda t: np.array([5e-5 * np.sin(20 * t), -3e-5])}, 0.2, 1e-2, {}),
     "plants.servo.VisualServo": (lambda: __import__("plants.servo").servo.VisualServo(),
                                  {"px": lambda t: np.array([10.0 + 100 * t, 20.0 - 50 * t]),
                                   "frame": lambda t: float(np.floor(t / 0.02)), "q": lambda t: np.array([1e-4 * t, 0.0])},

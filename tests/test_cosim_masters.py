@@ -102,7 +102,9 @@ def _pulse_exact(t):
     tau = np.maximum(t - 5.0, 0.0)
     out = []
     for s in np.atleast_1d(tau):
-        M = np.zeros((4, 4)); M[:3, :3] = A * s; M[:3, 3] = B * s
+        M = np.zeros((4, 4))
+        M[:3, :3] = A * s
+        M[:3, 3] = B * s
         out.append(expm(M)[:3, 3])
     return np.array(out)
 

@@ -80,7 +80,7 @@ def test_1e5_s_at_1_ms_final_time():
     np.testing.assert_array_equal(res.single("c.y"), [0, 500, 1000, 1500, 2000])
 
 
-@pytest.mark.skipif(not __import__("os").environ.get("MICROCOSIM_SLOW"), reason="1e8 steps: set MICROCOSIM_SLOW=1")
+@pytest.mark.slow          # 1e8 steps (minutes): run by the CI step `pytest -m slow`
 def test_1e5_s_at_1_ms_full_run():
     sim = Simulator(clock(), step=1e-3, interval=1e4, progress=False)
     res = sim.run(1e5)

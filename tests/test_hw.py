@@ -192,7 +192,6 @@ def test_hardware_blocks_refuse_batches_and_rollback():
 
 def test_free_running_tracker_follows_published_frames_and_trips_when_they_stop(channel):
     import threading
-    import time
 
     import can
 

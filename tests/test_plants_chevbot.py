@@ -269,7 +269,6 @@ def test_2d_spring_torque_option_conserves_energy():
         E = []
         for i in range(60):
             s.F = np.zeros(1)
-            e_perp = np.stack([-np.sin(s.theta_s), np.cos(s.theta_s)], 1)
             E.append(0.5 * s.m2 * (s.vel ** 2).sum(1) + 0.5 * (s.m11 + s.m12) * (s.v_feet_s ** 2).sum(1)
                      + 0.5 * s.I * s.omega_s ** 2 + 0.5 * s.k * (s.q ** 2).sum(1))
             body.step(s, i * 0.2e-6, 0.2e-6)

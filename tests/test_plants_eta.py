@@ -76,7 +76,10 @@ def test_propagation_matches_expm_with_ramp(zeta):
     B = np.array([0, wn ** 2])
     x0, v0, u0, u1 = 2e-7, -0.3, 1e-6, 0.5
     # augmented exact solution for u = u0 + u1 r
-    M = np.zeros((4, 4)); M[:2, :2] = A; M[:2, 2] = B; M[2, 3] = 1.0
+    M = np.zeros((4, 4))
+    M[:2, :2] = A
+    M[:2, 2] = B
+    M[2, 3] = 1.0
     z = expm(M * h) @ np.array([x0, v0, u0, u1])
     x, v = propagate_second_order(x0, v0, u0, u1, wn, zeta, h)
     assert x == pytest.approx(z[0], rel=1e-8, abs=1e-18)

@@ -92,7 +92,9 @@ def test_position_mode_time_optimal_profile(D):
         t1, T = v / a, d / v + v / a
         vp = v
     else:                                   # triangle
-        t1 = np.sqrt(d / a); T = 2 * t1; vp = a * t1
+        t1 = np.sqrt(d / a)
+        T = 2 * t1
+        vp = a * t1
     x = np.where(t < t1, 0.5 * a * t * t,
         np.where(t < T - t1, 0.5 * a * t1 * t1 + vp * (t - t1),
         np.where(t < T, d - 0.5 * a * (T - t) ** 2, d)))

@@ -366,7 +366,7 @@ def tffreq(data, poles: int | None = None, zeros: int = 0, *, modes: int | None 
     names = [f"a{i}" for i in range(1, n + 1)] + [f"b{j}" for j in range(m + 1)] + \
         (["delay"] if est_delay else [])
     est = TfEstimate(sys=control.tf(num, den), num=num, den=den, names=names, theta=theta, cov=cov,
-                     stderr=stderr, ci=ci, confidence=confidence, sigma=math.sqrt(s2) * (gs if isinstance(weight, str) and weight == "absolute" else 1.0),
+                     stderr=stderr, ci=ci, confidence=confidence, sigma=math.sqrt(s2) * _gain_scale(weight, gs),
                      delay=tau, delay_estimated=est_delay, hold="zoh", n_poles=n, n_zeros=m,
                      fit_percent=fit, fits=[fit], residuals=[resid], yhat=[Ghat], aic=aic, bic=bic,
                      cost=0.5 * ssr_w, n_samples=N, residual_test={}, experiments=[],
@@ -476,7 +476,8 @@ def _tffreq_modal(fr, k, weight, confidence, max_nfev, delay, positive_gains=Tru
         if len(pp) == k:
             Hr = rat.frequency_response(fr.f)[0]
             starts.append(np.array([[math.log(abs(q) / c), math.log(max(-q.real / abs(q), 1e-4)),
-                                     gx(float(np.abs(Hr).max()) * 2 * (-q.real / abs(q)) / gs / k)] for q in pp]).ravel())
+                                     gx(float(np.abs(Hr).max()) * 2 * (-q.real / abs(q)) / gs / k)]
+                                    for q in pp]).ravel())
     except (ValueError, np.linalg.LinAlgError):
         pass
     sols = [solve(x0) for x0 in starts]
@@ -520,8 +521,8 @@ def _tffreq_modal(fr, k, weight, confidence, max_nfev, delay, positive_gains=Tru
     V = max(float(r @ r) / (2 * N), 1e-300)
     ll = 2 * N * (math.log(2 * math.pi) + 1.0)
     est = TfEstimate(sys=control.tf(num, den), num=num, den=den, names=names, theta=theta, cov=cov,
-                     stderr=stderr, ci=ci, confidence=confidence, sigma=math.sqrt(s2) * (gs if isinstance(weight, str) and weight == "absolute" else 1.0), delay=0.0,
-                     delay_estimated=False, hold="zoh", n_poles=den.size - 1, n_zeros=num.size - 1,
+                     stderr=stderr, ci=ci, confidence=confidence, sigma=math.sqrt(s2) * _gain_scale(weight, gs),
+                     delay=0.0, delay_estimated=False, hold="zoh", n_poles=den.size - 1, n_zeros=num.size - 1,
                      fit_percent=fit, fits=[fit], residuals=[resid], yhat=[Ghat],
                      aic=2 * N * math.log(V) + 2 * p + ll, bic=2 * N * math.log(V) + p * math.log(2 * N) + ll,
                      cost=float(res.cost), n_samples=N, residual_test={}, experiments=[],
@@ -530,3 +531,9 @@ def _tffreq_modal(fr, k, weight, confidence, max_nfev, delay, positive_gains=Tru
                            "weight": weight if isinstance(weight, str) else "array"},
                      domain="frequency")
     return est
+
+
+def _gain_scale(weight, gs: float) -> float:
+    """The factor that takes the fitted noise level back to the data's scale: ``gs`` for absolute
+    weighting (the data were divided by it), 1 otherwise."""
+    return gs if isinstance(weight, str) and weight == "absolute" else 1.0

@@ -391,7 +391,8 @@ def estimate(block, data, params, *, initial: dict | None = None, values: dict |
     ``seed``, log-uniform within ``spread`` decades of it for positive parameters); with
     ``restart="auto"`` the random starts run only when the first fit is flagged (a bound, a
     non-identifiable direction) or explains less than half the output variation (fit < 50 %);
-    ``restart="always"`` runs them all. The lowest cost wins; all are in ``result.starts``. The result flags (``result.warnings``,
+    ``restart="always"`` runs them all. The lowest cost wins; all are in ``result.starts``. The result flags
+    (``result.warnings``,
     ``result.flagged``, and the report) parameters at or near a bound, non-identifiable
     directions (rank of the Jacobian in relative parameters) and starts that reached a better
     fit elsewhere than most.

@@ -151,7 +151,7 @@ class _Problem:
             ar = a[::-1]
             if b is None:
                 # state-variable-filter least squares (instruments = regressors)
-                rows_phi, rows_z, rhs = [], [], []
+                rows_phi, rhs = [], []
                 for g, yg, y in zip(self.grids(tau_n), self.ygrids, self.yn):
                     xi = propagate(Ac, en, g, self.foh)
                     psi = propagate(Ac, en, yg, True)

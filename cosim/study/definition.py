@@ -266,8 +266,8 @@ class Study:
                 vals[p.target or name] = self._per_instance(d, p.target or name, ns[name], m)
         for target, expr in self.derived.items():
             v = expressions.evaluate(expr, ns) if isinstance(expr, str) else resolve_callable(expr)(ns)
-            vals[target] = self._per_instance(d, target, np.broadcast_to(np.asarray(v, float),
-                                                                        (m,) + np.shape(v)[1:] if np.ndim(v) else (m,)), m)
+            full = (m,) + np.shape(v)[1:] if np.ndim(v) else (m,)
+            vals[target] = self._per_instance(d, target, np.broadcast_to(np.asarray(v, float), full), m)
         if self.seed_target:
             vals[self.seed_target] = self._per_instance(d, self.seed_target, np.asarray(seeds, float), m)
         return vals

@@ -17,7 +17,8 @@ Python                    TOML (``[parameters.NAME]``)                 values
 ========================  ==========================================  =========================
 
 Common options: ``target`` (the ``block.variable`` the value goes to; default: the parameter's
-name; ``""``: none — the parameter is used only in derived expressions), ``shape`` (e.g. ``(3,)``: three independent draws, one per element of a vector variable,
+name; ``""``: none — the parameter is used only in derived expressions), ``shape`` (e.g. ``(3,)``: three independent
+draws, one per element of a vector variable,
 stored as columns ``NAME[0]``, ``NAME[1]``, ...), ``group`` (grid only: parameters of one group
 advance together, zipped, instead of spanning a product — e.g. the rows of a table).
 """

@@ -47,7 +47,8 @@ control point ``b``, the pivot ``r = (xr, yr, h0)`` and four multipliers.
   3-16/3-18/3-19 suggested in the text (same roots, no iteration).
 
 IK. Three tip coordinates cannot fix four stage inputs: the seed's IK (3-13 ... 3-23) leaves one
-degree of freedom (3-20 ... 3-23 moreover force λ1 = 0, so they cannot be used as printed, decision D12). :func:`ik` solves the FK optimality system 3-4 ... 3-12 *together with* the tip
+degree of freedom (3-20 ... 3-23 moreover force λ1 = 0, so they cannot be used as printed, decision D12). :func:`ik`
+solves the FK optimality system 3-4 ... 3-12 *together with* the tip
 equations for ``(w, X)`` with CasADi, and closes the redundancy either by ``fix={"y2": value}``
 (one input held, a square 13×13 system) or, by default, by taking the inputs nearest to a reference
 ``x_ref`` (the exact form of the minimum-norm update of Algorithm 3-1's pseudo-inverse; the 25×25

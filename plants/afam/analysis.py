@@ -192,7 +192,8 @@ def b0_min(q, n_phi=361, n_refine=101):
         fine = phi[k][:, None] + np.linspace(-dphi, dphi, n_refine)[None, :]
         v2 = f(fine, qq)
         k2 = np.argmin(v2, axis=1)
-        fine2 = fine[np.arange(len(qq)), k2][:, None] + np.linspace(-2 * dphi / n_refine, 2 * dphi / n_refine, n_refine)[None, :]
+        half = 2 * dphi / n_refine
+        fine2 = fine[np.arange(len(qq)), k2][:, None] + np.linspace(-half, half, n_refine)[None, :]
         out[s:s + 2048] = f(fine2, qq).min(axis=1)
     return out.reshape(shp)
 

@@ -135,7 +135,8 @@ def run(args):
         plan = plan_line(args.target, args.X0, p, step=args.step)
         dev = float(np.max(np.linalg.norm(plan.tip - plan.via, axis=1)))
         _out(args, {"via_um": plan.via.tolist(), "X_um": plan.X.tolist(), "max_dev_um": dev},
-             f"{len(plan.t) - 1} steps over {plan.t[-1]:.3f} µm (last {plan.t[-1] - plan.t[-2] if len(plan.t) > 1 else 0:.3f} µm); "
+             f"{len(plan.t) - 1} steps over {plan.t[-1]:.3f} µm "
+             f"(last {plan.t[-1] - plan.t[-2] if len(plan.t) > 1 else 0:.3f} µm); "
              f"max |FK(IK) - via| = {dev:.2e} µm\nX_end = {plan.X[-1]}")
         if args.plot:
             an.plot_robot(plan, p, args.plot)
@@ -147,7 +148,8 @@ def run(args):
         ext = an.extent(tips)
         unit, k = ("µm", 1.0) if cmd == "workspace" else ("nm", 1e3)
         _out(args, {"extent_um": ext.tolist(), "runs": len(tips)},
-             f"{cmd}: {len(tips)} runs, extent {ext[0]*k:.3f} × {ext[1]*k:.3f} × {ext[2]*k:.3f} {unit}  [b0 = {p.b0} µm]")
+             f"{cmd}: {len(tips)} runs, extent {ext[0]*k:.3f} × {ext[1]*k:.3f} × {ext[2]*k:.3f} {unit}  "
+             f"[b0 = {p.b0} µm]")
         if args.plot:
             an.plot_cloud(tips, args.plot, title=f"AFAM tip {cmd}", unit=unit, scale=k,
                           projection="xy" if cmd == "workspace" else "xz")

@@ -281,7 +281,8 @@ class PIDNRFL(Block):
 
     def __init__(self, net: InverseNet):
         if not isinstance(net, InverseNet):
-            raise TypeError(f"PIDNRFL needs a trained InverseNet (plants.controllers.train_inverse), got {type(net).__name__}")
+            raise TypeError(f"PIDNRFL needs a trained InverseNet (plants.controllers.train_inverse), "
+                            f"got {type(net).__name__}")
         self.net = net
 
     def init(self, s, t0):

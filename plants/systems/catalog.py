@@ -149,7 +149,8 @@ register_system(SystemSpec(
     "SerpenBot (kinematic, calibrated) driven to the goals of Figs. 6-20a, 6-21a, 6-21b by the "
     "PID-N-RFL controller (6-25..6-27) with its inverse-kinematics network trained on random "
     "actions (6.3.3; needs torch for the training)",
-    duration=300.0, step=1.0 / 30.0, interval=1.0 / 30.0, n=len(EXPERIMENTS), values=lambda n: batch_values(list(EXPERIMENTS)[:n]),
+    duration=300.0, step=1.0 / 30.0, interval=1.0 / 30.0, n=len(EXPERIMENTS),
+    values=lambda n: batch_values(list(EXPERIMENTS)[:n]),
     record=_GOAL_RECORD,
     plots=[("SerpenBot PID-N-RFL to goal", ["drive.x", "drive.y", "ctrl.distance", "ctrl.action"])],
     postprocess=goal_summary))

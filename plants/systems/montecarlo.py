@@ -11,7 +11,6 @@ from __future__ import annotations
 import numpy as np
 
 
-from .chevbot import chevbot_2d
 
 
 def friction_samples(n: int, seed: int = 0, low: float = 0.1, high: float = 0.3, ratio: float = 0.9) -> dict:

@@ -126,8 +126,8 @@ def goal_summary(res, out=None, window: float = 60.0):
     last = t >= t[-1] - window
     reach = [float(t[np.argmax(col <= 0.5 * MM)]) if np.any(col <= 0.5 * MM) else None for col in dist.T]
     summary = {"time_within_0.5mm_s": reach,
-               "steady_distance_mm_min_mean_max": [[round(float(f(col[last])) / MM, 3) for f in (np.min, np.mean, np.max)]
-                                                   for col in dist.T]}
+               "steady_distance_mm_min_mean_max": [
+                   [round(float(f(col[last])) / MM, 3) for f in (np.min, np.mean, np.max)] for col in dist.T]}
     if out is not None:
         summary["trajectory_plot"] = str(plot_goal(res, out / "goal_trajectory.png"))
     return summary
