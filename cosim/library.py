@@ -433,3 +433,25 @@ class Signal(Block):
             return None
         later = self.times[self.times > t + HALF_TICK]
         return float(later[0]) if later.size else None
+
+
+class Schedule(Block):
+    """Piecewise-constant signal: ``values[j]`` from ``times[j]`` on (``values[0]`` before
+    ``times[0]``); every switch is a time event. ``times`` (K,) increasing, ``values`` (K,)."""
+
+    def __init__(self, times, values, unit: str = "1"):
+        times, values = np.asarray(times, float), np.asarray(values, float)
+        if times.ndim != 1 or times.shape != values.shape or np.any(np.diff(times) <= 0):
+            raise ValueError("Schedule: times and values must be 1-D of equal length, times increasing")
+        K = times.size
+        self.declare("times", Parameter(times, unit="s", shape=(K,), description="switch times"))
+        self.declare("values", Parameter(values, unit=unit, shape=(K,), description="value from each switch on"))
+        self.declare("y", Output(unit=unit, depends_on=()))
+
+    def output(self, s, t):
+        j = np.sum(s.times <= t + HALF_TICK, axis=1) - 1
+        s.y = np.take_along_axis(s.values, np.maximum(j, 0)[:, None], axis=1)[:, 0]
+
+    def next_event(self, s, t):
+        later = s.times[s.times > t + HALF_TICK]
+        return float(later.min()) if later.size else None

@@ -21,7 +21,7 @@ if TYPE_CHECKING:  # what IDEs and type checkers see
     from .eta import ETA  # noqa: F401
     from .laser import BURST, CW, PULSED, LaserSource, gaussian_rect_power  # noqa: F401
     from .serpenbot import DifferentialDrive, LegSpeeds, SerpenBotDynamics  # noqa: F401
-    from .servo import VisualServo  # noqa: F401
+    from .servo import SpotTracker, VisualServo  # noqa: F401
     from .solarpede import SolarPede  # noqa: F401
     from .stage import Stage  # noqa: F401
     from .thermal import OptoThermalFirstOrder, OptoThermalLumped  # noqa: F401
@@ -33,7 +33,7 @@ _WHERE = {
     "CTA": "cta",
     "Camera": "camera",
     "Stage": "stage",
-    "VisualServo": "servo",
+    "VisualServo": "servo", "SpotTracker": "servo",
     "ETA": "eta",
     "SerpenBotDynamics": "serpenbot", "LegSpeeds": "serpenbot", "DifferentialDrive": "serpenbot",
     "SolarPede": "solarpede",
@@ -42,7 +42,7 @@ _WHERE = {
 }
 _SUBMODULES = ("contact", "presets")
 #: modules outside the physics blocks that define blocks too (listed by ``microcosim list --blocks``)
-_BLOCKS_ELSEWHERE = ("systems.serpenbot", "controllers.pid_rfl", "controllers.pose")
+_BLOCKS_ELSEWHERE = ("controllers.pid_rfl", "controllers.pose")
 
 __all__ = sorted(_WHERE) + list(_SUBMODULES)
 

@@ -64,7 +64,7 @@ from cosim import Block, Input, Output, Parameter, Work
 
 from .camera import camera_matrix, hash_uniform
 
-__all__ = ["VisualServo", "broyden_update", "p_law", "rotation_image", "homogeneous_offset",
+__all__ = ["VisualServo", "SpotTracker", "broyden_update", "p_law", "rotation_image", "homogeneous_offset",
            "spot_offset", "clip_offset"]
 
 
@@ -221,3 +221,20 @@ class VisualServo(Block):
             s.sv = s.tent
             s.tent = None
         return None
+
+
+class SpotTracker(Block):
+    """Laser-spot offset from the robot frame to the lab frame, eqs. 6-23 / 6-24 in metres:
+    ``offset = pos + R(phi) s_Ro`` (R the CCW rotation of the robot heading, lab frame with y up;
+    the printed 6-24 matrix acts in image coordinates, see :mod:`plants.servo`). Direct feed-through."""
+
+    s_Ro = Input(np.zeros(2), unit="m", shape=(2,), description="spot offset in the robot frame")
+    pos = Input(np.zeros(2), unit="m", shape=(2,), description="robot centre, lab frame")
+    phi = Input(0.0, unit="rad", description="robot heading, CCW")
+    offset = Output(unit="m", shape=(2,), depends_on=("s_Ro", "pos", "phi"), description="spot centre, lab")
+
+    def output(self, s, t):
+        c, sn = np.cos(s.phi), np.sin(s.phi)
+        x = s.pos[:, 0] + c * s.s_Ro[:, 0] - sn * s.s_Ro[:, 1]
+        y = s.pos[:, 1] + sn * s.s_Ro[:, 0] + c * s.s_Ro[:, 1]
+        s.offset = np.stack([x, y], axis=1)

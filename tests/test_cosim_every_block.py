@@ -141,9 +141,9 @@ CASES = {
                                    0.2, 1e-3, {}),
     "plants.stage.Stage": (lambda: __import__("plants").Stage(), {"v_cmd": lambda t: np.array([1e-4, -2e-4])},
                            0.05, 1e-3, {}),
-    "plants.systems.serpenbot.Schedule": (lambda: __import__("plants.systems.serpenbot").systems.serpenbot.Schedule(
+    "cosim.library.Schedule": (lambda: __import__("cosim.library").library.Schedule(
         [0.0, 0.01, 0.02], [1.0, 2.0, 3.0]), {}, 0.03, 1e-3, {}),
-    "plants.systems.serpenbot.SpotTracker": (lambda: __import__("plants.systems.serpenbot").systems.serpenbot.SpotTracker(),
+    "plants.servo.SpotTracker": (lambda: __import__("plants.servo").servo.SpotTracker(),
                                              {"pos": lambda t: np.array([t * 1e-3, 0.0]), "phi": wave(0.5, 0.1),
                                               "s_Ro": lambda t: np.array([1e-5, 2e-5])}, 0.05, 1e-3, {}),
     "plants.thermal.OptoThermalFirstOrder": (lambda: __import__("plants").OptoThermalFirstOrder(),

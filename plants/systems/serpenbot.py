@@ -97,13 +97,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from cosim import Block, DiagramBuilder, Input, Output, Parameter, simulate
-from cosim.timebase import HALF_TICK
-from cosim.library import Constant, Mux
+from cosim import DiagramBuilder, simulate
+from cosim.library import Constant, Mux, Schedule
 from plants import ETA, LaserSource, OptoThermalLumped
 from plants.eta import PRESET_LEFT, PRESET_RIGHT
 from plants.presets import LASER_RIG
 from plants.serpenbot import TABLE_VIII, DifferentialDrive, LegSpeeds, SerpenBotDynamics, leg_speed
+from plants.servo import SpotTracker
 
 __all__ = ["serpenbot", "serpenbot_kinematic", "SpotTracker", "REGIONS", "LEFT_LEG", "RIGHT_LEG",
            "BODY", "LEG_DISTANCE", "SPOT", "ETA_SIZE", "CALIBRATED", "FIT_TARGETS", "HELD_OUT", "kinematic_rates",
@@ -153,45 +153,6 @@ DYNAMIC_CALIBRATED = {"adhesion": LEG_ADHESION, "heat_gain": 11.46, "P_avg": 0.1
 #: 68 um/s). The fitted zeta > 1: no resonance peak is left, only the roll-off of 6-9.
 #: Regenerate with ``calibrate_kinematic()`` (values below are its output, rounded to 4 digits).
 CALIBRATED = {"K_l": (2.910e-2, 7.458e-2), "zeta": 1.152, "P_avg": 0.1}
-
-
-class SpotTracker(Block):
-    """Laser-spot offset from the robot frame to the lab frame, eqs. 6-23 / 6-24 in metres:
-    ``offset = pos + R(phi) s_Ro`` (R the CCW rotation of the robot heading, lab frame with y up;
-    the printed 6-24 matrix acts in image coordinates, see :mod:`plants.servo`). Direct feed-through."""
-
-    s_Ro = Input(np.zeros(2), unit="m", shape=(2,), description="spot offset in the robot frame")
-    pos = Input(np.zeros(2), unit="m", shape=(2,), description="robot centre, lab frame")
-    phi = Input(0.0, unit="rad", description="robot heading, CCW")
-    offset = Output(unit="m", shape=(2,), depends_on=("s_Ro", "pos", "phi"), description="spot centre, lab")
-
-    def output(self, s, t):
-        c, sn = np.cos(s.phi), np.sin(s.phi)
-        x = s.pos[:, 0] + c * s.s_Ro[:, 0] - sn * s.s_Ro[:, 1]
-        y = s.pos[:, 1] + sn * s.s_Ro[:, 0] + c * s.s_Ro[:, 1]
-        s.offset = np.stack([x, y], axis=1)
-
-
-class Schedule(Block):
-    """Piecewise-constant signal: ``values[j]`` from ``times[j]`` on (``values[0]`` before
-    ``times[0]``); every switch is a time event. ``times`` (K,) increasing, ``values`` (K,)."""
-
-    def __init__(self, times, values, unit: str = "1"):
-        times, values = np.asarray(times, float), np.asarray(values, float)
-        if times.ndim != 1 or times.shape != values.shape or np.any(np.diff(times) <= 0):
-            raise ValueError("Schedule: times and values must be 1-D of equal length, times increasing")
-        K = times.size
-        self.declare("times", Parameter(times, unit="s", shape=(K,), description="switch times"))
-        self.declare("values", Parameter(values, unit=unit, shape=(K,), description="value from each switch on"))
-        self.declare("y", Output(unit=unit, depends_on=()))
-
-    def output(self, s, t):
-        j = np.sum(s.times <= t + HALF_TICK, axis=1) - 1
-        s.y = np.take_along_axis(s.values, np.maximum(j, 0)[:, None], axis=1)[:, 0]
-
-    def next_event(self, s, t):
-        later = s.times[s.times > t + HALF_TICK]
-        return float(later.min()) if later.size else None
 
 
 def fig_5_9a_schedule(forward=20.0):
