@@ -19,7 +19,7 @@ diagram.
 
 from __future__ import annotations
 
-import importlib
+from ..lazy import lazy_exports
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:  # what IDEs and type checkers see; at run time the names load on first use (PEP 562)
@@ -46,14 +46,4 @@ __all__ = ["Experiment", "as_experiments", "read_csv", "TfEstimate", "arx", "res
            "FrequencyResponse", "frf_from_periodic", "read_frf_csv", "tffreq"]
 
 
-def __getattr__(name):
-    mod = _WHERE.get(name)
-    if mod is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(f".{mod}", __name__), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__():
-    return sorted(set(globals()) | set(_WHERE))
+__getattr__, __dir__ = lazy_exports(__name__, _WHERE)
