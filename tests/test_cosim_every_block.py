@@ -10,11 +10,13 @@ factor (1, 1.07, 0.93) — a common factor keeps relations such as ``mu_d <= mu_
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 
 from cosim import per_instance, simulate
-from cosim.registry import block_classes
 
 N = 3
 FACTORS = np.array([1.0, 1.07, 0.93])
@@ -107,6 +109,7 @@ CASES = {
     "hw.blocks.LaserController": HW,
     "hw.blocks.StageController": HW,
     "hw.blocks.Tracker": HW,
+    "hw.faults.FaultInjector": "fault-injection harness: fires one host-side action per run (no per-instance model)",
     "plants.camera.Camera": (lambda: __import__("plants").Camera(),
                              {"pos": lambda t: np.array([1e-3 * t, -2e-3 * t]), "heading": wave(0.3, 0.1)},
                              0.2, 1e-3, {}),
@@ -125,6 +128,14 @@ CASES = {
                                    0.02, 1e-3, {}),
     "plants.serpenbot.SerpenBotDynamics": (lambda: __import__("plants").SerpenBotDynamics(),
                                            {"F_L": wave(1e-5, 1e-5), "F_R": wave(0.5e-5, 1.3e-5)}, 3e-5, 1e-6, {}),
+    "cosim.ident.excitation.PRBS": (lambda: __import__("cosim.ident.excitation").ident.excitation.PRBS(
+        low=0.0, high=2.0, clock=1e-3, order=5), {}, 0.05, 1e-4, {}),
+    "cosim.ident.excitation.Multisine": (lambda: __import__("cosim.ident.excitation").ident.excitation.Multisine(
+        f_min=10.0, f_max=200.0, period=0.1), {}, 0.05, 1e-4, {}),
+    "cosim.ident.excitation.Chirp": (lambda: __import__("cosim.ident.excitation").ident.excitation.Chirp(
+        f0=10.0, f1=200.0, period=0.05), {}, 0.05, 1e-4, {}),
+    "cosim.ident.excitation.StepTrain": (lambda: __import__("cosim.ident.excitation").ident.excitation.StepTrain(
+        [0.0, 1.0, -0.5], 0.01), {}, 0.05, 1e-4, {}),
     "plants.controllers.pose.PoseEstimator": (
         lambda: __import__("plants.controllers.pose").controllers.pose.PoseEstimator(),
         {"px": lambda t: np.array([320.0 + 100 * t, 240.0 - 50 * t]), "heading": wave(0.3, 0.1),
@@ -158,7 +169,12 @@ CASES = {
 
 
 def _all_classes():
-    return sorted(block_classes())
+    """The registry's block classes as a fresh interpreter lists them (not depending on which
+    modules other tests happened to import first)."""
+    out = subprocess.run([sys.executable, "-c", "from cosim.registry import block_classes\n"
+                          "print('\\n'.join(block_classes()))"], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    return sorted(out.stdout.split())
 
 
 def test_every_block_class_has_a_case():
