@@ -13,7 +13,8 @@ from plants.cta import (chevron_stiffness, displacement, displacement_linear, di
 from plants.presets import (FEA_IRRADIANCE, TABLE_II, TABLE_III_CTA, cta_geometry, cta_values)
 
 ALPHA, L, THETA = 2.6e-6, 200.25e-6, np.radians(2.860)
-SEED = "/work/shared/seed/000_3c3c29c625fa24d9.txt"
+#: Tables II and III as printed in the dissertation (an excerpt of its text, kept with the tests)
+SEED = os.path.join(os.path.dirname(__file__), "data", "seed_tables_II_III.txt")
 
 
 def _direct_longdouble(dT):
@@ -136,11 +137,10 @@ SEED_ROWS = {"l_b": "Beam Length", "W_b": "Beam width", "tau_b": "Beam thickness
              "b": "Damping", "k_b": "Spring constant", "l_0": "Original CTA length"}
 
 
-@pytest.mark.skipif(not os.path.exists(SEED), reason="seed text not available")
 def test_presets_match_the_seed_text():
     with open(SEED, encoding="utf-8") as f:
         text = f.read()
-    tables = text[text.index("TABLE II."):text.index("Figure 4-5 Friction")]
+    tables = text
     rows = {}
     for line in tables.splitlines():
         parts = line.split("\t")
