@@ -499,6 +499,25 @@ print(json.dumps({{'rows': len(df), 'n': info['n'], 'unit': units['f.y'], 'last'
     np.testing.assert_allclose(got["last"], r.batched("f.y")[-1], rtol=1e-15)
 
 
+def test_result_opens_in_polars_without_microcosim(tmp_path):
+    """The README's polars recipe, in a process where microcosim cannot be imported."""
+    pytest.importorskip("polars")
+    path, r = _good_file(tmp_path, n=3, rows=20)
+    code = f"""
+import sys, json
+sys.modules['cosim'] = None
+import polars as pl
+df = pl.read_ipc_stream({str(path)!r})
+last = df.filter(pl.col('time') == df['time'].max()).sort('instance')['f.y'].to_list()
+print(json.dumps({{'rows': df.height, 'columns': df.columns, 'last': last}}))
+"""
+    out = subprocess.run([sys.executable, "-I", "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    got = json.loads(out.stdout)
+    assert got["rows"] == 21 * 3 and {"time", "instance", "f.y"} <= set(got["columns"])
+    np.testing.assert_allclose(got["last"], r.batched("f.y")[-1], rtol=1e-15)
+
+
 @pytest.mark.parametrize("setting, code, words", [
     ("body.m1=0", 2, "m1 > 0 and m2 > 0"),
     ("body.mu_d=[0.5,0.5]", 2, "mu_d <= mu_s"),
