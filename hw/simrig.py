@@ -51,12 +51,13 @@ CENTER = np.array([320.0, 240.0])
 class SimulatedRig:
     def __init__(self, channel: str = "microcosim", interface: str = "virtual", dbc=None, *,
                  v_max=4e-4, a_max=2e-2, faults: dict | None = None, camera: dict | None = None,
-                 log_path: str | None = None, serve: bool = False, silent: tuple = (), laser_fault: int = 0):
+                 log_path: str | None = None, serve: bool = False, silent: tuple = (), laser_fault: int = 0,
+                 stage_start=(0.0, 0.0)):
         self.db = load_database(dbc)
         self.hub = CanHub(channel) if serve else None
         self.bus = open_bus(interface, channel)
         self.v_max, self.a_max = np.full(2, v_max), np.full(2, a_max)
-        self.x, self.v = np.zeros(2), np.zeros(2)
+        self.x, self.v = np.array(stage_start, float).reshape(2), np.zeros(2)   # stage position [m]
         f = dict(faults or {})
         f.setdefault("silent", tuple(silent))
         f.setdefault("laser_fault", laser_fault)

@@ -280,6 +280,39 @@ def test_the_rig_tracker_replaces_the_camera(small_net):
         d.replace("camera", Constant(0.0))
 
 
+def test_loop_closes_through_the_rig_tracker_and_stage(small_net, tmp_path):
+    """The goal loop with the rig's tracker and stage swapped in, against the simulated rig in its own
+    process (its stage started under the robot): the robot stays in view, the pose the controller
+    sees matches the all-simulated loop to about a micrometre over 3 s (the rig's stage has its own
+    speed and acceleration limits, so the stage paths differ by tens of micrometres)."""
+    pytest.importorskip("cantools")
+    import os
+    import tempfile
+    from cosim import simulate
+    from hw import Interlock, StageController, Tracker
+    from hw.simrig import RigProcess
+    from plants.systems.serpenbot_camera import CAMERA_RECORD, camera_start_values, serpenbot_goal_camera
+    start = np.array([[1e-3, 2e-3, 0.3]])
+    goal = start[:, :2] + 1e-3 * np.array([[np.cos(0.3), np.sin(0.3)]])
+    vals = {**camera_start_values(start, goal), "ctrl.tolerance": 0.25e-3}
+    rec = CAMERA_RECORD + ["camera.in_view"]
+    d = serpenbot_goal_camera(small_net)
+    sim = simulate(d, 3.0, step=1 / 30, record=rec, values=vals)
+    sock = os.path.join(tempfile.gettempdir(), f"mcsim-goal-{os.getpid()}.sock")
+    with RigProcess(sock, stage_start=list(-start[0, :2])):
+        kw = dict(channel=sock, interface="unix", interlock=Interlock(watchdog=0.5, reply_timeout=0.5))
+        rig = d.replace("camera", Tracker(**kw)).replace("stage", StageController(**kw))
+        real = simulate(rig, 3.0, step=1 / 30, record=rec,
+                        values={k: v for k, v in vals.items() if not k.startswith(("camera.", "stage."))})
+    np.testing.assert_array_equal(real.batched("camera.in_view"), sim.batched("camera.in_view"))
+    assert real.batched("camera.in_view")[1:].min() == 1.0          # in view from the first frame on
+    for name in ("est.x", "est.y"):
+        np.testing.assert_allclose(real.batched(name), sim.batched(name), rtol=0, atol=5e-6, err_msg=name)
+    for name in ("drive.x", "drive.y"):
+        np.testing.assert_allclose(real.batched(name), sim.batched(name), rtol=0, atol=1e-6, err_msg=name)
+    assert np.abs(real.batched("stage.pos") - sim.batched("stage.pos")).max() < 5e-5
+
+
 def test_eval_metrics_over_random_pairs(small_net, tmp_path):
     """Ideal-pose loop over 4 random pairs at 1-2 mm: metrics consistent with the trajectories;
     the plot is written."""

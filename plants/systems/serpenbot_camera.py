@@ -24,8 +24,9 @@ servo's lag), not where the controller asks, and the controller sees the pose as
 
 ``diagram.replace("camera", hw.Tracker(...))`` builds: the rig's tracker has the camera's ports
 (in lock-step with a simulated rig it forwards the simulated pose; on a bench it images the real
-robot). :func:`tracker_ports_missing` lists the ports a replacement block lacks (none for the
-Tracker; the test suite checks that the swap builds).
+robot). It images the robot relative to the rig's own stage, so swap ``hw.StageController`` in
+for ``stage`` too. :func:`tracker_ports_missing` lists the ports a replacement block lacks (none
+for the Tracker).
 """
 
 from __future__ import annotations
