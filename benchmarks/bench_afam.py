@@ -19,11 +19,9 @@ Target: the full grid in ≤ 10 s on 2 cores.
 
 import os
 
-for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_v, "1")      # BLAS pinned (numba's own threads still run the kernel)
+from _bench import median_time  # noqa: E402
 
 import argparse  # noqa: E402
-import statistics  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 
@@ -33,16 +31,6 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 
 from plants.afam import AFAMParams, fk, fk_casadi, solve_kkt  # noqa: E402
 from plants.afam import analysis as an  # noqa: E402
-
-
-def _median_time(fn, repeats):
-    ts = []
-    out = None
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        out = fn()
-        ts.append(time.perf_counter() - t0)
-    return statistics.median(ts), out
 
 
 def main(argv=None):
@@ -60,16 +48,16 @@ def main(argv=None):
     an.uncertainty_grid(p, subset={k: 1 for k in an.GRID_ORDER})        # JIT warm-up
 
     rows = []
-    t_a0c0, g = _median_time(lambda: an.uncertainty_grid(p, reuse="a0c0"), args.repeats)
+    t_a0c0, g = median_time(lambda: an.uncertainty_grid(p, reuse="a0c0"), args.repeats)
     rows.append(("ours a0c0 (default)", g.runs, g.kkt_solves, t_a0c0))
     tips = g.tips
-    t_tr, gt = _median_time(lambda: an.uncertainty_grid(p, reuse="translation"), args.repeats)
+    t_tr, gt = median_time(lambda: an.uncertainty_grid(p, reuse="translation"), args.repeats)
     rows.append(("ours translation", gt.runs, gt.kkt_solves, t_tr))
     d_tr = float(np.abs(gt.tips - tips).max())
     del gt
     d_none = None
     if not args.skip_none:
-        t_none, gn = _median_time(lambda: an.uncertainty_grid(p, reuse="none"), 1)
+        t_none, gn = median_time(lambda: an.uncertainty_grid(p, reuse="none"), 1)
         rows.append(("ours none (1 solve/run)", gn.runs, gn.kkt_solves, t_none))
         d_none = float(np.abs(gn.tips - tips).max())
         del gn
@@ -96,7 +84,7 @@ def main(argv=None):
     q = np.stack([M[3], M[4], M[5], M[6], np.full(M[0].size, p.b0), M[0], M[1], M[2]], axis=1)
     sel = rng.choice(len(q), args.numpy_sample, replace=False)
     w0 = fk(np.zeros(4), p).w[0]
-    t_np_s, (wn, _) = _median_time(lambda: solve_kkt(q[sel], w0, backend="numpy"), 1)
+    t_np_s, (wn, _) = median_time(lambda: solve_kkt(q[sel], w0, backend="numpy"), 1)
     wb, _ = solve_kkt(q[sel], w0, backend="numba")
     d_np = float(np.abs(wn[:, :5] - wb[:, :5]).max())
     t_np = t_np_s / len(sel) * len(q)

@@ -16,9 +16,9 @@ Run: ``python benchmarks/bench_contact.py [--repeats 5]``.
 
 import argparse
 import os
-import statistics
 import sys
-import time
+
+from _bench import median_time
 
 import numpy as np
 
@@ -32,6 +32,11 @@ F_DRIVE = 20e-6          # N, square wave amplitude
 FREQ = 5e3               # Hz
 MU_UNEVEN = np.array([0.39, 0.3, 0.3])
 
+
+
+def median_s(fn, repeats):
+    """Median wall time [s] of ``repeats`` calls of ``fn()``."""
+    return median_time(fn, repeats)[0]
 
 def _square(n):
     return lambda t: np.full(n, F_DRIVE if (t * FREQ) % 1.0 < 0.5 else 0.0)
@@ -90,15 +95,6 @@ def _make_loop():
     return loop
 
 
-def _median(fn, repeats):
-    ts = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t0)
-    return statistics.median(ts)
-
-
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=5)
@@ -111,8 +107,8 @@ def main(argv=None):
     loop(P, 1, True, res_f)
     loop(P, 1, False, res_c)
     reps = 50
-    tf = _median(lambda: loop(P, reps, True, res_f), args.repeats) / (reps * len(P))
-    tc = _median(lambda: loop(P, reps, False, res_c), args.repeats) / (reps * len(P))
+    tf = median_s(lambda: loop(P, reps, True, res_f), args.repeats) / (reps * len(P))
+    tc = median_s(lambda: loop(P, reps, False, res_c), args.repeats) / (reps * len(P))
     both_slip = np.mean((res_f[:, 3] == 0) & (res_f[:, 4] == 0))
     sc = np.sqrt(P[:, [0, 0, 1]])
     diff = np.max(np.abs(res_f[:, :3] - res_c[:, :3]) * sc) / np.max(np.abs(P[:, 2:5]) * sc)
@@ -125,7 +121,7 @@ def main(argv=None):
     for label, mu in (("sliding, uneven feet", MU_UNEVEN), ("mostly stuck (mu x 100)", 100 * MU_UNEVEN)):
         for n in (1, 8):
             t_end = 0.4e-3
-            dt = _median(lambda: run_2d(_square(n), t_end, 1e-6, n=n, mu_s=mu, mu_d=mu),
+            dt = median_s(lambda: run_2d(_square(n), t_end, 1e-6, n=n, mu_s=mu, mu_d=mu),
                          max(1, args.repeats // 2))
             print(f"  {label:25s} n={n}: {dt / (t_end * 1e3) / n:6.3f}")
 

@@ -15,8 +15,7 @@ Run: ``python benchmarks/bench_fig49.py [--dt 2e-8] [--workers 2] [--verify 2e-3
 
 import os
 
-for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_v, "1")
+import _bench  # noqa: F401  (first: pins BLAS threads before numpy is imported)
 
 import argparse  # noqa: E402
 import sys  # noqa: E402

@@ -14,14 +14,11 @@ time.
 
 import os
 
-for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_v, "1")
+from _bench import median_time  # noqa: E402
 
 import argparse  # noqa: E402
 import math  # noqa: E402
-import statistics  # noqa: E402
 import sys  # noqa: E402
-import time  # noqa: E402
 
 import numpy as np  # noqa: E402
 from numba import njit  # noqa: E402
@@ -36,6 +33,11 @@ from plants.systems.chevbot import chevbot_1d  # noqa: E402
 
 
 @njit(cache=True)
+
+def median_s(fn, repeats):
+    """Median wall time [s] of ``repeats`` calls of ``fn()``."""
+    return median_time(fn, repeats)[0]
+
 def plain_loop(k_end, H, T, L, gain, E_peak, K, tau, kb, par, st):
     """The hand-written floor (see the module docstring); returns the final centre of mass."""
     xa = 0.0
@@ -56,15 +58,6 @@ def plain_loop(k_end, H, T, L, gain, E_peak, K, tau, kb, par, st):
     return (par[0, 0] * st[0, 0] + par[0, 1] * st[0, 1]) / (par[0, 0] + par[0, 1]) + 0.0 * energy
 
 
-def _median(fn, repeats):
-    ts = []
-    for _ in range(repeats):
-        t0 = time.process_time()
-        fn()
-        ts.append(time.process_time() - t0)
-    return statistics.median(ts)
-
-
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=3)
@@ -77,9 +70,9 @@ def main(argv=None):
         steps = int(round(t_end / h))
         rec = dict(record=["body.x"], interval=max(h, 1e-6))
         simulate(d, 4 * h, step=h, fuse=True, **rec)                         # warm-up / compile
-        tf = _median(lambda: simulate(d, t_end, step=h, fuse=True, **rec), args.repeats) / steps
+        tf = median_s(lambda: simulate(d, t_end, step=h, fuse=True, **rec), args.repeats) / steps
         nb = int(round(t_block / h))
-        tb = _median(lambda: simulate(d, t_block, step=h, **rec), 1) / nb
+        tb = median_s(lambda: simulate(d, t_block, step=h, **rec), 1) / nb
         # plain loop on the same parameters
         from cosim.engine import Engine
         eng = Engine(d)
@@ -95,7 +88,7 @@ def main(argv=None):
             return plain_loop(K_end, H, ls.timing, ls.level_tab, ls.gain[0], E_peak,
                               ac.K[0], ac.tau[0], ac.k[0], bd.par, st)
         plain()
-        tp = _median(plain, args.repeats) / steps
+        tp = median_s(plain, args.repeats) / steps
         print(f"{h:7.0e} {steps:8d} {tb * 1e9:13.0f} ns {tf * 1e9:9.1f} ns {tp * 1e9:9.1f} ns "
               f"{tf / tp:11.2f}x {tb / tf:11.0f}x")
 

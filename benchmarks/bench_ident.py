@@ -21,15 +21,10 @@ BLAS threads are pinned to one (environment, before numpy is imported).
     python benchmarks/bench_ident.py [--repeats 21]
 """
 
-import os
-
-for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_v, "1")
+from _bench import median_time  # first: pins BLAS threads before numpy is imported
 
 import argparse
-import statistics
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -66,15 +61,6 @@ def data(N=10_000, seed=0):
     return t, u, y0 + 0.01 * rng.standard_normal(N)
 
 
-def timed(fn, repeats):
-    out, times = None, []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times), out
-
-
 def fit_lsim(t, u, y, x0):
     def res(p):
         return signal.lsim(([p[0]], [p[1], 1.0]), u, t, interp=False)[1] - y
@@ -107,20 +93,20 @@ def main(argv=None):
         t, u, y = data(N)
         reps = args.repeats if N <= 10_000 else max(1, args.baseline_repeats)
         tfest((t, u, y), 1, 0)
-        med, est = timed(lambda: tfest((t, u, y), 1, 0), reps)
-        med_sp, p_sp = timed(lambda: fit_scipy_plain(t, u, y), reps)
+        med, est = median_time(lambda: tfest((t, u, y), 1, 0), reps)
+        med_sp, p_sp = median_time(lambda: fit_scipy_plain(t, u, y), reps)
         K, tau = est.dcgain, 1 / est.theta[0]
         print(f"N = {N:>9,d}: tfest {med * 1e3:8.2f} ms (K = {K:.6f}, tau = {tau * 1e3:.5f} ms); "
               f"scipy plain {med_sp * 1e3:8.2f} ms (K = {p_sp[0]:.6f}, tau = {p_sp[1] * 1e3:.5f} ms); "
               f"scipy / tfest = {med_sp / med:.2f}; median of {reps}")
     t, u, y = data()
     tfest((t, u, y), 1, 0)                        # warm-up (numba cache load, imports)
-    med, est = timed(lambda: tfest((t, u, y), 1, 0), args.repeats)
+    med, est = median_time(lambda: tfest((t, u, y), 1, 0), args.repeats)
     K, tau = est.dcgain, 1 / est.theta[0]
     x0 = np.array([0.5 * K, 2.0 * tau])           # a start the baselines can converge from
-    med_lsim, p_lsim = timed(lambda: fit_lsim(t, u, y, x0), args.baseline_repeats)
+    med_lsim, p_lsim = median_time(lambda: fit_lsim(t, u, y, x0), args.baseline_repeats)
     fit_casadi(t, u, y, x0)
-    med_ca, p_ca = timed(lambda: fit_casadi(t, u, y, x0), args.baseline_repeats)
+    med_ca, p_ca = median_time(lambda: fit_casadi(t, u, y, x0), args.baseline_repeats)
     print(f"first-order fit, N = {t.size} samples (median of {args.repeats}; baselines of "
           f"{args.baseline_repeats})")
     print(f"  cosim.ident.tfest       {med * 1e3:9.2f} ms   K = {K:.6f}  tau = {tau * 1e3:.5f} ms   "

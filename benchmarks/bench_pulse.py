@@ -24,13 +24,10 @@ Run: ``python benchmarks/bench_pulse.py [--repeats 3]``.
 
 import os
 
-for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_v, "1")
+from _bench import median_time  # noqa: E402
 
 import argparse  # noqa: E402
-import statistics  # noqa: E402
 import sys  # noqa: E402
-import time  # noqa: E402
 
 import numpy as np  # noqa: E402
 from scipy import signal  # noqa: E402
@@ -95,15 +92,6 @@ def ours(lag, mode):
     return run
 
 
-def _median(fn, repeats):
-    ts, out = [], None
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        out = fn()
-        ts.append(time.perf_counter() - t0)
-    return statistics.median(ts), out
-
-
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=3)
@@ -116,19 +104,19 @@ def main(argv=None):
     rows = []
     run = ours(lag, mode)
     run()
-    dt, res = _median(run, args.repeats)
+    dt, res = median_time(run, args.repeats)
     y = res.batched("sum.y")[:, 0]
     rows.append(("ours, block by block", dt, np.max(np.abs(y - y_ref)) / peak))
     run(True)                                           # compile (cached on disk afterwards)
-    dt, res = _median(lambda: run(True), args.repeats)
+    dt, res = median_time(lambda: run(True), args.repeats)
     y = res.batched("sum.y")[:, 0]
     rows.append(("ours, fused (simulate(..., fuse=True))", dt, np.max(np.abs(y - y_ref)) / peak))
-    dt, out = _median(lambda: signal.lsim(ss, u, t, interp=False), args.repeats)
+    dt, out = median_time(lambda: signal.lsim(ss, u, t, interp=False), args.repeats)
     rows.append(("scipy.signal.lsim, ZOH", dt, np.max(np.abs(out[1] - y_ref)) / peak))
     try:
         import control
         sys_c = control.ss(ss.A, ss.B, ss.C, ss.D)
-        dt, out = _median(lambda: control.forced_response(sys_c, t, u), args.repeats)
+        dt, out = median_time(lambda: control.forced_response(sys_c, t, u), args.repeats)
         rows.append(("python-control forced_response", dt, np.max(np.abs(out.outputs - y_ref)) / peak))
     except ImportError:          # pragma: no cover
         pass

@@ -26,8 +26,8 @@ Run: ``python benchmarks/bench_sweep.py [--n 10000] [--chunk-size 625] [--durati
 import argparse
 import os
 
-for _v in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMBA_NUM_THREADS"):
-    os.environ.setdefault(_v, "1")
+import _bench  # noqa: E402  (first: pins BLAS threads before numpy is imported)
+_bench.pin_threads(("NUMBA_NUM_THREADS",))
 
 import shutil
 import statistics
