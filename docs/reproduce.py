@@ -50,12 +50,14 @@ def md_table(header: list[str], rows: list[list[str]]) -> str:
 def _table_vi() -> str:
     """ETA resonances from eqs. 5-4, 5-5, 5-7 with Table V as printed (decision D7)."""
     from plants.eta import PRESET_LEFT, PRESET_RIGHT, beam_inertia, resonance_frequency, serpentine_ky
+    from plants.presets import TABLE_VI
     rows = []
-    for side, P, pub in (("left", PRESET_LEFT, 86.5), ("right", PRESET_RIGHT, 87.7)):
+    for side, P in (("left", PRESET_LEFT), ("right", PRESET_RIGHT)):
+        pub = TABLE_VI[side].value / 1e3
         inertia = beam_inertia(P["t_b"], P["h"])
         ky = float(serpentine_ky(P["E"], inertia, inertia, P["l_o"], P["l_p"], P["N"]))
         f = float(resonance_frequency(ky, P["m"], P["N_s"]))
-        rows.append([side, f"{pub} kHz", f"{f / 1e3:.2f} kHz", f"{ky:.4f} N/m", f"{f / 1e3 / pub:.2f}"])
+        rows.append([side, TABLE_VI[side].printed, f"{f / 1e3:.2f} kHz", f"{ky:.4f} N/m", f"{f / 1e3 / pub:.2f}"])
     return md_table(["leg", "Table VI (paper)", "eqs. 5-5, 5-7 with Table V", "k_y", "ratio"], rows)
 
 

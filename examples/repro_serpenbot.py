@@ -6,6 +6,7 @@ import numpy as np
 
 from plants.eta import (PRESET_LEFT, PRESET_RIGHT, beam_inertia, eta_poles, resonance_frequency,
                         serpentine_kx, serpentine_ky)
+from plants.presets import TABLE_VI
 from plants.serpenbot import TABLE_VIII, equal_speed_frequency
 from plants.systems.serpenbot import (DEG, DYNAMIC_CALIBRATED, LEFT_LEG, LEG_ADHESION, RIGHT_LEG,
                                calibrate_dynamic, calibrate_kinematic, dynamic_rates, leg_powers,
@@ -14,7 +15,8 @@ from plants.systems.serpenbot import (DEG, DYNAMIC_CALIBRATED, LEFT_LEG, LEG_ADH
 
 def table_vi():
     print("== Table VI (eqs. 5-4, 5-5, 5-7, Table V as printed) ==")
-    for side, P, pub in (("left", PRESET_LEFT, 86.5), ("right", PRESET_RIGHT, 87.7)):
+    for side, P in (("left", PRESET_LEFT), ("right", PRESET_RIGHT)):
+        pub = TABLE_VI[side].value / 1e3
         I = beam_inertia(P["t_b"], P["h"])
         ky = float(serpentine_ky(P["E"], I, I, P["l_o"], P["l_p"], P["N"]))
         kx = float(serpentine_kx(P["E"], I, I, P["l_o"], P["l_p"], P["N"]))

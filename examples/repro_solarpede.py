@@ -5,6 +5,7 @@ docs/reproduction_serpenbot_solarpede.md."""
 
 import numpy as np
 
+from plants.presets import TABLE_II
 from plants.solarpede import GAITS, chevron_stiffness, stroke_gain
 from plants.systems.solarpede import travel_speed
 
@@ -16,7 +17,8 @@ def show(label, xs, v, unit=""):
 
 
 if __name__ == "__main__":
-    print(f"k_c (3-28, A = one beam) = {chevron_stiffness(6, 1e-10, 165e9, np.deg2rad(3.4), 200.25e-6):.1f} N/m; "
+    k_c = chevron_stiffness(6, 1e-10, TABLE_II["E_Si"].value, np.deg2rad(3.4), TABLE_II["l_b"].value)
+    print(f"k_c (3-28, A = one beam) = {k_c:.1f} N/m; "
           f"f_BW = {556.8 / (2 * np.pi):.1f} Hz; |lag| at 400 Hz = {stroke_gain(400.0, 556.8 / (2 * np.pi)):.3f}")
     V = [0.5, 1.0, 2.0, 3.0, 5.0, 8.0]
     _, v = travel_speed(T, n=len(V), values={"volts.value": V})

@@ -12,26 +12,8 @@ are in :mod:`plants.chevbot_kernels` (parameters packed once per run at ``init``
 reference of the 1D kernel in :mod:`plants.chevbot_reference`.
 
 Table III (Z. Yang, dissertation 2023, "values ... used in 1D and 2D dynamic simulation of
-ChevBots"), SI units here:
-
-=========  ===========================  ==============================  ============
-symbol     meaning                      Table III                       SI
-=========  ===========================  ==============================  ============
-b          CTA damping                  6.8e-5 kg/s                     6.8e-5 kg/s
-k_b        CTA spring constant          645.578 N/m                     645.578 N/m
-m_1        1D mass of feet              1.095 ug                        1.095e-9 kg
-m_2        1D mass of frame             3.3054 ug                       3.3054e-9 kg
-h_d        dimple height                20 um                           2.0e-5 m
-mu_s       static friction              0.4                             0.4
-mu_d       dynamic friction             0.33                            0.33
-k_v        viscous constant             8.5e-7 N s/m                    8.5e-7 N s/m
-l_0        original CTA length          170 um                          1.7e-4 m
-I          angular inertia              5.0957e-2 ug um^2               5.0957e-23 kg m^2
-m_11,m_12  mass on left / right feet    1.1324 ug each                  1.1324e-9 kg
-m_2 (2D)   mass on frame                1.5098 ug                       1.5098e-9 kg
-r_11,r_12  feet distance to centre      50 um                           5.0e-5 m
-th_11/12   feet configuration angle     +/-1.5708 rad                   +/-pi/2
-=========  ===========================  ==============================  ============
+ChevBots") is :data:`plants.presets.TABLE_III` (every row with its printed value and SI unit);
+:data:`TABLE_III_1D` and :data:`TABLE_III_2D` are the two bodies' views of it in SI units.
 
 decision D8: Table III lists ``m_2`` twice, 3.3054 ug (1D frame) and 1.5098 ug (2D frame): the
 lumpings differ (1D: m1 + m2 = 4.40 ug, 2D: m11 + m12 + m2 = 3.77 ug). Each block uses its own
@@ -64,22 +46,22 @@ from cosim.errors import ParameterError
 
 from .chevbot_kernels import NP1D, NP2D, P1D, P2D, kernel_1d, kernel_2d, pack
 from .contact import GRAVITY
-from .presets import TABLE_III_CTA
+from .presets import TABLE_III
 
 __all__ = ["ChevBot1D", "ChevBot2D", "TABLE_III_1D", "TABLE_III_2D", "damping_ratio_1d"]
 
-UG = 1e-9  # kg per microgram
-UM = 1e-6  # m per micrometre
-
-_B, _K, _L0 = (TABLE_III_CTA[k].value for k in ("b", "k_b", "l_0"))   # CTA rows: one source
-#: Table III preset of the 1D body (SI units; the CTA rows b, k_b, l_0 from presets.TABLE_III_CTA)
-TABLE_III_1D = dict(b=_B, k=_K, m1=1.095 * UG, m2=3.3054 * UG, h_d=20 * UM, mu_s=0.4,
-                    mu_d=0.33, k_v=8.5e-7, l0=_L0)
-#: Table III preset of the 2D body (SI units); I as printed (5.0957e-2 ug um^2)
-TABLE_III_2D = dict(b=_B, k=_K, m11=1.1324 * UG, m12=1.1324 * UG, m2=1.5098 * UG,
-                    h_d=20 * UM, mu_s=0.4, mu_d=0.33, k_v=8.5e-7, l0=_L0,
-                    I=5.0957e-2 * UG * UM * UM, r11=50 * UM, r12=50 * UM, th11=1.5708,
-                    th12=-1.5708)
+_T3 = TABLE_III
+#: Table III preset of the 1D body (SI units), a view of :data:`plants.presets.TABLE_III`
+TABLE_III_1D = dict(b=_T3["b"].value, k=_T3["k_b"].value, m1=_T3["m_1"].value, m2=_T3["m_2_1d"].value,
+                    h_d=_T3["h_d"].value, mu_s=_T3["mu_s"].value, mu_d=_T3["mu_d"].value,
+                    k_v=_T3["k_v"].value, l0=_T3["l_0"].value)
+#: Table III preset of the 2D body (SI units; I as printed, 5.0957e-2 ug um^2), a view of
+#: :data:`plants.presets.TABLE_III`
+TABLE_III_2D = dict(b=_T3["b"].value, k=_T3["k_b"].value, m11=_T3["m_11"].value, m12=_T3["m_12"].value,
+                    m2=_T3["m_2_2d"].value, h_d=_T3["h_d"].value, mu_s=_T3["mu_s"].value,
+                    mu_d=_T3["mu_d"].value, k_v=_T3["k_v"].value, l0=_T3["l_0"].value, I=_T3["I"].value,
+                    r11=_T3["r_11"].value, r12=_T3["r_12"].value, th11=_T3["theta_11"].value,
+                    th12=_T3["theta_12"].value)
 
 
 def damping_ratio_1d(k=TABLE_III_1D["k"], b=TABLE_III_1D["b"], m1=TABLE_III_1D["m1"],

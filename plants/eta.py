@@ -83,38 +83,25 @@ import numpy as np
 
 from cosim import Block, Input, Local, Output, Parameter, State
 
+from .presets import TABLE_II, TABLE_V
+from .presets import TABLE_VII as _TABLE_VII
+
 __all__ = ["beam_inertia", "serpentine_kx", "serpentine_ky", "lever_ratio", "thermal_expansion",
            "leg_displacement", "resonance_frequency", "eta_poles", "TABLE_V", "TABLE_VII",
            "PRESET_LEFT", "PRESET_RIGHT", "ETA", "propagate_second_order"]
 
-#: Table V (analytical & simulation parameters), SI units; "m_*" printed in ug (see module doc).
-TABLE_V = {
-    "rho": (2328.0, "kg/m^3", "Table V"),
-    "E": (165e9, "Pa", "Table V"),
-    "l_o_left": (40e-6, "m", "Table V"),
-    "l_p_left": (15e-6, "m", "Table V"),
-    "l_o_right": (30e-6, "m", "Table V"),
-    "l_p_right": (15e-6, "m", "Table V"),
-    "t_b": (5e-6, "m", "Table V (beam thickness = in-plane width)"),
-    "h": (20e-6, "m", "Table V (device layer thickness)"),
-    "m_left": (0.00069442e-9, "kg", "Table V (0.00069442 ug)"),
-    "m_right": (0.00077669e-9, "kg", "Table V (0.00077669 ug)"),
-    "N": (8, "1", "Table V"),
-    "N_s": (2, "1", "Table V"),
-}
-#: Table VII (FEA static motion of the leg at 500 degC): dL [m], "beta dL" [m], beta [1].
-TABLE_VII = {
-    "left": {"dL": 0.8318e-6, "l_b_motion": 0.5854e-6, "beta": 1.4211},
-    "right": {"dL": 0.8239e-6, "l_b_motion": 0.6125e-6, "beta": 1.3451},
-}
-ALPHA_SI = 2.6e-6          #: 1/K, Table II
+#: Table V (analytical & simulation parameters): :data:`plants.presets.TABLE_V` (SI; "m_*" printed
+#: in ug, see module doc). Table VII (FEA static motion of the leg at 500 degC) as floats: dL [m],
+#: "beta dL" [m], beta [1], a view of :data:`plants.presets.TABLE_VII`.
+TABLE_VII = {side: {k: q.value for k, q in leg.items()} for side, leg in _TABLE_VII.items()}
+ALPHA_SI = TABLE_II["alpha_Si"].value      #: 1/K, Table II
 DT_FEA = 500.0 - 25.0      #: K, FEA static load of 5.2.1 (500 degC) above 25 degC (our reading)
 
 
 def _preset(side: str) -> dict:
-    v = {k: val[0] for k, val in TABLE_V.items()}
+    v = {k: q.value for k, q in TABLE_V.items()}
     return {
-        "E": v["E"], "l_o": v[f"l_o_{side}"], "l_p": v[f"l_p_{side}"], "t_b": v["t_b"], "h": v["h"],
+        "E": v["E_Si"], "l_o": v[f"l_o_{side}"], "l_p": v[f"l_p_{side}"], "t_b": v["t_b"], "h": v["h"],
         "N": float(v["N"]), "N_s": float(v["N_s"]), "m": v[f"m_{side}"],
         "beta": TABLE_VII[side]["beta"], "alpha": ALPHA_SI,
         "L0": TABLE_VII[side]["dL"] / (ALPHA_SI * DT_FEA),

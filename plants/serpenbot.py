@@ -90,19 +90,27 @@ from numba import njit
 
 from cosim import Block, Input, Output, Parameter, State
 from plants.eta import PRESET_LEFT, PRESET_RIGHT, beam_inertia, serpentine_ky
+from plants.presets import TABLE_III
+from plants.presets import TABLE_VIII as _TABLE_VIII
 
 __all__ = ["SerpenBotDynamics", "LegSpeeds", "DifferentialDrive", "TABLE_VIII", "turn_radius",
            "equal_speed_frequency", "leg_speed", "euler_6_8", "leg_defaults"]
 
 G = 9.81
 
+def _table_viii_view(design: int, straight: str, direction: int) -> dict:
+    """Table VIII row of ``design`` as floats [Hz] (from :data:`plants.presets.TABLE_VIII`), the
+    travel ``direction`` and our assignment of the leg resonances ``f_n`` = (left leg, right leg):
+    the leg resonating at the "left" frequency is the right leg when the legs push forward (design
+    28) and the left leg when they push backward (design 29) (module doc)."""
+    row = {k: q.value for k, q in _TABLE_VIII[design].items()}
+    f_n = (row["right"], row["left"]) if direction > 0 else (row["left"], row["right"])
+    return {straight: row[straight], "left": row["left"], "right": row["right"], "direction": direction,
+            "f_n": f_n}
+
+
 #: Table VIII: frequencies [Hz] per design, and our assignment of leg resonances (see module doc).
-TABLE_VIII = {
-    28: {"forward": 1000.0, "left": 600.0, "right": 1700.0, "direction": +1,
-         "f_n": (1700.0, 600.0)},
-    29: {"backward": 1100.0, "left": 2000.0, "right": 700.0, "direction": -1,
-         "f_n": (2000.0, 700.0)},
-}
+TABLE_VIII = {28: _table_viii_view(28, "forward", +1), 29: _table_viii_view(29, "backward", -1)}
 
 
 def leg_defaults(P: dict) -> tuple[float, float, float]:
@@ -220,8 +228,8 @@ class SerpenBotDynamics(Block):
                   source="zeta = 0.05 (decision D5)")
     l0 = Parameter(_L0, unit="m", shape=(2, 2), description="leg attachment/rest offsets in body axes",
                    source="6.1 body 647x445 um (Fig. 6-3 missing)")
-    mu_s = Parameter(0.4, unit="1", min=0.0, source="Table III")
-    mu_d = Parameter(0.33, unit="1", min=0.0, source="Table III")
+    mu_s = Parameter(TABLE_III["mu_s"].value, unit="1", min=0.0, source="Table III")
+    mu_d = Parameter(TABLE_III["mu_d"].value, unit="1", min=0.0, source="Table III")
     load_share = Parameter(np.array([0.5, 0.25, 0.25]), unit="1", min=0.0, shape=(3,),
                            description="weight share dimple / left leg / right leg")
     adhesion = Parameter(np.zeros(3), unit="N", min=0.0, shape=(3,),

@@ -77,6 +77,8 @@ from numba import njit
 
 from cosim import Block, Input, Output, Parameter, State
 
+from .presets import TABLE_II, TABLE_III
+
 __all__ = ["SolarPede", "GAITS", "chevron_stiffness", "stroke_gain"]
 
 G = 9.81
@@ -203,9 +205,10 @@ class SolarPede(Block):
 
     N = Parameter(6.0, unit="1", min=0.0, description="chevron beams", source="3.4")
     theta = Parameter(np.deg2rad(3.4), unit="rad", description="beam angle", source="3.4")
-    E = Parameter(165e9, unit="Pa", min=0.0, source="Table II")
-    A = Parameter(5e-6 * 20e-6, unit="m^2", min=0.0, description="beam cross-section", source="Table II")
-    L = Parameter(200.25e-6, unit="m", min=0.0, description="beam length", source="Table II")
+    E = Parameter(TABLE_II["E_Si"].value, unit="Pa", min=0.0, source="Table II")
+    A = Parameter(TABLE_II["W_b"].value * TABLE_II["tau_b"].value, unit="m^2", min=0.0,
+                  description="beam cross-section", source="Table II")
+    L = Parameter(TABLE_II["l_b"].value, unit="m", min=0.0, description="beam length", source="Table II")
     lam = Parameter(4e-8, unit="m/V^2", min=0.0, description="stroke per V^2 (empirical)")
     f_BW = Parameter(556.8 / (2 * np.pi), unit="Hz", min=0.0, source="decision D1 (eq. 4-19)")
     duty = Parameter(0.5, unit="1", min=0.0, max=1.0, description="heated (stance) fraction")
@@ -214,11 +217,11 @@ class SolarPede(Block):
                           description="per-leg drive factor")
     leg_x = Parameter(_LEG_X, unit="m", shape=(4,), description="lateral leg offsets (FL, FR, RL, RR)")
     swing_contact = Parameter(0.05, unit="1", min=0.0, description="contact weight of a swing foot")
-    mu_s = Parameter(0.4, unit="1", min=0.0, source="Table III")
-    mu_d = Parameter(0.33, unit="1", min=0.0, source="Table III")
+    mu_s = Parameter(TABLE_III["mu_s"].value, unit="1", min=0.0, source="Table III")
+    mu_d = Parameter(TABLE_III["mu_d"].value, unit="1", min=0.0, source="Table III")
     M = Parameter(10e-9, unit="kg", min=0.0, description="body (load) mass")
-    m_f = Parameter(1.095e-9, unit="kg", min=0.0, description="foot mass", source="Table III m_1")
-    c = Parameter(6.8e-5, unit="kg/s", min=0.0, description="leg damping", source="Table III b")
+    m_f = Parameter(TABLE_III["m_1"].value, unit="kg", min=0.0, description="foot mass", source="Table III m_1")
+    c = Parameter(TABLE_III["b"].value, unit="kg/s", min=0.0, description="leg damping", source="Table III b")
     I_M = Parameter(10e-9 * (600e-6 ** 2 + 600e-6 ** 2) / 12, unit="kg*m^2", min=0.0,
                     description="body inertia (600 um plate)")
     M_p = Parameter(10e-9, unit="kg", min=0.0, description="payload mass (conveyor)")

@@ -1,7 +1,4 @@
-"""CTA: eq. 4-3, corrected eq. 4-4 (decision D2), force mapping (decision D3), presets vs seed."""
-
-import os
-import re
+"""CTA: eq. 4-3, corrected eq. 4-4 (decision D2), force mapping (decision D3); the seed tables: test_plants_tables."""
 
 import numpy as np
 import pytest
@@ -10,11 +7,9 @@ from cosim import DiagramBuilder, simulate
 from plants import CTA, OptoThermalLumped
 from plants.cta import (chevron_stiffness, displacement, displacement_linear, displacement_printed,
                         elongation)
-from plants.presets import (FEA_IRRADIANCE, TABLE_II, TABLE_III_CTA, cta_geometry, cta_values)
+from plants.presets import (FEA_IRRADIANCE, TABLE_III_CTA, cta_geometry, cta_values)
 
 ALPHA, L, THETA = 2.6e-6, 200.25e-6, np.radians(2.860)
-#: Tables II and III as printed in the dissertation (an excerpt of its text, kept with the tests)
-SEED = os.path.join(os.path.dirname(__file__), "data", "seed_tables_II_III.txt")
 
 
 def _direct_longdouble(dT):
@@ -112,44 +107,3 @@ def test_batched_run_equals_single_runs():
             np.testing.assert_allclose(r.batched(name)[:, i], ri.batched(name)[:, 0], rtol=1e-15, atol=0)
 
 
-_UNIT = {"um": 1e-6, "GPa": 1e9, "deg": np.pi / 180, "ug": 1e-9}
-
-
-def _printed_value(q):
-    m = re.match(r"\s*([-+0-9.eE]+)\s*\(?\s*([A-Za-z]*)", q.printed)
-    return float(m.group(1)) * _UNIT.get(m.group(2), 1.0)
-
-
-def test_presets_equal_their_printed_table_cells():
-    for q in list(TABLE_II.values()) + list(TABLE_III_CTA.values()):
-        assert q.value == pytest.approx(_printed_value(q), rel=1e-12), q.symbol
-    assert TABLE_II["l_b"].value == 200.25e-6 and TABLE_II["N"].value == 12
-    assert TABLE_II["alpha_b"].value == pytest.approx(np.radians(2.86))
-    assert TABLE_III_CTA["k_b"].value == 645.578
-
-
-SEED_ROWS = {"l_b": "Beam Length", "W_b": "Beam width", "tau_b": "Beam thickness", "alpha_b": "Beam angle",
-             "N": "Beam number", "rho_Si": "Density of Silicon", "E_Si": "Si Young's modulus",
-             "k_Si": "Si thermal conductivity", "C_v_Si": "Si Specific heat constant",
-             "alpha_Si": "Silicon thermal expansion", "rho_air": "Density of Air",
-             "k_air": "Air thermal conductivity", "C_v_air": "Air specific heat",
-             "h_air": "Air convection constant", "tau_air": "Thickness of Air Layer",
-             "b": "Damping", "k_b": "Spring constant", "l_0": "Original CTA length"}
-
-
-def test_presets_match_the_seed_text():
-    with open(SEED, encoding="utf-8") as f:
-        text = f.read()
-    tables = text
-    rows = {}
-    for line in tables.splitlines():
-        parts = line.split("\t")
-        if len(parts) == 3:
-            rows.setdefault(parts[1].strip(), parts[2])
-    presets = {**TABLE_II, **TABLE_III_CTA}
-    assert set(SEED_ROWS) == set(presets)
-    for key, desc in SEED_ROWS.items():
-        cell = rows[desc]
-        number = float(re.search(r"[-+]?[0-9]*\.?[0-9]+(?:e-?[0-9]+)?", cell).group(0))
-        # the seed's cell equals the cell stored with the preset (whose SI value is checked above)
-        assert number == pytest.approx(float(presets[key].printed.split()[0]), rel=1e-12), (key, cell)

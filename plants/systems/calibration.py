@@ -1,15 +1,8 @@
 """ChevBot 1D against the measured velocities of Table IV: the printed model, and a calibrated variant.
 
-Table IV (section 4.4.3) drives untethered ChevBots in burst mode:
-
-====  ======  ===========  ============  ==========  ==============
-test  pulses  burst delay  avg power     measured    thesis 1D sim
-====  ======  ===========  ============  ==========  ==============
-1     30      200 ms       388–454 mW    21.8 µm/s   51.37 µm/s
-2     40      100 ms       410–468 mW    90.6 µm/s   59.83 µm/s
-3     50      100 ms       432–490 mW    83.4 µm/s   60.21 µm/s
-4     50       50 ms       440–504 mW    109.0 µm/s  89.86 µm/s
-====  ======  ===========  ============  ==========  ==============
+Table IV (section 4.4.3, :data:`plants.presets.TABLE_IV`) drives untethered ChevBots in burst mode:
+pulses per burst, burst delay, an average power range, the measured velocity and the thesis's 1D
+simulation (docs/reproduction.md regenerates the table with this model's values).
 
 The table gives neither the repetition rate nor the pulse width. Assumptions (stated wherever a number
 is reported): 5 kHz (the Fig. 4-5 setting), the rig's 20 ns pulses, the midpoint of the power range,
@@ -36,21 +29,20 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from cosim import simulate
-from plants.presets import FIRST_ORDER
+from plants.presets import FIRST_ORDER, TABLE_III
+from plants.presets import TABLE_IV as _TABLE_IV
 
 from .chevbot import chevbot_1d
 
-#: (pulses per burst, burst delay [s], average power range [W], measured [m/s], thesis 1D [m/s])
-TABLE_IV = (
-    (30, 0.200, (0.388, 0.454), 21.8e-6, 51.37e-6),
-    (40, 0.100, (0.410, 0.468), 90.6e-6, 59.83e-6),
-    (50, 0.100, (0.432, 0.490), 83.4e-6, 60.21e-6),
-    (50, 0.050, (0.440, 0.504), 109.0e-6, 89.86e-6),
-)
+#: (pulses per burst, burst delay [s], average power range [W], measured [m/s], thesis 1D [m/s]) per
+#: test, a view of :data:`plants.presets.TABLE_IV`
+TABLE_IV = tuple((t["pulses"].value, t["burst_delay"].value, (t["power_min"].value, t["power_max"].value),
+                  t["measured"].value, t["simulated_1d"].value) for t in _TABLE_IV.values())
+MU_S = TABLE_III["mu_s"].value   # the Table IV caption's mu_s = 0.4 (Table III)
 RATE = 5e3          # Hz, assumed (not in Table IV)
 WIDTH = 20e-9       # s, the rig's pulse width
 SETTLE = 25e-3      # s simulated after the last pulse of the burst
-MU_D_RATIO = 0.825  # mu_d / mu_s of Table III (0.33 / 0.4)
+MU_D_RATIO = round(TABLE_III["mu_d"].value / TABLE_III["mu_s"].value, 12)  # 0.825 (0.33 / 0.4)
 K_FEA = FIRST_ORDER["untethered"].K
 
 #: A FIT, not a seed value: ``calibrate(fit_tests=(1, 4), free=("G", "rate"))`` with mu_s = 0.4 (the
@@ -58,7 +50,7 @@ K_FEA = FIRST_ORDER["untethered"].K
 #: G = 43.08, rate = 1238 Hz; errors: test 1 -0.0 %, test 4 +0.0 % (fitted), test 2 -41.7 %,
 #: test 3 -19.0 % (held out). Regenerate with ``python examples/calibrate_chevbot.py`` (~90 s);
 #: docs/reproduction.md discusses it; tests/test_systems_chevbot.py pins it.
-CALIBRATED = {"G": 43.08, "rate": 1238.0, "mu_s": 0.4, "fit_tests": (1, 4)}
+CALIBRATED = {"G": 43.08, "rate": 1238.0, "mu_s": MU_S, "fit_tests": (1, 4)}
 
 
 def burst_velocities(G, mu_s, tests=(1, 2, 3, 4), rate=RATE, power="mid", step=1e-5, dt_internal=5e-9,
@@ -129,9 +121,9 @@ def calibrate(fit_tests=(1, 4), free=("G", "rate"), x0=None, fixed=None, verbose
     of one batched simulation. Returns fitted values, the model on all four tests and, when the fit
     has degrees of freedom left, standard errors from the Gauss-Newton matrix."""
     from scipy.optimize import least_squares
-    start = {"G": 100.0, "rate": RATE, "mu_s": 0.4}
+    start = {"G": 100.0, "rate": RATE, "mu_s": MU_S}
     start.update(x0 or {})
-    fixed = {k: v for k, v in {"G": 1.0, "rate": RATE, "mu_s": 0.4, **(fixed or {})}.items() if k not in free}
+    fixed = {k: v for k, v in {"G": 1.0, "rate": RATE, "mu_s": MU_S, **(fixed or {})}.items() if k not in free}
     meas = np.array([TABLE_IV[i - 1][3] for i in fit_tests])
     # finite-difference step in the internal coordinates: stick-slip makes the response piecewise
     # smooth on small scales, so the step must be well above that (3 % in G or rate)

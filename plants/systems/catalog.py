@@ -78,6 +78,7 @@ register_system(SystemSpec(
 from .serpenbot import (LEFT_LEG, RIGHT_LEG, dynamic_summary, fig_5_9a_schedule,  # noqa: E402
                         kinematic_summary, serpenbot, serpenbot_fig_5_9a, serpenbot_kinematic)
 from .solarpede import solarpede  # noqa: E402
+from plants.serpenbot import TABLE_VIII  # noqa: E402
 
 _SB_RECORD = ["laser.power", "laser.P_regions", "heat_L.dT", "heat_R.dT", "eta_L.F", "eta_R.F",
               "body.x", "body.y", "body.phi", "body.q"]
@@ -103,7 +104,7 @@ register_system(SystemSpec(
     "SerpenBot kinematic model (6-8, 6-9), design 28, Table VIII frequencies 1000 / 600 / 1700 Hz "
     "(forward, left, right), 6-9 gains fitted to 68 um/s and 2.3-3.8 deg/s",
     duration=60.0, step=0.05, interval=0.05, n=3,
-    values=lambda n: {"rate.value": [1000.0, 600.0, 1700.0][:n]},
+    values=lambda n: {"rate.value": [TABLE_VIII[28][k] for k in ("forward", "left", "right")][:n]},
     record=["drive.x", "drive.y", "drive.theta", "legs.v_L", "legs.v_R", "laser.P_regions"],
     plots=[("SerpenBot kinematic, Table VIII frequencies",
             ["drive.x", "drive.y", "drive.theta", "legs.v_L", "legs.v_R"])],

@@ -161,10 +161,11 @@ def fig_5_9a_schedule(forward=20.0):
     angles, not the durations: each turn lasts angle / (calibrated turn rate at that frequency),
     each forward section ``forward`` seconds. Returns (times, frequencies)."""
     K, z = CALIBRATED["K_l"], CALIBRATED["zeta"]
-    w_l = kinematic_rates(28, 600.0, K, z)[1]
-    w_r = -kinematic_rates(28, 1700.0, K, z)[1]
+    fw, fl, fr = (TABLE_VIII[28][k] for k in ("forward", "left", "right"))
+    w_l = kinematic_rates(28, fl, K, z)[1]
+    w_r = -kinematic_rates(28, fr, K, z)[1]
     durs = [forward, 45 * DEG / w_l, forward, 180 * DEG / w_r, forward, 90 * DEG / w_l, forward]
-    freqs = [1000.0, 600.0, 1000.0, 1700.0, 1000.0, 600.0, 1000.0]
+    freqs = [fw, fl, fw, fr, fw, fl, fw]
     return np.concatenate([[0.0], np.cumsum(durs[:-1])]), np.array(freqs), float(np.sum(durs))
 
 
@@ -202,7 +203,7 @@ def _thermal_values():
     return {"A_l": a, "A_r": a, "V": a * THICKNESS}
 
 
-def serpenbot(P_avg: float = 0.1, rate: float = 1000.0, offset=(0.0, 0.0), spot_frame: str = "body",
+def serpenbot(P_avg: float = 0.1, rate: float = TABLE_VIII[28]["forward"], offset=(0.0, 0.0), spot_frame: str = "body",
               spot_size=SPOT, laser_mode: str = "pulsed", width: float = 20e-9, duty: float = 0.0,
               pulses_per_burst: int = 20, burst_delay: float = 0.3, adhesion=(0.0, 0.0, 0.0),
               heat_gain: float = 1.0, dt_max: float = 2e-8, calibrated: bool = False):
@@ -337,9 +338,10 @@ def kinematic_rates(design, f, K_l, zeta, I=None, l=LEG_DISTANCE):
 
 def _fit_residuals(p, I):
     KL, KR, z = p
-    v, w0 = kinematic_rates(28, 1000.0, (KL, KR), z, I)
-    _, wl = kinematic_rates(28, 600.0, (KL, KR), z, I)
-    _, wr = kinematic_rates(28, 1700.0, (KL, KR), z, I)
+    d28 = TABLE_VIII[28]
+    v, w0 = kinematic_rates(28, d28["forward"], (KL, KR), z, I)
+    _, wl = kinematic_rates(28, d28["left"], (KL, KR), z, I)
+    _, wr = kinematic_rates(28, d28["right"], (KL, KR), z, I)
     T = FIT_TARGETS
     return np.array([(v - T["v_forward"]) / T["v_forward"], (wl - T["omega_left"]) / abs(T["omega_left"]),
                      (wr - T["omega_right"]) / abs(T["omega_right"])])
@@ -355,12 +357,14 @@ def calibrate_kinematic(P_avg=0.1, offset=(0.0, 0.0), spot_size=SPOT, x0=(1e-2, 
     sol = least_squares(_fit_residuals, x0, args=(I,), bounds=([0, 0, 1e-3], [np.inf, np.inf, 2.0]),
                         x_scale=(1e-2, 1e-2, 0.1), xtol=1e-14, ftol=1e-14, gtol=1e-14)
     KL, KR, z = sol.x
-    v, w0 = kinematic_rates(28, 1000.0, (KL, KR), z, I)
-    _, wl = kinematic_rates(28, 600.0, (KL, KR), z, I)
-    _, wr = kinematic_rates(28, 1700.0, (KL, KR), z, I)
-    vb, wb = kinematic_rates(29, 1100.0, (KL, KR), z, I)
-    _, wl29 = kinematic_rates(29, 2000.0, (KL, KR), z, I)
-    _, wr29 = kinematic_rates(29, 700.0, (KL, KR), z, I)
+    d28 = TABLE_VIII[28]
+    v, w0 = kinematic_rates(28, d28["forward"], (KL, KR), z, I)
+    _, wl = kinematic_rates(28, d28["left"], (KL, KR), z, I)
+    _, wr = kinematic_rates(28, d28["right"], (KL, KR), z, I)
+    d29 = TABLE_VIII[29]
+    vb, wb = kinematic_rates(29, d29["backward"], (KL, KR), z, I)
+    _, wl29 = kinematic_rates(29, d29["left"], (KL, KR), z, I)
+    _, wr29 = kinematic_rates(29, d29["right"], (KL, KR), z, I)
     model = {"v_forward": v, "omega_left": wl, "omega_right": wr}
     return {"K_l": (KL, KR), "zeta": z, "leg_power": tuple(I), "model": model,
             "residuals": {k: model[k] - FIT_TARGETS[k] for k in model}, "cost": sol.cost,
