@@ -14,11 +14,14 @@ checked by the CI step ``python docs/reproduce.py --check``.
 from __future__ import annotations
 
 import argparse
+import functools
 import logging
 import re
 import sys
 from pathlib import Path
 from typing import Callable
+
+import numpy as np
 
 PAGE = Path(__file__).with_name("reproduction.md")
 log = logging.getLogger("microcosim.docs")
@@ -86,10 +89,32 @@ def _serpenbot_fit() -> str:
     return md_table(["quantity", "measured", "model", "residual"], rows)
 
 
+@table("serpenbot_dynamic_fit", fast=False)
+def _serpenbot_dynamic_fit() -> str:
+    """The dynamic SerpenBot's heat gain fitted to the forward speed (calibrate_dynamic, ~12 s)."""
+    from plants.systems.serpenbot import DEG, DYNAMIC_CALIBRATED, FIT_TARGETS, calibrate_dynamic
+    c = calibrate_dynamic(P_avg=DYNAMIC_CALIBRATED["P_avg"], adhesion=DYNAMIC_CALIBRATED["adhesion"],
+                          target=FIT_TARGETS["v_forward"])
+    target = FIT_TARGETS["v_forward"] * 1e6
+    grid = ", ".join(f"{g:g}: {v * 1e6:.3g}" for g, v in zip(c["grid"], c["grid_speed"]))
+    turns = f"{abs(FIT_TARGETS['omega_right']) / DEG:g}–{abs(FIT_TARGETS['omega_left']) / DEG:g} °/s"
+    rows = [
+        ["forward speed on the heat-gain grid (gain: µm/s)", "—", grid, "—"],
+        ["heat_gain (fit)", "—", f"{c['heat_gain']:.2f} (preset {DYNAMIC_CALIBRATED['heat_gain']:g})", "—"],
+        [f"v, {DYNAMIC_CALIBRATED['P_avg']:g} W, spot on the body centre (fitted)", f"{target:g} µm/s",
+         f"{c['v_forward'] * 1e6:.2f} µm/s",
+         _minus(f"{c['residual'] * 1e6:+.2f} µm/s ({c['rel_residual'] * 100:+.2f} %)")],
+        ["**held out** ω, spot on the left leg", f"{turns} (frequency steering)",
+         _minus(f"{c['omega_left_leg_spot'] / DEG:+.1f} °/s"), "scale check only"],
+        ["**held out** ω, spot on the right leg", f"{turns} (frequency steering)",
+         _minus(f"{c['omega_right_leg_spot'] / DEG:+.1f} °/s"), "scale check only"],
+    ]
+    return md_table(["quantity", "measured", "model", "residual"], rows)
+
+
 @table("solarpede_fig_3_10")
 def _solarpede() -> str:
     """Fig. 3-10 trends of the SolarPede crawler (trot, 0.2 s runs)."""
-    import numpy as np
     from plants.systems.solarpede import travel_speed
     T = 0.2
 
@@ -117,6 +142,92 @@ def _solarpede() -> str:
              "moves against the crawler's direction" if (np.sign(vp) == -np.sign(vv[4])).all()
              else "same direction as the crawler"]]
     return md_table(["Fig. 3-10 panel", "speed [µm/s]", "trend"], rows)
+
+
+# ----------------------------------------------------------------------------------- ChevBot, Table IV
+def _um(q) -> str:
+    """A printed Table IV cell with the micro sign (``21.8 um/s`` -> ``21.8 µm/s``)."""
+    return q.printed.replace("um", "µm")
+
+
+@functools.lru_cache(maxsize=None)
+def _burst(G: float, rate: float, contact: str = "clamp", restitution: float = 0.0):
+    """Velocities [m/s] (negative = backward) of the four Table IV tests, μ_s of the caption (one
+    batched run; cached, the calibration and lift-off tables share the calibrated run)."""
+    from plants.systems.calibration import MU_S, burst_velocities
+    extra = {"body.restitution": restitution} if contact == "flight" else None
+    return burst_velocities([G], [MU_S], rate=[rate], contact=contact, extra=extra)[0]
+
+
+def _minus(text: str) -> str:
+    """Typeset a formatted number's minus sign (``-0.1`` -> ``−0.1``)."""
+    return text.replace("-", "−")
+
+
+def _direction(v) -> str:
+    return "backward" if v < 0 else "forward"
+
+
+@table("chevbot_table_iv")
+def _chevbot_table_iv() -> str:
+    """Table IV as printed next to the printed 1D model (G = 1, 5 kHz, 20 ns pulses, mid power)."""
+    from plants.presets import TABLE_IV
+    from plants.systems.calibration import RATE
+    v = _burst(1.0, RATE)
+    rows = []
+    for (i, t), vi in zip(TABLE_IV.items(), v):
+        meas = t["measured"].value
+        period = t["pulses"].value / RATE + t["burst_delay"].value
+        rows.append([i, t["pulses"].printed, t["burst_delay"].printed,
+                     f"{t['power_min'].printed_number:g}–{t['power_max'].printed}", _um(t["measured"]),
+                     _um(t["simulated_1d"]), f"{abs(vi) * 1e6:.3f} µm/s ({_direction(vi)})",
+                     f"{meas / abs(vi):.0f}×", f"{meas * period * 1e6:.1f} µm"])
+    return md_table(["test", "pulses", "delay", "power", "measured", "thesis 1D sim", "printed model (ours)",
+                     "measured / ours", "measured × burst period"], rows)
+
+
+@table("chevbot_calibration", fast=False)
+def _chevbot_calibration() -> str:
+    """The calibrated variant (plants.systems.calibration.CALIBRATED, a fit) on all four tests."""
+    from plants.presets import TABLE_IV
+    from plants.systems.calibration import CALIBRATED
+    fit = CALIBRATED["fit_tests"]
+    v = _burst(CALIBRATED["G"], CALIBRATED["rate"])
+    order = [i for i in TABLE_IV if i in fit] + [i for i in TABLE_IV if i not in fit]
+    rows = []
+    for i in order:
+        meas, model = TABLE_IV[i]["measured"].value, abs(v[i - 1])
+        err = _minus(f"{(model / meas - 1) * 100:+.1f} %")
+        rows.append([f"test {i} ({'fitted' if i in fit else 'held out'})", _um(TABLE_IV[i]["measured"]),
+                     f"{model * 1e6:.1f} µm/s ({_direction(v[i - 1])})", err if i in fit else f"**{err}**"])
+    head = (f"calibrated: G = {CALIBRATED['G']:g}, rate = {CALIBRATED['rate']:g} Hz, "
+            f"μ_s = {CALIBRATED['mu_s']:g}")
+    return md_table([f"fit on tests {' and '.join(map(str, fit))}", "measured", head, "error"], rows)
+
+
+@table("chevbot_liftoff", fast=False)
+def _chevbot_liftoff() -> str:
+    """Clamped vs flight contacts with the calibrated parameters, and the printed Fig. 4-5 setting."""
+    from cosim import simulate
+    from plants.systems.calibration import CALIBRATED
+    from plants.systems.chevbot import chevbot_1d, mean_velocity
+    G, rate = CALIBRATED["G"], CALIBRATED["rate"]
+
+    def fig_4_5(contact):
+        r = simulate(chevbot_1d(contact=contact), 0.04, step=1e-5, record=["body.x"], progress=False)
+        return float(mean_velocity(r, settle=0.02)[0])
+
+    f_clamp, f_flight = fig_4_5("clamp"), fig_4_5("flight")
+    same = abs(f_flight / f_clamp - 1) < 1e-9
+    rows = []
+    for label, args, f in (("clamped normal force (as printed)", ("clamp",), _minus(f"{f_clamp * 1e6:.4f} µm/s")),
+                           ("flight, plastic landing (e = 0)", ("flight", 0.0),
+                            _minus(f"{f_flight * 1e6:.4f}") + (" (identical)" if same else "")),
+                           ("flight, e = 0.5", ("flight", 0.5), "—")):
+        v = np.abs(_burst(G, rate, *args)) * 1e6
+        rows.append([label, f"{v[0]:.1f} µm/s"] + [f"{x:.1f}" for x in v[1:]] + [f"{v[0] / v[3]:.2f}", f])
+    return md_table(["model", "test 1", "test 2", "test 3", "test 4", "test 1 / test 4",
+                     "Fig. 4-5 (printed, no lift-off)"], rows)
 
 
 # ----------------------------------------------------------------------------------- page
