@@ -193,6 +193,7 @@ _T7 = "Table VII"
 
 
 def _table_vii_leg(side, dl_um, lb_um, beta):
+    """One leg (row) of Table VII; the arguments are the printed numbers (um, um, 1)."""
     return {
         "dL": Quantity(_si(dl_um, -6), "m", "dL", f"{side} l_a motion", f"{dl_um} um", _T7),
         "l_b_motion": Quantity(_si(lb_um, -6), "m", "beta dL", f"{side} l_b motion (printed 'beta dL')",
@@ -211,9 +212,10 @@ _T8 = "Table VIII"
 
 
 def _table_viii_design(straight, f_straight, f_left, f_right):
-    hz = lambda f, what: Quantity(float(f), "Hz", "f", what, f"{f} Hz", _T8)  # noqa: E731
-    return {straight: hz(f_straight, f"{straight} frequency"), "left": hz(f_left, "left frequency"),
-            "right": hz(f_right, "right frequency")}
+    """One design (row) of Table VIII; the arguments are the printed frequencies in Hz."""
+    def hz(f, what):
+        return Quantity(float(f), "Hz", "f", f"{what} frequency", f"{f} Hz", _T8)
+    return {straight: hz(f_straight, straight), "left": hz(f_left, "left"), "right": hz(f_right, "right")}
 
 
 #: Table VIII: "SerpenBot's experimental operation frequency" (section 5.4), per design; design 28
