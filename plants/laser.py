@@ -11,13 +11,13 @@ master's nominal step, and the pulse energy is ``P_avg / rate`` to rounding.
 from __future__ import annotations
 
 import numpy as np
-from scipy.special import ndtr
 
 from cosim import Block, Input, Local, Output, Parameter, State
 from cosim.errors import ParameterError
 from cosim.timebase import TICK, to_seconds
 
 from . import laser_timing as lt
+from .laser_beam import GL_W, GL_X, rect_fractions
 from .presets import LASER_RIG
 
 __all__ = ["LaserSource", "gaussian_rect_power", "CW", "PULSED", "BURST", "MODES"]
@@ -28,14 +28,6 @@ MODES = {"cw": CW, "pulsed": PULSED, "burst": BURST}
 #: ChevBot outline (section 4.2: "approximately 750 um in width and 425 um in length"), centred.
 CHEVBOT_OUTLINE = {"robot": (0.0, 0.0, 750e-6, 425e-6)}
 
-_GL_X, _GL_W = np.polynomial.legendre.leggauss(64)
-
-
-def _interval_prob(a, b):
-    """P(a < Z < b) for a standard normal Z, accurate in both tails."""
-    pos = a > 0
-    return np.where(pos, ndtr(-a) - ndtr(-b), ndtr(b) - ndtr(a))
-
 
 def gaussian_rect_power(P, cx, cy, sx, sy, rects, phi=0.0):
     """Power of an elliptical Gaussian beam landing on axis-aligned rectangles of the body frame.
@@ -45,49 +37,19 @@ def gaussian_rect_power(P, cx, cy, sx, sy, rects, phi=0.0):
     rotated by ``phi`` (n,) from the lab frame. ``rects`` is (R, 4): ``(x_c, y_c, w_x, w_y)``.
     Returns (n, R).
 
-    For ``phi`` a multiple of pi/2 (or a circular beam) the beam is separable in the body frame and
-    the result is the exact product of two erf differences. Otherwise the rotated Gaussian is
-    integrated as ``int phi_x(x) [Phi((y1-m(x))/s) - Phi((y0-m(x))/s)] dx`` (exact conditional
-    normal in y, 64-point Gauss-Legendre in x over the rectangle clipped to +-8 sigma).
+    The integral is the compiled kernel :func:`plants.laser_beam.rect_fractions` (exact product of
+    erf differences when the beam is separable in the body frame, exact conditional normal in y and
+    64-point Gauss-Legendre in x otherwise).
     """
-    P, cx, cy, sx, sy = (np.asarray(v, float).reshape(-1) for v in (P, cx, cy, sx, sy))
-    n = max(P.size, cx.size)
-    phi = np.broadcast_to(np.asarray(phi, float).reshape(-1), (n,))
-    rects = np.asarray(rects, float).reshape(-1, 4)
-    x0 = rects[:, 0] - 0.5 * rects[:, 2]
-    x1 = rects[:, 0] + 0.5 * rects[:, 2]
-    y0 = rects[:, 1] - 0.5 * rects[:, 3]
-    y1 = rects[:, 1] + 0.5 * rects[:, 3]
-    c, s = np.cos(phi), np.sin(phi)
-    vx, vy = sx * sx, sy * sy
-    # covariance in the body frame (body = R(-phi) lab)
-    sxx = c * c * vx + s * s * vy
-    syy = s * s * vx + c * c * vy
-    sxy = c * s * (vy - vx)
-    rot = np.abs(sxy) > 1e-12 * np.maximum(vx, vy)
+    P, cx, cy, sx, sy, phi = (np.asarray(v, np.float64).reshape(-1) for v in (P, cx, cy, sx, sy, phi))
+    n = max(P.size, cx.size, cy.size, sx.size, sy.size)
+    for name, v in zip(("P", "cx", "cy", "sx", "sy", "phi"), (P, cx, cy, sx, sy, phi)):
+        if v.size not in (1, n):
+            raise ValueError(f"gaussian_rect_power: {name} has {v.size} values; expected 1 or {n}")
+    cx, cy, sx, sy, phi = (v if v.size == n else np.full(n, v[0]) for v in (cx, cy, sx, sy, phi))
+    rects = np.asarray(rects, np.float64).reshape(-1, 4)
     out = np.empty((n, rects.shape[0]))
-    # separable case
-    ax = np.sqrt(sxx)[:, None]
-    ay = np.sqrt(syy)[:, None]
-    fx = _interval_prob((x0[None] - cx[:, None]) / ax, (x1[None] - cx[:, None]) / ax)
-    fy = _interval_prob((y0[None] - cy[:, None]) / ay, (y1[None] - cy[:, None]) / ay)
-    out[:] = fx * fy
-    if np.any(rot):
-        i = np.flatnonzero(rot)
-        mx, my = cx[i, None], cy[i, None]
-        sdx = np.sqrt(sxx[i])[:, None]
-        beta = (sxy[i] / sxx[i])[:, None]
-        sc = np.sqrt((sxx[i] * syy[i] - sxy[i] ** 2) / sxx[i])[:, None]
-        lo = np.maximum(x0[None], mx - 8 * sdx)
-        hi = np.minimum(x1[None], mx + 8 * sdx)
-        width = np.maximum(hi - lo, 0.0)                          # (m, R)
-        xs = 0.5 * (lo + hi)[..., None] + 0.5 * width[..., None] * _GL_X  # (m, R, G)
-        z = (xs - mx[..., None]) / sdx[..., None]
-        dens = np.exp(-0.5 * z * z) / (np.sqrt(2 * np.pi) * sdx[..., None])
-        m = my[..., None] + beta[..., None] * (xs - mx[..., None])
-        a = (y0[None, :, None] - m) / sc[..., None]
-        b = (y1[None, :, None] - m) / sc[..., None]
-        out[i] = 0.5 * width * np.sum(_GL_W * dens * _interval_prob(a, b), axis=-1)
+    rect_fractions(cx, cy, sx, sy, phi, rects, GL_X, GL_W, out)
     return P[:, None] * out
 
 
@@ -292,14 +254,13 @@ class LaserSource(Block):
         k = int(round(t / TICK))
         # the fraction of the power on each region depends on geometry only: recompute it only when
         # the spot-to-robot geometry changed (it is the expensive part: erf / quadrature)
+        g = s.frac_geom        # (n, 5): spot centre in body coordinates, heading, spot size
         if lt.geometry_changed(_f64(s.offset, (n, 2)), _f64(s.robot_pos, (n, 2)), _f64(s.robot_phi, (n,)),
-                               _f64(s.spot_dx, (n,)), _f64(s.spot_dy, (n,)), s.frac_geom):
-            d = s.offset - s.robot_pos
-            c, sn = np.cos(s.robot_phi), np.sin(s.robot_phi)
-            bx = c * d[:, 0] + sn * d[:, 1]
-            by = -sn * d[:, 0] + c * d[:, 1]
-            s.frac = gaussian_rect_power(np.ones(n), bx, by, 0.25 * s.spot_dx, 0.25 * s.spot_dy, self.rects,
-                                         s.robot_phi)
+                               _f64(s.spot_dx, (n,)), _f64(s.spot_dy, (n,)), g):
+            frac = np.empty((n, self.rects.shape[0]))
+            rect_fractions(g[:, 0].copy(), g[:, 1].copy(), 0.25 * g[:, 3], 0.25 * g[:, 4], g[:, 2].copy(),
+                           self.rects, GL_X, GL_W, frac)
+            s.frac = frac
         R = self.rects.shape[0]
         pw, irr, Pr, Er = np.empty(n), np.empty(n), np.empty((n, R)), np.empty((n, R))
         lt.power_batch(k, s.timing, s.level_tab, s.gain, _f64(self._p_avg(s), (n,)), _f64(s.shutter, (n,)),

@@ -298,3 +298,8 @@ def test_cached_bookkeeping_equals_stateless_reference(shape):
         ev = L.next_event(s, t)
         assert ev == to_seconds(ref.next_event(int(round(t / TICK))))
     assert np.all(C[:3] > 0)
+
+
+def test_gaussian_rect_power_refuses_mismatched_batch_sizes():
+    with pytest.raises(ValueError, match="cy has 2 values; expected 1 or 3"):
+        gaussian_rect_power(1.0, np.zeros(3), np.zeros(2), 1e-4, 1e-4, [(0.0, 0.0, 1e-4, 1e-4)])
