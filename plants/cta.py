@@ -75,11 +75,11 @@ class CTA(Block):
 
     Decisions (docs/decisions.md):
 
-    * item 2 -- eq. 4-4 as printed is dimensionally wrong; this block uses the geometric relation
+    * decision D2 -- eq. 4-4 as printed is dimensionally wrong; this block uses the geometric relation
       ``d_T = sqrt((L+dL)^2 - L^2 cos^2 theta) - L sin theta`` (the printed form, read with ``L^2``
       and without the ``dL^2`` term, is its first-order approximation; :func:`displacement_printed`
       keeps the literal text for reference).
-    * item 3 -- force mapping ``F = k d_T``. ``stiffness="table"`` (default): ``k`` = Table III
+    * decision D3 -- force mapping ``F = k d_T``. ``stiffness="table"`` (default): ``k`` = Table III
       k_b = 645.578 N/m, consistent with the FEA shuttle displacement (10 uN -> ~0.015 um).
       ``stiffness="eq4-5"``: ``k = 2 N A E sin^2 theta / L`` from the Table II geometry (parameters
       N, A, E), which gives 4.92e3 N/m, 7.6x stiffer.

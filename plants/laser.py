@@ -1,6 +1,6 @@
 """The laser rig: a Q-switched Nd:YAG source (Spectra-Physics Explorer One, 532 nm) with shutter and
 an elliptical Gaussian spot over named rectangular regions of the robot (sections 4.4.1, 5.3.3,
-6.4.1; decision D14 and item 10).
+6.4.1; decisions D10 and D14).
 
 The emitted power is piecewise constant in time. Every edge is announced to the master through
 ``next_event`` and the block works on the master's integer picosecond grid
