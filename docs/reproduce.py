@@ -35,6 +35,11 @@ class Table:
 TABLES: dict[str, Table] = {}
 
 
+
+def _signed(x: float, digits: int) -> str:
+    """``x`` with a sign and ``digits`` decimals; a value that rounds to zero prints as +0 (no -0)."""
+    return f"{round(x, digits) + 0.0:+.{digits}f}"
+
 def table(name: str, fast: bool = True):
     def deco(fn):
         TABLES[name] = Table(name, fn, fast)
@@ -74,11 +79,11 @@ def _serpenbot_fit() -> str:
         ["K_l (left, right)", "—", f"{c['K_l'][0]:.3e}, {c['K_l'][1]:.3e} m/(s·W)", "—"],
         ["ζ", "—", f"{c['zeta']:.3f}", "—"],
         ["v, 1000 Hz (fitted)", "68 µm/s", f"{m['v_forward'] * 1e6:.3f} µm/s",
-         f"{(m['v_forward'] - 68e-6) * 1e6:+.3f} µm/s"],
+         f"{_signed((m['v_forward'] - 68e-6) * 1e6, 3)} µm/s"],
         ["ω, 600 Hz (fitted)", "+3.8 °/s", f"{m['omega_left'] / DEG:+.3f} °/s",
-         f"{m['omega_left'] / DEG - 3.8:+.3f} °/s"],
+         f"{_signed(m['omega_left'] / DEG - 3.8, 3)} °/s"],
         ["ω, 1700 Hz (fitted)", "−2.3 °/s", f"{m['omega_right'] / DEG:+.3f} °/s",
-         f"{m['omega_right'] / DEG + 2.3:+.3f} °/s"],
+         f"{_signed(m['omega_right'] / DEG + 2.3, 3)} °/s"],
         ["**held out** ω, 1000 Hz", "0 (straight)", f"{h['omega_forward'] / DEG:+.3f} °/s",
          f"turn radius {abs(m['v_forward'] / h['omega_forward']) * 1e3:.1f} mm"],
         ["**held out** v, design 29, 1100 Hz", "−57 µm/s", f"{h['v_backward'] * 1e6:.1f} µm/s",
