@@ -43,7 +43,9 @@ from cosim.errors import ParameterError, SimulationError
 from cosim.timebase import HALF_TICK
 
 from . import loader
+from . import clocks as _clocks
 from .cosimulation import CoSimulation
+from .cs_events import CoSimEvents
 from .model_exchange import SCIPY_METHODS, ModelExchange, _Stop, bind_me
 from .modeldesc import FLOAT_TYPES, declare_variables
 from .safety import FmuError, Origin, UnsupportedFmuError, safe_extract, sha256_file
@@ -106,20 +108,21 @@ class _States:
         return self
 
 
-class FmuBlock(CoSimulation, ModelExchange, Block):
+class FmuBlock(CoSimEvents, CoSimulation, ModelExchange, Block):
     """An FMU as a block. ``interface``: ``"cs"`` (default when available) or ``"me"``.
 
     Options: ``extract_dir`` (where to unpack; default the system temp folder), ``solver``
     (model exchange: ``"cvode"`` (default) or a SciPy ``solve_ivp`` method), ``rtol``/``atol``,
     ``max_step``, ``max_num_steps`` (model exchange), ``early_return`` (FMI 3 co-simulation: allow
-    the FMU to return early), ``expose_locals`` (also read the FMU's local variables as
+    the FMU to return early), ``event_mode`` (FMI 3 co-simulation: use Event Mode where the FMU has
+    it, :mod:`fmus.cs_events`; required for clocks), ``expose_locals`` (also read the FMU's local variables as
     :func:`cosim.Local`), ``name`` (the block name when simulated alone).
     """
 
     def __init__(self, path, *, interface: str | None = None, name: str | None = None, extract_dir=None,
                  rtol: float = 1e-8, atol: float = 1e-10, solver: str = "cvode", max_step: float | None = None,
                  max_num_steps: int = 5000, early_return: bool = True, expose_locals: bool = False,
-                 validate: bool = True):
+                 validate: bool = True, event_mode: bool = True):
         path = Path(path).resolve()
         spath = str(path)
         if solver.lower() != "cvode" and solver not in SCIPY_METHODS:
@@ -134,7 +137,8 @@ class FmuBlock(CoSimulation, ModelExchange, Block):
         try:
             self._load(spath, md_root=root, interface=interface, name=name, rtol=rtol, atol=atol,
                        solver=solver, max_step=max_step, max_num_steps=max_num_steps,
-                       early_return=early_return, expose_locals=expose_locals, validate=validate)
+                       early_return=early_return, expose_locals=expose_locals, validate=validate,
+                       event_mode=event_mode)
         except FmuError:
             shutil.rmtree(self.unzipdir, ignore_errors=True)
             raise
@@ -146,7 +150,7 @@ class FmuBlock(CoSimulation, ModelExchange, Block):
             raise
 
     def _load(self, spath, *, md_root, interface, name, rtol, atol, solver, max_step, max_num_steps,
-              early_return, expose_locals, validate):
+              early_return, expose_locals, validate, event_mode=True):
         self._cleanup = weakref.finalize(self, shutil.rmtree, str(self.unzipdir), True)
         md = loader.read_model_description(spath, self.unzipdir, validate)
         self.model_description = md
@@ -164,7 +168,9 @@ class FmuBlock(CoSimulation, ModelExchange, Block):
             se = " (it has only scheduled execution)" if getattr(md, "scheduledExecution", None) else ""
             raise UnsupportedFmuError(f"{spath}: unsupported: the FMU has neither a co-simulation nor a "
                                       f"model-exchange interface{se}")
-        self._check_supported(spath, md, interface)
+        self.event_mode = bool(md.fmiVersion.startswith("3") and interface == "cs" and event_mode and
+                               getattr(impl, "hasEventMode", False))
+        self.clocks = _clocks.read_clocks(spath, md, md_root, interface, self.event_mode)
         self.interface = interface
         self.impl = impl
         lib = loader.library_path(spath, self.unzipdir, md, impl)
@@ -178,7 +184,9 @@ class FmuBlock(CoSimulation, ModelExchange, Block):
         self.preferred_step = (md.defaultExperiment.stepSize and float(md.defaultExperiment.stepSize)) \
             if md.defaultExperiment is not None and md.defaultExperiment.stepSize else None
         lay = declare_variables(self, md, expose_locals, where=spath,
-                                discrete_inputs_typed=(interface == "me"))
+                                discrete_inputs_typed=(interface == "me"), clocks_handled=self.clocks is not None)
+        if self.clocks is not None:
+            self.clocks.take_clocked(lay)
         self._layout = lay
         self._groups, self._fmitype, self.fmi_names, self.skipped = lay.groups, lay.fmitype, lay.fmi_names, lay.skipped
         self._feedthrough_any = any(v.depends_on is None or v.depends_on for v in self.outputs.values()) \
@@ -187,6 +195,11 @@ class FmuBlock(CoSimulation, ModelExchange, Block):
                                    getattr(impl, "canGetAndSetFMUState", False))
         self._early = bool(self.fmi3 and interface == "cs" and early_return and
                            getattr(impl, "mightReturnEarlyFromDoStep", False) and self.can_save_state)
+        # in Event Mode the block finishes an early-returned step itself (fmus.cs_events)
+        self._early_allowed = bool(self.event_mode and getattr(impl, "mightReturnEarlyFromDoStep", False)
+                                   and early_return)
+        if self.event_mode:
+            self._early = False
         self.can_return_early = self._early
         self._needs_completed = interface == "me" and (
             self.fmi3 or getattr(impl, "needsCompletedIntegratorStep", True) is not False)
@@ -194,13 +207,6 @@ class FmuBlock(CoSimulation, ModelExchange, Block):
         self._raw = loader.bind_raw(spath, self._lib, self.fmi3, interface, self.can_save_state)
         if interface == "me":
             self._me_raw = bind_me(spath, self._lib, self.fmi3)
-
-    @staticmethod
-    def _check_supported(spath, md, interface):
-        clocks = [v.name for v in md.modelVariables if v.type == "Clock"]
-        if clocks:
-            raise UnsupportedFmuError(f"{spath}: unsupported: FMI 3 clocks (variables {clocks[:5]}); "
-                                      f"clocked and scheduled execution are not implemented")
 
     @property
     def type_name(self) -> str:
@@ -214,6 +220,7 @@ class FmuBlock(CoSimulation, ModelExchange, Block):
         s._alive = [False]
         s._failed = False
         s._stop_requested = None
+        s._clocks = None
         return s
 
     def _new_instance(self, s, i):
@@ -229,7 +236,8 @@ class FmuBlock(CoSimulation, ModelExchange, Block):
                 fmu.instantiate(logMessage=_fmi3_log)
             elif self.fmi3:
                 fmu = FMU3Slave(**kw)
-                fmu.instantiate(earlyReturnAllowed=self._early, logMessage=_fmi3_log)
+                fmu.instantiate(eventModeUsed=self.event_mode, earlyReturnAllowed=self._early or self._early_allowed,
+                                logMessage=_fmi3_log)
             elif self.interface == "cs":
                 fmu = FMU2Slave(**kw)
                 fmu.instantiate(callbacks=_fmi2_callbacks())
@@ -279,7 +287,7 @@ class FmuBlock(CoSimulation, ModelExchange, Block):
             s._f3a = [ctypes.addressof(x) for x in s._f3]
         s._fast = None
         typed = any(self._groups[r]["other"] for r in ("input", "output", "local"))
-        if self.interface == "cs" and not typed:
+        if self.interface == "cs" and not typed and not self.event_mode:
             s._fast = self._make_fast(s)
 
     # ------------------------------------------------------------------ typed get / set
@@ -380,6 +388,9 @@ class FmuBlock(CoSimulation, ModelExchange, Block):
                 raise FmuError(f"{self.origin.path}: initializing {s._path}[{i}] failed: {e}") from None
         self._setup_buffers(s)
         s._t = t0
+        s._clocks = self.clocks.state(self, s) if self.clocks is not None else None
+        if self.event_mode:
+            self._cs3_init(s, t0)
         if self.interface == "me":
             s._me_time = [t0] * s.n
             s._me_stop_time = t0
@@ -452,6 +463,8 @@ class FmuBlock(CoSimulation, ModelExchange, Block):
             return None
         if self.interface == "me":
             return self._me_step(s, t, h)
+        if self.event_mode:
+            return self._cs3_step(s, t, h)
         return self._cs_step(s, t, h)
 
     def set(self, ctx, name, value):

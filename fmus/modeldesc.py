@@ -146,10 +146,11 @@ class Layout:
 
 
 def declare_variables(block, md, expose_locals: bool, where: str = "",
-                      discrete_inputs_typed: bool = False) -> Layout:
+                      discrete_inputs_typed: bool = False, clocks_handled: bool = False) -> Layout:
     """Declare the FMU's variables on ``block`` (see the module docstring); returns the layout.
     ``discrete_inputs_typed`` (model exchange): Real inputs of variability discrete go with the
-    typed group, set only in event mode."""
+    typed group, set only in event mode. ``clocks_handled``: Clock variables are left to
+    :mod:`fmus.clocks` (not declared)."""
     taken: set = set()
     lay = Layout()
     by_var = {}
@@ -159,7 +160,7 @@ def declare_variables(block, md, expose_locals: bool, where: str = "",
         caus = v.causality
         role = {"parameter": "parameter", "input": "input", "output": "output",
                 "local": "local", "calculatedParameter": "local"}.get(caus)
-        if role is None or (role == "local" and not expose_locals):
+        if role is None or (role == "local" and not expose_locals) or (clocks_handled and v.type == "Clock"):
             continue
         if role == "local" and (v.name.startswith("der(")):
             continue

@@ -366,7 +366,8 @@ def test_fmi3_clocks_give_a_precise_unsupported_error(tmp_path):
         z.writestr("modelDescription.xml", md)
         for n, data in so:
             z.writestr(n, data)
-    with pytest.raises(UnsupportedFmuError, match=r"unsupported: FMI 3 clocks \(variables \['tick'\]\)"):
+    # the FMU has no Event Mode (hasEventMode), which clocks need
+    with pytest.raises(UnsupportedFmuError, match=r"unsupported: FMI 3 clocks without Event Mode \(clocks \['tick'\]"):
         FmuBlock(dst)
 
 

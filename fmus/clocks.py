@@ -1,0 +1,271 @@
+"""FMI 3 clocks in co-simulation with Event Mode (decision D16).
+
+Read from ``<Clock>`` variables of the modelDescription (FMPy does not keep their interval
+attributes, so they are read from the XML here): causality, ``intervalVariability``,
+``intervalDecimal`` / ``shiftDecimal`` (or ``intervalCounter`` / ``shiftCounter`` /
+``resolution``), ``priority``, and which variables each clock clocks (their ``clocks``
+attribute).
+
+Supported, in co-simulation with Event Mode (:mod:`fmus.cs_events`):
+
+* **time-based input clocks** — the block is their scheduler: ``constant`` (ticks at
+  ``t0 + shift + k·interval``), ``fixed`` / ``tunable`` / ``changing`` (periodic; the interval
+  from ``fmi3GetIntervalDecimal`` after initialization and after every event where the FMU reports
+  ``fmi3IntervalChanged``: the next tick is then the last tick + the new interval) and
+  ``countdown`` (the FMU announces each next tick: now + the interval it reports as changed);
+  a tick inside a communication step ends a ``fmi3DoStep`` there; at the tick the clock is
+  activated (``fmi3SetClock``) in Event Mode, its clocked inputs are set, its clocked outputs read;
+* **output clocks** — read with ``fmi3GetClock`` at every event; the clocked outputs of an active
+  one are read then.
+
+Clocked variables are set / read only while their clock is active; between ticks the block's
+clocked outputs hold their last values (clocked inputs are sampled at the tick).
+
+Not supported, each with ``UnsupportedFmuError("… unsupported: …")``: triggered input clocks
+(their ticks come from another FMU's output clock), clocks in model exchange, clocks without
+Event Mode (the FMU has no ``hasEventMode``, or ``event_mode=False``), clocks whose interval is
+given only by ``fmi3GetIntervalFraction``.
+"""
+
+from __future__ import annotations
+
+import math
+from ctypes import c_double, c_int, c_uint
+from dataclasses import dataclass, field
+
+from cosim.errors import SimulationError
+from cosim.timebase import HALF_TICK
+
+from .safety import ModelDescriptionError, UnsupportedFmuError
+
+TIME_BASED = ("constant", "fixed", "tunable", "changing", "countdown")
+_CHANGED = 2          # fmi3IntervalChanged
+_UNCHANGED = 1
+
+
+@dataclass
+class Clock:
+    name: str
+    vr: int
+    causality: str
+    variability: str | None       # intervalVariability
+    interval: float | None
+    shift: float
+    priority: int | None
+    clocked: list = field(default_factory=list)       # [(block name, vr)] of the variables it clocks
+
+
+def _float(x, what):
+    try:
+        return float(x)
+    except (TypeError, ValueError):
+        raise ModelDescriptionError(f"{what} = {x!r} is not a number") from None
+
+
+def _parse(spath, el) -> Clock:
+    name = el.get("name")
+    what = f"{spath}: Clock {name!r}"
+    try:
+        vr = int(el.get("valueReference"))
+    except (TypeError, ValueError):
+        raise ModelDescriptionError(f"{what}: valueReference {el.get('valueReference')!r}") from None
+    iv = el.get("intervalVariability")
+    interval = shift = None
+    if el.get("intervalDecimal") is not None:
+        interval = _float(el.get("intervalDecimal"), f"{what}: intervalDecimal")
+    elif el.get("intervalCounter") is not None:
+        res = _float(el.get("resolution", "1"), f"{what}: resolution")
+        interval = _float(el.get("intervalCounter"), f"{what}: intervalCounter") / res
+    if el.get("shiftDecimal") is not None:
+        shift = _float(el.get("shiftDecimal"), f"{what}: shiftDecimal")
+    elif el.get("shiftCounter") is not None:
+        res = _float(el.get("resolution", "1"), f"{what}: resolution")
+        shift = _float(el.get("shiftCounter"), f"{what}: shiftCounter") / res
+    if interval is not None and not (interval > 0 and math.isfinite(interval)):
+        raise ModelDescriptionError(f"{what}: interval {interval!r} must be positive and finite")
+    prio = el.get("priority")
+    return Clock(name, vr, el.get("causality", "local"), iv, interval, shift or 0.0,
+                 int(prio) if prio is not None else None)
+
+
+def read_clocks(spath, md, root, interface, event_mode):
+    """The FMU's clocks (:class:`Clocks`), None without any; ``UnsupportedFmuError`` for what is
+    not supported (module docstring)."""
+    mv = root.find("ModelVariables") if root is not None else None
+    els = [el for el in (mv if mv is not None else []) if el.tag == "Clock"]
+    if not els:
+        return None
+    clocks = [_parse(spath, el) for el in els]
+    names = [c.name for c in clocks]
+    if interface != "cs":
+        raise UnsupportedFmuError(f"{spath}: unsupported: FMI 3 clocks in model exchange (clocks {names[:5]}); "
+                                  f"use the co-simulation interface with Event Mode")
+    if not event_mode:
+        raise UnsupportedFmuError(f"{spath}: unsupported: FMI 3 clocks without Event Mode (clocks {names[:5]}; "
+                                  f"the FMU must declare hasEventMode and the block use event_mode=True)")
+    for c in clocks:
+        if c.causality == "input":
+            if c.variability in (None, "triggered"):
+                raise UnsupportedFmuError(f"{spath}: unsupported: triggered input clock {c.name!r} (its ticks "
+                                          f"come from another FMU's output clock)")
+            if c.variability not in TIME_BASED:
+                raise ModelDescriptionError(f"{spath}: Clock {c.name!r}: intervalVariability "
+                                            f"{c.variability!r} is none of triggered, {', '.join(TIME_BASED)}")
+            if c.variability == "constant" and c.interval is None:
+                raise ModelDescriptionError(f"{spath}: constant Clock {c.name!r} has no intervalDecimal")
+    by_vr = {c.vr: c for c in clocks}
+    for v in md.modelVariables:
+        for ck in (v.clocks or []):
+            vr = ck.valueReference if hasattr(ck, "valueReference") else int(ck)
+            if vr not in by_vr:
+                raise ModelDescriptionError(f"{spath}: variable {v.name!r} is clocked by value reference {vr}, "
+                                            f"which is not a Clock")
+            by_vr[vr].clocked.append(v.valueReference)
+    return Clocks(clocks)
+
+
+class Clocks:
+    """The clocks of one FMU (shared by its contexts); :meth:`state` makes a context's schedule."""
+
+    def __init__(self, clocks):
+        self.all = clocks
+        self.inputs = [c for c in clocks if c.causality == "input"]
+        self.outputs = [c for c in clocks if c.causality == "output"]
+        self.clocked_vrs = {vr for c in clocks for vr in c.clocked}
+        self.items = {}           # clocked vr -> (block name, role)
+
+    def take_clocked(self, lay):
+        """Move the clocked variables out of the layout's groups (they are set / read only at
+        their clock's ticks, here)."""
+        for role, kinds in lay.groups.items():
+            for kind, items in kinds.items():
+                keep = []
+                for nm, vr in items:
+                    if vr in self.clocked_vrs:
+                        self.items[vr] = (nm, role)
+                    else:
+                        keep.append((nm, vr))
+                kinds[kind] = keep
+        for c in self.all:
+            c.clocked_items = {role: [(self.items[vr][0], vr) for vr in c.clocked
+                                      if vr in self.items and self.items[vr][1] == role]
+                               for role in ("input", "output", "local")}
+
+    def state(self, block, s):
+        return ClockState(self, block, s)
+
+
+class ClockState:
+    """A context's clock schedule: per instance the next tick of every input clock, the tick
+    times seen (``ticks[i][clock name]``), the last interval the FMU reported."""
+
+    def __init__(self, clocks: Clocks, block, s):
+        self.c, self.block = clocks, block
+        n = s.n
+        self.t0 = s._t
+        self.next = [[None] * len(clocks.inputs) for _ in range(n)]
+        self.k = [[0] * len(clocks.inputs) for _ in range(n)]
+        self.anchor = [[s._t + c.shift for c in clocks.inputs] for _ in range(n)]
+        self.period = [[c.interval for c in clocks.inputs] for _ in range(n)]
+        self.ticks = [{c.name: [] for c in clocks.all} for _ in range(n)]
+        for i in range(n):
+            self._query(s, i)            # fixed / tunable / changing / countdown: from the FMU
+            for j, c in enumerate(clocks.inputs):
+                if c.variability != "countdown" and self.period[i][j] is not None:
+                    self.next[i][j] = self.anchor[i][j]
+
+    # ------------------------------------------------------------------ FMU queries
+    def _query(self, s, i, t=None):
+        """``fmi3GetIntervalDecimal`` for the non-constant input clocks of instance ``i``; after an
+        event at ``t``, a changed interval reschedules the clock."""
+        cl = [(j, c) for j, c in enumerate(self.c.inputs) if c.variability != "constant"]
+        if not cl:
+            return
+        nvr = len(cl)
+        vrs = (c_uint * nvr)(*[c.vr for _, c in cl])
+        iv = (c_double * nvr)()
+        q = (c_int * nvr)()
+        try:
+            s._inst[i].getIntervalDecimal(vrs, iv, q)
+        except Exception as e:   # noqa: BLE001
+            self.block._typed_failed(s, i, e, "fmi3GetIntervalDecimal", [c.name for _, c in cl])
+        for k, (j, c) in enumerate(cl):
+            if q[k] != _CHANGED and not (t is None and q[k] == _UNCHANGED):
+                continue
+            p = float(iv[k])
+            if not (p > 0 and math.isfinite(p)):
+                raise SimulationError(f"FMU {s._path} instance {i}: clock {c.name!r}: interval {p!r} s "
+                                      f"reported by fmi3GetIntervalDecimal is not positive", block=s._path, time=t)
+            self.period[i][j] = p
+            if t is None and c.variability == "countdown":
+                self.next[i][j] = s._t + p
+            elif t is not None:
+                if c.variability == "countdown":
+                    self.next[i][j] = t + p
+                else:
+                    if self.ticks[i][c.name]:        # periodic from the last tick with the new interval
+                        self.anchor[i][j], self.k[i][j] = self.ticks[i][c.name][-1], 1
+                    self.next[i][j] = self.anchor[i][j] + self.k[i][j] * p
+
+    # ------------------------------------------------------------------ schedule
+    def next_tick(self, i):
+        times = [t for t in self.next[i] if t is not None]
+        return min(times) if times else None
+
+    def due(self, i, t):
+        return any(x is not None and x <= t + HALF_TICK for x in self.next[i])
+
+    def activate_due(self, s, i, t):
+        """In Event Mode at ``t``: activate the input clocks due now (by priority), set their
+        clocked inputs, read the clocked outputs of the active clocks (input and output)."""
+        block, fmu = self.block, s._inst[i]
+        due = [(j, c) for j, c in enumerate(self.c.inputs)
+               if self.next[i][j] is not None and self.next[i][j] <= t + HALF_TICK]
+        due.sort(key=lambda jc: (jc[1].priority if jc[1].priority is not None else 0, jc[1].vr))
+        if due:
+            try:
+                fmu.setClock([c.vr for _, c in due], [True] * len(due))
+            except Exception as e:   # noqa: BLE001
+                block._typed_failed(s, i, e, "fmi3SetClock", [c.name for _, c in due])
+        active = []
+        for j, c in due:
+            block._set_typed(s, i, c.clocked_items["input"])
+            self.ticks[i][c.name].append(t)
+            active.append(c)
+            if c.variability == "countdown":
+                self.next[i][j] = None
+            else:
+                self.k[i][j] += 1
+                self.next[i][j] = self.anchor[i][j] + self.k[i][j] * self.period[i][j]
+        if self.c.outputs:
+            try:
+                on = fmu.getClock([c.vr for c in self.c.outputs])
+            except Exception as e:   # noqa: BLE001
+                block._typed_failed(s, i, e, "fmi3GetClock", [c.name for c in self.c.outputs])
+            for c, a in zip(self.c.outputs, on):
+                if a:
+                    self.ticks[i][c.name].append(t)
+                    active.append(c)
+        for c in active:
+            self._read(s, i, c.clocked_items["output"] + c.clocked_items["local"])
+
+    def _read(self, s, i, items):
+        if not items:
+            return
+        import numpy as np
+        block, fmu, d = self.block, s._inst[i], s.__dict__
+        for nm, vr in items:
+            t = block._fmitype[nm]
+            var = block.variables[nm]
+            try:
+                get = block._typed_method(fmu, "get", t)
+                vals = get([vr], var.size)
+            except Exception as e:   # noqa: BLE001
+                block._typed_failed(s, i, e, "getting", [nm])
+            arr = np.array(d[nm], dtype=var.dtype, copy=True)
+            arr[i] = np.array(vals[0] if not var.shape else vals, dtype=var.dtype).reshape(var.shape)
+            d[nm] = arr
+
+    def after_event(self, s, i, t):
+        """After the event iteration: intervals the FMU changed (non-constant input clocks)."""
+        self._query(s, i, t)

@@ -1,0 +1,128 @@
+"""FMI 3 co-simulation with Event Mode (``hasEventMode``) and early return, for
+:class:`~fmus.fmu_block.FmuBlock` (decision D16).
+
+The FMU is instantiated with ``eventModeUsed = true`` (and ``earlyReturnAllowed`` where it declares
+``mightReturnEarlyFromDoStep``). It then leaves its events to the importer, and this block, per
+communication step ``[t, t + h]`` of the master and per instance:
+
+1. inputs are set (Step Mode), ``fmi3DoStep(tc, t + h - tc)`` from ``tc = t``;
+2. when the FMU reports ``eventHandlingNeeded`` (at ``lastSuccessfulTime`` when it returned
+   early, else at ``t + h``): ``fmi3EnterEventMode``, the time-based input clocks that tick then
+   are activated (:mod:`fmus.clocks`), ``fmi3UpdateDiscreteStates`` until
+   ``discreteStatesNeedUpdate`` is false, clocked outputs are read, ``fmi3EnterStepMode``;
+3. an early return (with or without event) does not end the communication step: the block steps
+   again from ``lastSuccessfulTime`` to ``t + h`` (the master's grid and the other blocks are
+   untouched, no rollback needed) — the sequence of calls FMPy's ``simulate_fmu`` makes with
+   ``use_event_mode`` / ``early_return_allowed``;
+4. an input clock tick inside the step ends a ``fmi3DoStep`` at the tick, where step 2 follows.
+
+``terminateSimulation`` (from ``fmi3DoStep`` or ``fmi3UpdateDiscreteStates``) ends the run cleanly
+at the time reached, as without Event Mode. Inputs are held over the communication step (the
+values the master gave at ``t``).
+"""
+
+from __future__ import annotations
+
+from cosim.errors import SimulationError
+from cosim.timebase import HALF_TICK
+
+MAX_EVENT_ITERATIONS = 1000
+MAX_SUBSTEPS = 100000
+
+
+class _Terminated(Exception):
+    def __init__(self, t):
+        self.t = t
+
+
+class CoSimEvents:
+    """Mixin of :class:`~fmus.fmu_block.FmuBlock`: co-simulation in Event Mode."""
+
+    # ------------------------------------------------------------------ event mode
+    def _cs3_event_iteration(self, s, i, t):
+        """``fmi3UpdateDiscreteStates`` until converged; raises _Terminated when the FMU asks."""
+        fmu = s._inst[i]
+        for _ in range(MAX_EVENT_ITERATIONS):
+            try:
+                need, term, _, _, defined, t_next = fmu.updateDiscreteStates()
+            except Exception as e:     # noqa: BLE001 - FMPy's FMICallException
+                self._typed_failed(s, i, e, "fmi3UpdateDiscreteStates", [])
+            if term:
+                raise _Terminated(t)
+            if not need:
+                s._cs3_next[i] = t_next if defined else None
+                return
+        raise SimulationError(f"FMU {s._path} instance {i}: event iteration did not converge at t={t:.12g} s",
+                              block=s._path, time=t)
+
+    def _cs3_event(self, s, i, t, enter=True):
+        """One event of instance ``i`` at ``t``: Event Mode, clocks, discrete states, Step Mode."""
+        fmu = s._inst[i]
+        try:
+            if enter:
+                fmu.enterEventMode()
+            clocks = s._clocks
+            if clocks is not None:
+                clocks.activate_due(s, i, t)
+            self._cs3_event_iteration(s, i, t)
+            if clocks is not None:
+                clocks.after_event(s, i, t)
+            fmu.enterStepMode()
+        except _Terminated:
+            raise
+        except SimulationError:
+            raise
+        except Exception as e:     # noqa: BLE001
+            self._typed_failed(s, i, e, "event handling", [])
+        s._cs3_events[i] += 1
+
+    def _cs3_init(self, s, t0):
+        """After ``fmi3ExitInitializationMode`` the FMU is in Event Mode: the initial event."""
+        s._cs3_next = [None] * s.n
+        s._cs3_events = [0] * s.n
+        try:
+            for i in range(s.n):
+                self._cs3_event(s, i, t0, enter=False)
+        except _Terminated as e:
+            s._stop_requested = e.t
+
+    # ------------------------------------------------------------------ step
+    def _cs3_step(self, s, t, h):
+        self._push_inputs(s)
+        doStep = self._raw.doStep
+        a, f3 = s._f3a, s._f3
+        t_end = t + h
+        clocks = s._clocks
+        try:
+            for i, c in enumerate(s._comps):
+                tc = t
+                for _ in range(MAX_SUBSTEPS):
+                    if tc >= t_end - HALF_TICK:
+                        break
+                    t_stop = t_end
+                    tick = clocks.next_tick(i) if clocks is not None else None
+                    if tick is not None and tc + HALF_TICK < tick < t_end - HALF_TICK:
+                        t_stop = tick
+                    st = doStep(c, tc, t_stop - tc, False, a[0], a[1], a[2], a[3])
+                    if st > 1:
+                        self._status(s, st, "fmi3DoStep", i, tc)
+                    need, term, early, last = f3[0].value, f3[1].value, f3[2].value, f3[3].value
+                    reached = last if early and last < t_stop - HALF_TICK else t_stop
+                    if term:
+                        raise _Terminated(reached)
+                    if early and not reached > tc:
+                        raise SimulationError(f"FMU {s._path} instance {i}: fmi3DoStep returned early at "
+                                              f"lastSuccessfulTime={last!r} s, not after the step's start "
+                                              f"{tc!r} s", block=s._path, time=tc)
+                    due = clocks is not None and clocks.due(i, reached)
+                    if need or due:
+                        self._cs3_event(s, i, reached)
+                    tc = reached
+                else:
+                    raise SimulationError(f"FMU {s._path} instance {i}: more than {MAX_SUBSTEPS} early returns "
+                                          f"in one communication step at t={tc:.12g} s", block=s._path, time=tc)
+        except _Terminated as e:
+            self._request_stop(s, e.t)
+            return None
+        s._t = t_end
+        return None
