@@ -163,3 +163,55 @@ def build3(name: str, out_dir: Path, event_mode: bool = True) -> Path:
     suffix = "" if event_mode else "_noevents"
     fmu = out_dir / f"{name}3{suffix}.fmu"
     return _zip(fmu, model_description3(name, spec, event_mode), so, name + "3")
+
+
+CLOCKS_TOKEN = "{c10c4e00-0a1b-4c2d-9e3f-000000000003}"
+
+
+def clocks_model_description(tick_variability: str = "constant", with_me: bool = False) -> bytes:
+    root = _root("Clocks3", CLOCKS_TOKEN, 0.1, 1.0)
+    if with_me:
+        ET.SubElement(root, "ModelExchange", modelIdentifier="Clocks3")
+    ET.SubElement(root, "CoSimulation", modelIdentifier="Clocks3", canHandleVariableCommunicationStepSize="true",
+                  hasEventMode="true")
+    _default_experiment(root, 0.1, 1.0)
+    mv = ET.SubElement(root, "ModelVariables")
+    ET.SubElement(mv, "Float64", name="time", valueReference="0", causality="independent", variability="continuous")
+    tick = dict(name="tick", valueReference="1", causality="input", intervalVariability=tick_variability)
+    if tick_variability == "constant":
+        tick["intervalDecimal"] = "0.01"
+    ET.SubElement(mv, "Clock", **tick)
+    ET.SubElement(mv, "Int32", name="inc", valueReference="2", causality="input", variability="discrete",
+                  clocks="1", start="1")
+    ET.SubElement(mv, "Int32", name="count", valueReference="3", causality="output", variability="discrete",
+                  clocks="1", initial="exact", start="0")
+    ET.SubElement(mv, "Clock", name="every5", valueReference="4", causality="output", intervalVariability="triggered")
+    ET.SubElement(mv, "Int32", name="n5", valueReference="5", causality="output", variability="discrete",
+                  clocks="4", initial="exact", start="0")
+    ET.SubElement(mv, "Clock", name="slow", valueReference="6", causality="input", intervalVariability="countdown")
+    ET.SubElement(mv, "Int32", name="slow_count", valueReference="7", causality="output", variability="discrete",
+                  clocks="6", initial="exact", start="0")
+    ET.SubElement(mv, "Float64", name="u", valueReference="8", causality="input", start="1")
+    ET.SubElement(mv, "Float64", name="x", valueReference="9", causality="output", initial="exact", start="0")
+    ET.SubElement(mv, "Clock", name="tun", valueReference="10", causality="input", intervalVariability="tunable")
+    ET.SubElement(mv, "Float64", name="period", valueReference="11", causality="parameter", variability="tunable",
+                  start="0.02")
+    ET.SubElement(mv, "Int32", name="tun_count", valueReference="12", causality="output", variability="discrete",
+                  clocks="10", initial="exact", start="0")
+    ms = ET.SubElement(root, "ModelStructure")
+    for vr in (3, 4, 5, 7, 9, 12):
+        ET.SubElement(ms, "Output", valueReference=str(vr), dependencies="")
+    ET.SubElement(ms, "InitialUnknown", valueReference="4")
+    return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
+
+
+def build_clocks(out_dir: Path, tick_variability: str = "constant", with_me: bool = False) -> Path:
+    """``Clocks3.fmu`` (FMI 3 co-simulation with Event Mode and clocks; fmi3_clocks.c).
+    ``tick_variability`` / ``with_me`` make variants for the unsupported-feature tests (the binary
+    stays the same)."""
+    out_dir = Path(out_dir)
+    so = out_dir / "bin3" / "Clocks3.so"
+    if not so.is_file():
+        compile_fmi3(HERE / "fmi3_clocks.c", so)
+    name = "Clocks3" + ("" if tick_variability == "constant" else "_" + tick_variability) + ("_me" if with_me else "")
+    return _zip(out_dir / f"{name}.fmu", clocks_model_description(tick_variability, with_me), so, "Clocks3")
