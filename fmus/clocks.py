@@ -97,10 +97,18 @@ def read_clocks(spath, md, root, interface, event_mode):
         return None
     clocks = [_parse(spath, el) for el in els]
     names = [c.name for c in clocks]
-    if interface != "cs":
+    if interface == "me":
         raise UnsupportedFmuError(f"{spath}: unsupported: FMI 3 clocks in model exchange (clocks {names[:5]}); "
                                   f"use the co-simulation interface with Event Mode")
-    if not event_mode:
+    if interface == "se":
+        for c in clocks:
+            if c.causality == "output":
+                raise UnsupportedFmuError(f"{spath}: unsupported: output clock {c.name!r} in scheduled execution "
+                                          f"(it needs the clockUpdate callback)")
+            if c.causality == "input" and c.variability != "constant":
+                raise UnsupportedFmuError(f"{spath}: unsupported: {c.variability or 'triggered'} input clock "
+                                          f"{c.name!r} in scheduled execution (only constant time-based clocks)")
+    elif not event_mode:
         raise UnsupportedFmuError(f"{spath}: unsupported: FMI 3 clocks without Event Mode (clocks {names[:5]}; "
                                   f"the FMU must declare hasEventMode and the block use event_mode=True)")
     for c in clocks:
@@ -215,13 +223,28 @@ class ClockState:
     def due(self, i, t):
         return any(x is not None and x <= t + HALF_TICK for x in self.next[i])
 
+    def due_now(self, i, t):
+        """The input clocks of instance ``i`` that tick at ``t``, highest priority first (the
+        smaller ``priority`` value)."""
+        due = [(j, c) for j, c in enumerate(self.c.inputs)
+               if self.next[i][j] is not None and self.next[i][j] <= t + HALF_TICK]
+        due.sort(key=lambda jc: (jc[1].priority if jc[1].priority is not None else 0, jc[1].vr))
+        return due
+
+    def fire(self, i, j, c, t):
+        """Record the tick of input clock ``c`` at ``t`` and schedule its next one."""
+        self.ticks[i][c.name].append(t)
+        if c.variability == "countdown":
+            self.next[i][j] = None
+        else:
+            self.k[i][j] += 1
+            self.next[i][j] = self.anchor[i][j] + self.k[i][j] * self.period[i][j]
+
     def activate_due(self, s, i, t):
         """In Event Mode at ``t``: activate the input clocks due now (by priority), set their
         clocked inputs, read the clocked outputs of the active clocks (input and output)."""
         block, fmu = self.block, s._inst[i]
-        due = [(j, c) for j, c in enumerate(self.c.inputs)
-               if self.next[i][j] is not None and self.next[i][j] <= t + HALF_TICK]
-        due.sort(key=lambda jc: (jc[1].priority if jc[1].priority is not None else 0, jc[1].vr))
+        due = self.due_now(i, t)
         if due:
             try:
                 fmu.setClock([c.vr for _, c in due], [True] * len(due))
@@ -230,13 +253,8 @@ class ClockState:
         active = []
         for j, c in due:
             block._set_typed(s, i, c.clocked_items["input"])
-            self.ticks[i][c.name].append(t)
+            self.fire(i, j, c, t)
             active.append(c)
-            if c.variability == "countdown":
-                self.next[i][j] = None
-            else:
-                self.k[i][j] += 1
-                self.next[i][j] = self.anchor[i][j] + self.k[i][j] * self.period[i][j]
         if self.c.outputs:
             try:
                 on = fmu.getClock([c.vr for c in self.c.outputs])
@@ -247,7 +265,11 @@ class ClockState:
                     self.ticks[i][c.name].append(t)
                     active.append(c)
         for c in active:
-            self._read(s, i, c.clocked_items["output"] + c.clocked_items["local"])
+            self.read(s, i, c)
+
+    def read(self, s, i, c):
+        """The clocked outputs (and exposed locals) of clock ``c`` of instance ``i``."""
+        self._read(s, i, c.clocked_items["output"] + c.clocked_items["local"])
 
     def _read(self, s, i, items):
         if not items:

@@ -27,6 +27,7 @@ from cosim.errors import SimulationError
 from cosim.timebase import HALF_TICK
 
 MAX_EVENT_ITERATIONS = 1000
+_STATUS = {0: "OK", 1: "Warning", 2: "Discard", 3: "Error", 4: "Fatal", 5: "Pending"}
 MAX_SUBSTEPS = 100000
 
 
@@ -38,6 +39,16 @@ class _Terminated(Exception):
 class CoSimEvents:
     """Mixin of :class:`~fmus.fmu_block.FmuBlock`: co-simulation in Event Mode."""
 
+    def _call_failed(self, s, i, e, what):
+        """An FMI call ``what`` of instance ``i`` failed (FMPy's exception ``e``): SimulationError."""
+        st = getattr(e, "status", 3)
+        if st >= 3:
+            s._failed = True
+        t = getattr(s, "_t", None)
+        at = f" at t={t:.12g} s" if t is not None else ""
+        raise SimulationError(f"FMU {self.model_description.modelName!r} ({s._path}, instance {i}): {what} "
+                              f"returned {_STATUS.get(st, st)}{at} ({e})", block=s._path, time=t) from None
+
     # ------------------------------------------------------------------ event mode
     def _cs3_event_iteration(self, s, i, t):
         """``fmi3UpdateDiscreteStates`` until converged; raises _Terminated when the FMU asks."""
@@ -46,7 +57,7 @@ class CoSimEvents:
             try:
                 need, term, _, _, defined, t_next = fmu.updateDiscreteStates()
             except Exception as e:     # noqa: BLE001 - FMPy's FMICallException
-                self._typed_failed(s, i, e, "fmi3UpdateDiscreteStates", [])
+                self._call_failed(s, i, e, "fmi3UpdateDiscreteStates")
             if term:
                 raise _Terminated(t)
             if not need:
@@ -73,7 +84,7 @@ class CoSimEvents:
         except SimulationError:
             raise
         except Exception as e:     # noqa: BLE001
-            self._typed_failed(s, i, e, "event handling", [])
+            self._call_failed(s, i, e, "event handling (fmi3EnterEventMode / fmi3EnterStepMode)")
         s._cs3_events[i] += 1
 
     def _cs3_init(self, s, t0):

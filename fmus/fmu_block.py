@@ -46,6 +46,7 @@ from . import loader
 from . import clocks as _clocks
 from .cosimulation import CoSimulation
 from .cs_events import CoSimEvents
+from .scheduled import ScheduledExecution
 from .model_exchange import SCIPY_METHODS, ModelExchange, _Stop, bind_me
 from .modeldesc import FLOAT_TYPES, declare_variables
 from .safety import FmuError, Origin, UnsupportedFmuError, safe_extract, sha256_file
@@ -108,8 +109,9 @@ class _States:
         return self
 
 
-class FmuBlock(CoSimEvents, CoSimulation, ModelExchange, Block):
-    """An FMU as a block. ``interface``: ``"cs"`` (default when available) or ``"me"``.
+class FmuBlock(ScheduledExecution, CoSimEvents, CoSimulation, ModelExchange, Block):
+    """An FMU as a block. ``interface``: ``"cs"`` (default when available), ``"me"`` or ``"se"``
+    (FMI 3 scheduled execution, :mod:`fmus.scheduled`; the default for an FMU with only that).
 
     Options: ``extract_dir`` (where to unpack; default the system temp folder), ``solver``
     (model exchange: ``"cvode"`` (default) or a SciPy ``solve_ivp`` method), ``rtol``/``atol``,
@@ -155,19 +157,20 @@ class FmuBlock(CoSimEvents, CoSimulation, ModelExchange, Block):
         md = loader.read_model_description(spath, self.unzipdir, validate)
         self.model_description = md
         self.fmi3 = md.fmiVersion.startswith("3")
+        se = getattr(md, "scheduledExecution", None)
         if interface is None:
-            interface = "cs" if md.coSimulation is not None else "me"
-        if interface not in ("cs", "me"):
-            raise ValueError(f"interface must be 'cs' or 'me', got {interface!r}")
-        impl = md.coSimulation if interface == "cs" else md.modelExchange
+            interface = "cs" if md.coSimulation is not None else "me" if md.modelExchange is not None or \
+                se is None else "se"
+        if interface not in ("cs", "me", "se"):
+            raise ValueError(f"interface must be 'cs', 'me' or 'se', got {interface!r}")
+        impl = {"cs": md.coSimulation, "me": md.modelExchange, "se": se}[interface]
         if impl is None:
-            have = [k for k, v in (("cs", md.coSimulation), ("me", md.modelExchange)) if v is not None]
-            what = "co-simulation" if interface == "cs" else "model-exchange"
+            have = [k for k, v in (("cs", md.coSimulation), ("me", md.modelExchange), ("se", se)) if v is not None]
+            what = {"cs": "co-simulation", "me": "model-exchange", "se": "scheduled-execution"}[interface]
             if have:
                 raise UnsupportedFmuError(f"{spath}: the FMU has no {what} interface (it has {', '.join(have)})")
-            se = " (it has only scheduled execution)" if getattr(md, "scheduledExecution", None) else ""
-            raise UnsupportedFmuError(f"{spath}: unsupported: the FMU has neither a co-simulation nor a "
-                                      f"model-exchange interface{se}")
+            raise UnsupportedFmuError(f"{spath}: unsupported: the FMU declares no interface (neither "
+                                      f"co-simulation, model exchange nor scheduled execution)")
         self.event_mode = bool(md.fmiVersion.startswith("3") and interface == "cs" and event_mode and
                                getattr(impl, "hasEventMode", False))
         self.clocks = _clocks.read_clocks(spath, md, md_root, interface, self.event_mode)
@@ -225,13 +228,16 @@ class FmuBlock(CoSimEvents, CoSimulation, ModelExchange, Block):
 
     def _new_instance(self, s, i):
         from fmpy.fmi2 import FMU2Model, FMU2Slave
-        from fmpy.fmi3 import FMU3Model, FMU3Slave
+        from fmpy.fmi3 import FMU3Model, FMU3ScheduledExecution, FMU3Slave
         md, impl = self.model_description, self.impl
         kw = dict(guid=md.guid if not self.fmi3 else md.instantiationToken, unzipDirectory=str(self.unzipdir),
                   modelIdentifier=impl.modelIdentifier, instanceName=f"{s._path}[{i}]")
         self._forget_stale_pythonfmu_module()
         try:
-            if self.fmi3 and self.interface == "me":
+            if self.interface == "se":
+                fmu = FMU3ScheduledExecution(**kw)
+                fmu.instantiate(logMessage=_fmi3_log)
+            elif self.fmi3 and self.interface == "me":
                 fmu = FMU3Model(**kw)
                 fmu.instantiate(logMessage=_fmi3_log)
             elif self.fmi3:
@@ -391,6 +397,8 @@ class FmuBlock(CoSimEvents, CoSimulation, ModelExchange, Block):
         s._clocks = self.clocks.state(self, s) if self.clocks is not None else None
         if self.event_mode:
             self._cs3_init(s, t0)
+        if self.interface == "se":
+            self._se_init(s, t0)
         if self.interface == "me":
             s._me_time = [t0] * s.n
             s._me_stop_time = t0
@@ -465,6 +473,8 @@ class FmuBlock(CoSimEvents, CoSimulation, ModelExchange, Block):
             return self._me_step(s, t, h)
         if self.event_mode:
             return self._cs3_step(s, t, h)
+        if self.interface == "se":
+            return self._se_step(s, t, h)
         return self._cs_step(s, t, h)
 
     def set(self, ctx, name, value):

@@ -185,3 +185,46 @@ def test_unsupported_clock_features_are_named(clocks_dir):
         FmuBlock(build3.build_clocks(clocks_dir, with_me=True), interface="me")
     with pytest.raises(UnsupportedFmuError, match=r"unsupported: FMI 3 clocks without Event Mode"):
         FmuBlock(build3.build_clocks(clocks_dir), event_mode=False)
+
+
+# ---------------------------------------------------------------------- scheduled execution
+@pytest.fixture(scope="module")
+def scheduled_fmu(clocks_dir):
+    return build3.build_scheduled(clocks_dir)
+
+
+@pytest.mark.parametrize("step", [0.1, 0.003])
+def test_scheduled_execution_partitions_at_their_ticks(scheduled_fmu, step):
+    """Two partitions, fast (10 ms, priority 1) and slow (25 ms, priority 2, acc += u · 25 ms), run
+    by fmi3ActivateModelPartition at their ticks from t = 0; at the common instants (every 50 ms)
+    fast runs first, so slow sees the fast tick of the same instant. The FMU refuses a skipped
+    tick, an activation off the tick and the wrong order."""
+    from fmpy.validation import validate_fmu
+    assert validate_fmu(str(scheduled_fmu)) == []
+    b = FmuBlock(scheduled_fmu, name="se")
+    assert b.interface == "se"
+    res = simulate(b, 0.3, step=step, values={"se.u": 2.0})
+    t = res.time
+    n_fast = np.floor(t / 0.01 + 1e-9) + 1
+    n_slow = np.floor(t / 0.025 + 1e-9) + 1
+    last_slow = (n_slow - 1) * 0.025
+    np.testing.assert_array_equal(res.batched("se.n_fast")[:, 0], n_fast)
+    np.testing.assert_allclose(res.batched("se.acc")[:, 0], 2.0 * 0.025 * n_slow, rtol=1e-12)
+    np.testing.assert_array_equal(res.batched("se.seen_fast")[:, 0], np.floor(last_slow / 0.01 + 1e-9) + 1)
+
+
+def test_scheduled_execution_priority_decides_the_order(clocks_dir, caplog):
+    """With the priorities swapped the block runs slow before fast at t = 0, which this FMU
+    refuses: the error names the call, the FMU's reason reaches the microcosim logger."""
+    import logging
+    from cosim.errors import SimulationError
+    b = FmuBlock(build3.build_scheduled(clocks_dir, swap_priority=True), name="se")
+    with caplog.at_level(logging.ERROR, logger="microcosim"), \
+            pytest.raises(SimulationError, match=r"fmi3ActivateModelPartition\('slow', 0.0\) returned Error"):
+        simulate(b, 0.1, step=0.1)
+    assert any("before the fast one" in r.getMessage() for r in caplog.records)
+
+
+def test_scheduled_execution_unsupported_clock_is_named(clocks_dir):
+    with pytest.raises(UnsupportedFmuError, match=r"unsupported: countdown input clock 'slow' in scheduled execution"):
+        FmuBlock(build3.build_scheduled(clocks_dir, slow_variability="countdown"))

@@ -215,3 +215,46 @@ def build_clocks(out_dir: Path, tick_variability: str = "constant", with_me: boo
         compile_fmi3(HERE / "fmi3_clocks.c", so)
     name = "Clocks3" + ("" if tick_variability == "constant" else "_" + tick_variability) + ("_me" if with_me else "")
     return _zip(out_dir / f"{name}.fmu", clocks_model_description(tick_variability, with_me), so, "Clocks3")
+
+
+SCHEDULED_TOKEN = "{5c4ed00e-0a1b-4c2d-9e3f-000000000005}"
+
+
+def scheduled_model_description(slow_variability: str = "constant", swap_priority: bool = False) -> bytes:
+    root = _root("Scheduled3", SCHEDULED_TOKEN, 0.1, 1.0)
+    ET.SubElement(root, "ScheduledExecution", modelIdentifier="Scheduled3")
+    _default_experiment(root, 0.1, 1.0)
+    mv = ET.SubElement(root, "ModelVariables")
+    ET.SubElement(mv, "Float64", name="time", valueReference="0", causality="independent", variability="continuous")
+    ET.SubElement(mv, "Clock", name="fast", valueReference="1", causality="input", intervalVariability="constant",
+                  intervalDecimal="0.01", priority="2" if swap_priority else "1")
+    slow = dict(name="slow", valueReference="2", causality="input", intervalVariability=slow_variability,
+                priority="1" if swap_priority else "2")
+    if slow_variability == "constant":
+        slow["intervalDecimal"] = "0.025"
+    ET.SubElement(mv, "Clock", **slow)
+    ET.SubElement(mv, "Float64", name="u", valueReference="3", causality="input", variability="discrete",
+                  clocks="2", start="1")
+    ET.SubElement(mv, "Int32", name="n_fast", valueReference="4", causality="output", variability="discrete",
+                  clocks="1", initial="exact", start="0")
+    ET.SubElement(mv, "Float64", name="acc", valueReference="5", causality="output", variability="discrete",
+                  clocks="2", initial="exact", start="0")
+    ET.SubElement(mv, "Int32", name="seen_fast", valueReference="6", causality="output", variability="discrete",
+                  clocks="2", initial="exact", start="0")
+    ms = ET.SubElement(root, "ModelStructure")
+    for vr in (4, 5, 6):
+        ET.SubElement(ms, "Output", valueReference=str(vr), dependencies="")
+    return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
+
+
+def build_scheduled(out_dir: Path, slow_variability: str = "constant", swap_priority: bool = False) -> Path:
+    """``Scheduled3.fmu`` (FMI 3 scheduled execution, two time-based partitions; fmi3_scheduled.c);
+    ``slow_variability`` / ``swap_priority`` make variants for the tests (same binary)."""
+    out_dir = Path(out_dir)
+    so = out_dir / "bin3" / "Scheduled3.so"
+    if not so.is_file():
+        compile_fmi3(HERE / "fmi3_scheduled.c", so)
+    name = "Scheduled3" + ("" if slow_variability == "constant" else "_" + slow_variability) + \
+        ("_swapped" if swap_priority else "")
+    return _zip(out_dir / f"{name}.fmu", scheduled_model_description(slow_variability, swap_priority), so,
+                "Scheduled3")
