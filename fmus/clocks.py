@@ -182,6 +182,17 @@ class ClockState:
                 if c.variability != "countdown" and self.period[i][j] is not None:
                     self.next[i][j] = self.anchor[i][j]
 
+    _SAVED = ("next", "k", "anchor", "period", "ticks")
+
+    def snapshot(self):
+        import copy
+        return {k: copy.deepcopy(getattr(self, k)) for k in self._SAVED}
+
+    def restore(self, snap):
+        import copy
+        for k in self._SAVED:
+            setattr(self, k, copy.deepcopy(snap[k]))
+
     # ------------------------------------------------------------------ FMU queries
     def _query(self, s, i, t=None):
         """``fmi3GetIntervalDecimal`` for the non-constant input clocks of instance ``i``; after an

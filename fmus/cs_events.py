@@ -49,6 +49,23 @@ class CoSimEvents:
         raise SimulationError(f"FMU {self.model_description.modelName!r} ({s._path}, instance {i}): {what} "
                               f"returned {_STATUS.get(st, st)}{at} ({e})", block=s._path, time=t) from None
 
+    def _events_snapshot(self, s):
+        """What save() keeps beside the FMU state: the clock schedule and event bookkeeping."""
+        import copy
+        clocks = s.__dict__.get("_clocks")
+        return copy.deepcopy({"clocks": clocks.snapshot() if clocks is not None else None,
+                              "next": s.__dict__.get("_cs3_next"), "events": s.__dict__.get("_cs3_events")})
+
+    def _events_restore(self, s, snap):
+        import copy
+        if snap is None:
+            return
+        snap = copy.deepcopy(snap)
+        if snap["clocks"] is not None:
+            s._clocks.restore(snap["clocks"])
+        if snap["next"] is not None:
+            s._cs3_next, s._cs3_events = snap["next"], snap["events"]
+
     # ------------------------------------------------------------------ event mode
     def _cs3_event_iteration(self, s, i, t):
         """``fmi3UpdateDiscreteStates`` until converged; raises _Terminated when the FMU asks."""

@@ -504,6 +504,7 @@ class FmuBlock(ScheduledExecution, CoSimEvents, CoSimulation, ModelExchange, Blo
         snap["__fmu__"] = _States(self._raw.freeState, list(s._comps), states, s._alive)
         snap["__t__"] = s._t
         snap["__stop__"] = s._stop_requested
+        snap["__events__"] = self._events_snapshot(s)
         if self.interface == "me":
             snap["__me__"] = [dict(m) for m in s._me]
             snap["__me_time__"] = list(s._me_time)
@@ -516,6 +517,7 @@ class FmuBlock(ScheduledExecution, CoSimEvents, CoSimulation, ModelExchange, Blo
         s._stop_requested = snap.pop("__stop__", None)
         me = snap.pop("__me__", None)
         me_time = snap.pop("__me_time__", None)
+        self._events_restore(s, snap.pop("__events__", None))
         for c, st in zip(s._comps, states.states):
             rc = self._raw.setState(c, st)
             if rc > 1:

@@ -228,3 +228,30 @@ def test_scheduled_execution_priority_decides_the_order(clocks_dir, caplog):
 def test_scheduled_execution_unsupported_clock_is_named(clocks_dir):
     with pytest.raises(UnsupportedFmuError, match=r"unsupported: countdown input clock 'slow' in scheduled execution"):
         FmuBlock(build3.build_scheduled(clocks_dir, slow_variability="countdown"))
+
+
+def test_save_and_restore_keep_the_clock_schedule(clocks_fmu):
+    """save() / restore() (getFMUState / setFMUState) also roll the block's clock schedule back:
+    the steps redone after a restore give the same ticks and counts as the first time."""
+    b = FmuBlock(clocks_fmu, name="ck")
+    assert b.can_save_state
+    ctx = b.create_context(1)
+    b.init(ctx, 0.0)
+    h = 0.05
+    try:
+        for k in range(5):
+            b.step(ctx, k * h, h)
+        snap = b.save(ctx)
+        at_snap = (int(ctx.count[0]), int(ctx.slow_count[0]))
+        for k in range(5, 10):
+            b.step(ctx, k * h, h)
+        first = (int(ctx.count[0]), int(ctx.slow_count[0]), list(ctx._clocks.ticks[0]["slow"]))
+        b.restore(ctx, snap)
+        assert (int(ctx.count[0]), int(ctx.slow_count[0])) == at_snap == (26, 6)
+        for k in range(5, 10):
+            b.step(ctx, k * h, h)
+        again = (int(ctx.count[0]), int(ctx.slow_count[0]), list(ctx._clocks.ticks[0]["slow"]))
+    finally:
+        b.terminate(ctx)
+    assert again == first
+    assert first[0] == 51 and first[2] == pytest.approx(list(slow_ticks(0.5)), abs=1e-12)

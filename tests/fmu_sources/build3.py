@@ -173,7 +173,7 @@ def clocks_model_description(tick_variability: str = "constant", with_me: bool =
     if with_me:
         ET.SubElement(root, "ModelExchange", modelIdentifier="Clocks3")
     ET.SubElement(root, "CoSimulation", modelIdentifier="Clocks3", canHandleVariableCommunicationStepSize="true",
-                  hasEventMode="true")
+                  hasEventMode="true", canGetAndSetFMUState="true")
     _default_experiment(root, 0.1, 1.0)
     mv = ET.SubElement(root, "ModelVariables")
     ET.SubElement(mv, "Float64", name="time", valueReference="0", causality="independent", variability="continuous")

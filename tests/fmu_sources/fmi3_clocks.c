@@ -235,6 +235,18 @@ fmi3Status fmi3SetInt32(fmi3Instance instance, const fmi3ValueReference vr[], si
     }
     return fmi3OK;
 }
+fmi3Status fmi3GetFMUState(fmi3Instance instance, fmi3FMUState* st) {
+    Model* s = (Model*)(*st ? *st : malloc(sizeof(Model)));
+    if (!s) return fmi3Error;
+    memcpy(s, instance, sizeof(Model)); *st = s; return fmi3OK;
+}
+fmi3Status fmi3SetFMUState(fmi3Instance instance, fmi3FMUState st) {
+    if (!st) return fmi3Error;
+    memcpy(instance, st, sizeof(Model)); return fmi3OK;
+}
+fmi3Status fmi3FreeFMUState(fmi3Instance instance, fmi3FMUState* st) {
+    if (st && *st) { free(*st); *st = NULL; } return fmi3OK;
+}
 fmi3Status fmi3DoStep(fmi3Instance instance, fmi3Float64 t, fmi3Float64 h, fmi3Boolean noSet,
         fmi3Boolean* eventNeeded, fmi3Boolean* term, fmi3Boolean* early, fmi3Float64* lastOk) {
     double tend = t + h;
