@@ -18,8 +18,12 @@ exchange) through FMPy.
   say so.
 * Every FMI type stays exact: Float64/Real outputs are float64 arrays, Int64 / Integer /
   Enumeration int64, UInt64 uint64, Boolean bool. FMI 3 array variables are ports of their shape.
-  String, Binary and Clock inputs / outputs raise ``UnsupportedFmuError("…unsupported: …")``;
+  String and Binary inputs / outputs raise ``UnsupportedFmuError("…unsupported: …")``;
   such parameters keep the FMU's start value and are listed in :attr:`FmuBlock.skipped`.
+* FMI 3 co-simulation uses Event Mode where the FMU has it (:mod:`fmus.cs_events`: events and
+  early returns handled inside the communication step); time-based clocks are scheduled by the
+  block (:mod:`fmus.clocks`); ``interface="se"`` runs scheduled execution
+  (:mod:`fmus.scheduled`). What is not supported raises ``UnsupportedFmuError`` naming it.
 
 Errors are :class:`~fmus.safety.FmuError` subclasses naming file and reason: broken archives, a
 missing or malformed modelDescription, no binary for this platform, unsupported features. An FMU

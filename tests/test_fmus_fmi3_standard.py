@@ -115,3 +115,26 @@ def test_fmi3_bouncing_ball_event_mode_early_return_counts(std3):
     jumps = np.flatnonzero((v[:-1] < -0.05) & (v[1:] > 0.05))
     assert len(jumps) >= 8
     assert events >= len(jumps) + 1          # the initial event, then one per bounce at least
+
+
+def test_fmi3_event_mode_batch_equals_single_runs(std3):
+    """Two instances with different restitution e bounce at different times: each instance returns
+    early at its own events, and the batch equals the single runs exactly."""
+    path = std3["BouncingBall"]
+    blk = FmuBlock(path, interface="cs")
+    both = simulate(blk, 2.0, step=0.01, n=2, values={f"{blk.name}.e": [0.7, 0.5]})
+    for i, e in enumerate((0.7, 0.5)):
+        one = simulate(FmuBlock(path, interface="cs"), 2.0, step=0.01, values={f"{blk.name}.e": e})
+        np.testing.assert_array_equal(both.batched(f"{blk.name}.h")[:, i], one.batched(f"{blk.name}.h")[:, 0])
+    assert not np.array_equal(both.batched(f"{blk.name}.h")[:, 0], both.batched(f"{blk.name}.h")[:, 1])
+
+
+def test_fmi3_event_mode_off_uses_the_fmu_internal_events(std3):
+    """event_mode=False: the FMU is instantiated without Event Mode and handles its events inside
+    fmi3DoStep; the result equals FMPy's run without Event Mode."""
+    spec = build3.MODELS3["BouncingBall"]
+    b = FmuBlock(std3["BouncingBall"], interface="cs", event_mode=False)
+    assert not b.event_mode
+    res = simulate(b, spec["stop"], step=spec["step"])
+    ref = fmpy.simulate_fmu(std3["BouncingBall"], fmi_type="CoSimulation", output_interval=spec["step"])
+    np.testing.assert_allclose(_col(b, res, "h"), ref["h"], rtol=1e-12, atol=1e-12)
