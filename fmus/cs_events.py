@@ -54,7 +54,8 @@ class CoSimEvents:
         import copy
         clocks = s.__dict__.get("_clocks")
         return copy.deepcopy({"clocks": clocks.snapshot() if clocks is not None else None,
-                              "next": s.__dict__.get("_cs3_next"), "events": s.__dict__.get("_cs3_events")})
+                              "next": s.__dict__.get("_cs3_next"), "events": s.__dict__.get("_cs3_events"),
+                              "early": s.__dict__.get("_cs3_early")})
 
     def _events_restore(self, s, snap):
         import copy
@@ -64,7 +65,7 @@ class CoSimEvents:
         if snap["clocks"] is not None:
             s._clocks.restore(snap["clocks"])
         if snap["next"] is not None:
-            s._cs3_next, s._cs3_events = snap["next"], snap["events"]
+            s._cs3_next, s._cs3_events, s._cs3_early = snap["next"], snap["events"], snap["early"]
 
     # ------------------------------------------------------------------ event mode
     def _cs3_event_iteration(self, s, i, t):
@@ -107,7 +108,8 @@ class CoSimEvents:
     def _cs3_init(self, s, t0):
         """After ``fmi3ExitInitializationMode`` the FMU is in Event Mode: the initial event."""
         s._cs3_next = [None] * s.n
-        s._cs3_events = [0] * s.n
+        s._cs3_events = [0] * s.n           # events handled, per instance
+        s._cs3_early = [0] * s.n            # early returns from fmi3DoStep, per instance
         try:
             for i in range(s.n):
                 self._cs3_event(s, i, t0, enter=False)
@@ -136,6 +138,8 @@ class CoSimEvents:
                         self._status(s, st, "fmi3DoStep", i, tc)
                     need, term, early, last = f3[0].value, f3[1].value, f3[2].value, f3[3].value
                     reached = last if early and last < t_stop - HALF_TICK else t_stop
+                    if reached < t_stop:
+                        s._cs3_early[i] += 1
                     if term:
                         raise _Terminated(reached)
                     if early and not reached > tc:

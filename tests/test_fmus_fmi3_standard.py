@@ -138,3 +138,25 @@ def test_fmi3_event_mode_off_uses_the_fmu_internal_events(std3):
     res = simulate(b, spec["stop"], step=spec["step"])
     ref = fmpy.simulate_fmu(std3["BouncingBall"], fmi_type="CoSimulation", output_interval=spec["step"])
     np.testing.assert_allclose(_col(b, res, "h"), ref["h"], rtol=1e-12, atol=1e-12)
+
+
+def test_fmi3_early_return_without_event_finishes_the_step(tmp_path):
+    """A variant of the Van der Pol FMU returns early (no event) after every 10 ms solver step of a
+    50 ms communication step: the block steps again from lastSuccessfulTime each time (4 early
+    returns per communication step) and the result equals FMPy's with early return allowed, to
+    1e-12, on the master's grid."""
+    path = str(build3.build3("VanDerPol", tmp_path, early_every_step=True))
+    ref = fmpy.simulate_fmu(path, fmi_type="CoSimulation", output_interval=0.05, stop_time=2.0,
+                            use_event_mode=True, early_return_allowed=True)
+    ref = _on_grid(ref, 0.05)
+    b = FmuBlock(path, interface="cs")
+    sim = Simulator(b, step=0.05)
+    try:
+        res = sim.run(2.0)
+        early = sim.engine.contexts[b.name]._cs3_early[0]
+    finally:
+        sim.close()
+    assert early == 4 * 40
+    assert len(res.time) == len(ref) == 41
+    for k in ("x0", "x1"):
+        np.testing.assert_allclose(_col(b, res, k), ref[k], rtol=1e-12, atol=1e-12, err_msg=k)

@@ -76,8 +76,9 @@ def stubs(source: str) -> str:
     return "\n".join(out) + "\n"
 
 
-def compile_fmi3(c_source: Path, out_so: Path, model_file: Path | None = None):
-    """Compile ``c_source`` (with ``MODEL_FILE`` = ``model_file``) plus the generated stubs."""
+def compile_fmi3(c_source: Path, out_so: Path, model_file: Path | None = None, defines=()):
+    """Compile ``c_source`` (with ``MODEL_FILE`` = ``model_file``, macros ``defines``) plus the
+    generated stubs."""
     text = c_source.read_text()
     if model_file is not None:
         text += "\n" + model_file.read_text()
@@ -87,6 +88,7 @@ def compile_fmi3(c_source: Path, out_so: Path, model_file: Path | None = None):
     cmd = ["gcc", "-shared", "-fPIC", "-O2", "-ffp-contract=off", "-std=gnu11", f"-I{_inc()}"]
     if model_file is not None:
         cmd.append(f'-DMODEL_FILE="{model_file}"')
+    cmd += [f"-D{d}" for d in defines]
     subprocess.run(cmd + ["-o", str(out_so), str(full), "-lm"], check=True, capture_output=True, text=True)
 
 
@@ -151,16 +153,18 @@ def model_description3(name: str, spec: dict, event_mode: bool = True) -> bytes:
     return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
 
 
-def build3(name: str, out_dir: Path, event_mode: bool = True) -> Path:
+def build3(name: str, out_dir: Path, event_mode: bool = True, early_every_step: bool = False) -> Path:
     """``<out_dir>/<name>3.fmu``: FMI 3.0, co-simulation + model exchange in one binary; with
     ``event_mode`` the co-simulation interface declares ``hasEventMode`` and
-    ``mightReturnEarlyFromDoStep``."""
+    ``mightReturnEarlyFromDoStep``; ``early_every_step``: the binary returns early after every
+    fixed solver step (``EARLY_EVERY_STEP``)."""
     out_dir = Path(out_dir)
     spec = MODELS3[name]
-    so = out_dir / "bin3" / f"{name}3.so"
+    so = out_dir / ("bin3_early" if early_every_step else "bin3") / f"{name}3.so"
     if not so.is_file():
-        compile_fmi3(HERE / "fmi3_shell.c", so, HERE / spec["src"])
-    suffix = "" if event_mode else "_noevents"
+        compile_fmi3(HERE / "fmi3_shell.c", so, HERE / spec["src"],
+                     defines=("EARLY_EVERY_STEP",) if early_every_step else ())
+    suffix = ("" if event_mode else "_noevents") + ("_early" if early_every_step else "")
     fmu = out_dir / f"{name}3{suffix}.fmu"
     return _zip(fmu, model_description3(name, spec, event_mode), so, name + "3")
 
