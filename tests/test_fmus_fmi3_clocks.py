@@ -255,3 +255,22 @@ def test_save_and_restore_keep_the_clock_schedule(clocks_fmu):
         b.terminate(ctx)
     assert again == first
     assert first[0] == 51 and first[2] == pytest.approx(list(slow_ticks(0.5)), abs=1e-12)
+
+
+@pytest.mark.parametrize("bad", ["-0.01", "abc", "inf"])
+def test_malformed_clock_interval_is_a_model_description_error(clocks_dir, clocks_fmu, bad):
+    """A clock interval that is no positive finite number is refused at load, naming the clock
+    (by FMPy's schema validation where it applies, and by fmus.clocks without it)."""
+    import zipfile
+    from fmus.safety import ModelDescriptionError
+    md = build3.clocks_model_description().decode().replace('intervalDecimal="0.01"', f'intervalDecimal="{bad}"')
+    dst = clocks_dir / f"bad_{bad}.fmu"
+    with zipfile.ZipFile(clocks_fmu) as src, zipfile.ZipFile(dst, "w") as z:
+        z.writestr("modelDescription.xml", md)
+        for n in src.namelist():
+            if n.startswith("binaries/"):
+                z.writestr(n, src.read(n))
+    with pytest.raises(ModelDescriptionError, match=r"tick|intervalDecimal"):
+        FmuBlock(dst)
+    with pytest.raises(ModelDescriptionError, match=r"Clock 'tick'"):
+        FmuBlock(dst, validate=False)
