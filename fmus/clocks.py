@@ -30,6 +30,7 @@ given only by ``fmi3GetIntervalFraction``.
 from __future__ import annotations
 
 import math
+from collections import deque
 from ctypes import c_double, c_int, c_uint
 from dataclasses import dataclass, field
 
@@ -39,6 +40,7 @@ from cosim.timebase import HALF_TICK
 from .safety import ModelDescriptionError, UnsupportedFmuError
 
 TIME_BASED = ("constant", "fixed", "tunable", "changing", "countdown")
+TICK_HISTORY = 1000       # tick times kept per clock (the latest); ``count`` has them all
 _CHANGED = 2          # fmi3IntervalChanged
 _UNCHANGED = 1
 
@@ -52,7 +54,8 @@ class Clock:
     interval: float | None
     shift: float
     priority: int | None
-    clocked: list = field(default_factory=list)       # [(block name, vr)] of the variables it clocks
+    clocked: list = field(default_factory=list)       # value references of the variables it clocks
+    clocked_items: dict = field(default_factory=dict)  # role -> [(block name, vr)] of those declared
 
 
 def _float(x, what):
@@ -164,8 +167,9 @@ class Clocks:
 
 
 class ClockState:
-    """A context's clock schedule: per instance the next tick of every input clock, the tick
-    times seen (``ticks[i][clock name]``), the last interval the FMU reported."""
+    """A context's clock schedule: per instance the next tick of every input clock, the latest
+    tick times (``ticks[i][clock name]``, the last :data:`TICK_HISTORY`), the number of ticks
+    (``count[i][clock name]``), the last interval the FMU reported."""
 
     def __init__(self, clocks: Clocks, block, s):
         self.c, self.block = clocks, block
@@ -175,14 +179,15 @@ class ClockState:
         self.k = [[0] * len(clocks.inputs) for _ in range(n)]
         self.anchor = [[s._t + c.shift for c in clocks.inputs] for _ in range(n)]
         self.period = [[c.interval for c in clocks.inputs] for _ in range(n)]
-        self.ticks = [{c.name: [] for c in clocks.all} for _ in range(n)]
+        self.ticks = [{c.name: deque(maxlen=TICK_HISTORY) for c in clocks.all} for _ in range(n)]
+        self.count = [{c.name: 0 for c in clocks.all} for _ in range(n)]
         for i in range(n):
             self._query(s, i)            # fixed / tunable / changing / countdown: from the FMU
             for j, c in enumerate(clocks.inputs):
                 if c.variability != "countdown" and self.period[i][j] is not None:
                     self.next[i][j] = self.anchor[i][j]
 
-    _SAVED = ("next", "k", "anchor", "period", "ticks")
+    _SAVED = ("next", "k", "anchor", "period", "ticks", "count")
 
     def snapshot(self):
         import copy
@@ -245,6 +250,7 @@ class ClockState:
     def fire(self, i, j, c, t):
         """Record the tick of input clock ``c`` at ``t`` and schedule its next one."""
         self.ticks[i][c.name].append(t)
+        self.count[i][c.name] += 1
         if c.variability == "countdown":
             self.next[i][j] = None
         else:
@@ -274,6 +280,7 @@ class ClockState:
             for c, a in zip(self.c.outputs, on):
                 if a:
                     self.ticks[i][c.name].append(t)
+                    self.count[i][c.name] += 1
                     active.append(c)
         for c in active:
             self.read(s, i, c)

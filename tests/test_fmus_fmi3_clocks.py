@@ -274,3 +274,19 @@ def test_malformed_clock_interval_is_a_model_description_error(clocks_dir, clock
         FmuBlock(dst)
     with pytest.raises(ModelDescriptionError, match=r"Clock 'tick'"):
         FmuBlock(dst, validate=False)
+
+
+def test_long_run_keeps_a_bounded_tick_history(clocks_fmu):
+    """The schedule keeps the latest ticks only (memory stays bounded over long runs) and counts
+    them all: 20 s of 10 ms ticks."""
+    from fmus.clocks import TICK_HISTORY
+    b = FmuBlock(clocks_fmu, name="ck")
+    sim = Simulator(b, step=0.5)
+    try:
+        sim.run(20.0)
+        cl = sim.engine.contexts["ck"]._clocks
+        assert cl.count[0]["tick"] == 2001 == int(sim.engine.contexts["ck"].count[0])
+        assert len(cl.ticks[0]["tick"]) == TICK_HISTORY
+        assert cl.ticks[0]["tick"][-1] == pytest.approx(20.0, abs=1e-12)
+    finally:
+        sim.close()
