@@ -39,12 +39,13 @@ class _Terminated(Exception):
 class CoSimEvents:
     """Mixin of :class:`~fmus.fmu_block.FmuBlock`: co-simulation in Event Mode."""
 
-    def _call_failed(self, s, i, e, what):
-        """An FMI call ``what`` of instance ``i`` failed (FMPy's exception ``e``): SimulationError."""
+    def _call_failed(self, s, i, e, what, t=None):
+        """An FMI call ``what`` of instance ``i`` at ``t`` (default: the context's time) failed
+        (FMPy's exception ``e``): SimulationError."""
         st = getattr(e, "status", 3)
         if st >= 3:
             s._failed = True
-        t = getattr(s, "_t", None)
+        t = getattr(s, "_t", None) if t is None else t
         at = f" at t={t:.12g} s" if t is not None else ""
         raise SimulationError(f"FMU {self.model_description.modelName!r} ({s._path}, instance {i}): {what} "
                               f"returned {_STATUS.get(st, st)}{at} ({e})", block=s._path, time=t) from None
@@ -75,7 +76,7 @@ class CoSimEvents:
             try:
                 need, term, _, _, defined, t_next = fmu.updateDiscreteStates()
             except Exception as e:     # noqa: BLE001 - FMPy's FMICallException
-                self._call_failed(s, i, e, "fmi3UpdateDiscreteStates")
+                self._call_failed(s, i, e, "fmi3UpdateDiscreteStates", t)
             if term:
                 raise _Terminated(t)
             if not need:
@@ -87,22 +88,21 @@ class CoSimEvents:
     def _cs3_event(self, s, i, t, enter=True):
         """One event of instance ``i`` at ``t``: Event Mode, clocks, discrete states, Step Mode."""
         fmu = s._inst[i]
-        try:
-            if enter:
+        clocks = s._clocks
+        if enter:
+            try:
                 fmu.enterEventMode()
-            clocks = s._clocks
-            if clocks is not None:
-                clocks.activate_due(s, i, t)
-            self._cs3_event_iteration(s, i, t)
-            if clocks is not None:
-                clocks.after_event(s, i, t)
+            except Exception as e:     # noqa: BLE001
+                self._call_failed(s, i, e, "fmi3EnterEventMode", t)
+        if clocks is not None:
+            clocks.activate_due(s, i, t)
+        self._cs3_event_iteration(s, i, t)
+        if clocks is not None:
+            clocks.after_event(s, i, t)
+        try:
             fmu.enterStepMode()
-        except _Terminated:
-            raise
-        except SimulationError:
-            raise
         except Exception as e:     # noqa: BLE001
-            self._call_failed(s, i, e, "event handling (fmi3EnterEventMode / fmi3EnterStepMode)")
+            self._call_failed(s, i, e, "fmi3EnterStepMode", t)
         s._cs3_events[i] += 1
 
     def _cs3_init(self, s, t0):

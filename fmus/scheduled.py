@@ -34,7 +34,7 @@ class ScheduledExecution:
             try:
                 fmu.activateModelPartition(c.vr, t)
             except Exception as e:     # noqa: BLE001 - FMPy's FMICallException
-                self._call_failed(s, i, e, f"fmi3ActivateModelPartition({c.name!r}, {t!r})")
+                self._call_failed(s, i, e, f"fmi3ActivateModelPartition({c.name!r}, {t!r})", t)
             cl.fire(i, j, c, t)
             cl.read(s, i, c)
 

@@ -290,3 +290,23 @@ def test_long_run_keeps_a_bounded_tick_history(clocks_fmu):
         assert cl.ticks[0]["tick"][-1] == pytest.approx(20.0, abs=1e-12)
     finally:
         sim.close()
+
+
+def test_fmu_refusal_during_a_clocked_run_surfaces_with_call_and_time(clocks_dir, clocks_fmu, caplog):
+    """A modelDescription that says 20 ms where the binary ticks every 10 ms: the block steps from
+    the tick at 0 to 20 ms, the FMU refuses the step over its 10 ms tick, and the error names the
+    call and the time (the FMU's reason goes to the microcosim logger)."""
+    import logging
+    import zipfile
+    from cosim.errors import SimulationError
+    md = build3.clocks_model_description().decode().replace('intervalDecimal="0.01"', 'intervalDecimal="0.02"')
+    dst = clocks_dir / "lying.fmu"
+    with zipfile.ZipFile(clocks_fmu) as src, zipfile.ZipFile(dst, "w") as z:
+        z.writestr("modelDescription.xml", md)
+        for n in src.namelist():
+            if n.startswith("binaries/"):
+                z.writestr(n, src.read(n))
+    with caplog.at_level(logging.ERROR, logger="microcosim"), \
+            pytest.raises(SimulationError, match=r"fmi3DoStep returned Error at t=0 s"):
+        simulate(FmuBlock(dst, name="ck"), 0.1, step=0.1)
+    assert any("over a tick" in r.getMessage() for r in caplog.records)
