@@ -160,3 +160,17 @@ def test_fmi3_early_return_without_event_finishes_the_step(tmp_path):
     assert len(res.time) == len(ref) == 41
     for k in ("x0", "x1"):
         np.testing.assert_allclose(_col(b, res, k), ref[k], rtol=1e-12, atol=1e-12, err_msg=k)
+
+
+def test_fmi3_stair_model_exchange_matches_fmpy(std3):
+    """Stair in model exchange against FMPy: equal counters at every point FMPy records; FMPy's
+    loop ends at the terminating event at 9 s without sampling it, the run here keeps that last
+    point (counter 10)."""
+    ref = fmpy.simulate_fmu(std3["Stair"], fmi_type="ModelExchange", output_interval=0.2, record_events=False)
+    b = FmuBlock(std3["Stair"], interface="me")
+    res = simulate(b, 10.0, step=0.2)
+    c = _col(b, res, "counter")
+    assert len(c) == len(ref) + 1
+    np.testing.assert_allclose(res.time[:-1], ref["time"], rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(c[:-1], ref["counter"])
+    assert res.time[-1] == pytest.approx(9.0, abs=1e-12) and c[-1] == 10
