@@ -18,8 +18,12 @@ exchange) through FMPy.
   say so.
 * Every FMI type stays exact: Float64/Real outputs are float64 arrays, Int64 / Integer /
   Enumeration int64, UInt64 uint64, Boolean bool. FMI 3 array variables are ports of their shape.
-  String, Binary and Clock inputs / outputs raise ``UnsupportedFmuError("…unsupported: …")``;
+  String and Binary inputs / outputs raise ``UnsupportedFmuError("…unsupported: …")``;
   such parameters keep the FMU's start value and are listed in :attr:`FmuBlock.skipped`.
+* FMI 3 co-simulation uses Event Mode where the FMU has it (:mod:`fmus.cs_events`: events and
+  early returns handled inside the communication step); time-based clocks are scheduled by the
+  block (:mod:`fmus.clocks`); ``interface="se"`` runs scheduled execution
+  (:mod:`fmus.scheduled`). What is not supported raises ``UnsupportedFmuError`` naming it.
 
 Errors are :class:`~fmus.safety.FmuError` subclasses naming file and reason: broken archives, a
 missing or malformed modelDescription, no binary for this platform, unsupported features. An FMU
@@ -43,7 +47,10 @@ from cosim.errors import ParameterError, SimulationError
 from cosim.timebase import HALF_TICK
 
 from . import loader
+from . import clocks as _clocks
 from .cosimulation import CoSimulation
+from .cs_events import CoSimEvents
+from .scheduled import ScheduledExecution
 from .model_exchange import SCIPY_METHODS, ModelExchange, _Stop, bind_me
 from .modeldesc import FLOAT_TYPES, declare_variables
 from .safety import FmuError, Origin, UnsupportedFmuError, safe_extract, sha256_file
@@ -106,20 +113,22 @@ class _States:
         return self
 
 
-class FmuBlock(CoSimulation, ModelExchange, Block):
-    """An FMU as a block. ``interface``: ``"cs"`` (default when available) or ``"me"``.
+class FmuBlock(ScheduledExecution, CoSimEvents, CoSimulation, ModelExchange, Block):
+    """An FMU as a block. ``interface``: ``"cs"`` (default when available), ``"me"`` or ``"se"``
+    (FMI 3 scheduled execution, :mod:`fmus.scheduled`; the default for an FMU with only that).
 
     Options: ``extract_dir`` (where to unpack; default the system temp folder), ``solver``
     (model exchange: ``"cvode"`` (default) or a SciPy ``solve_ivp`` method), ``rtol``/``atol``,
     ``max_step``, ``max_num_steps`` (model exchange), ``early_return`` (FMI 3 co-simulation: allow
-    the FMU to return early), ``expose_locals`` (also read the FMU's local variables as
+    the FMU to return early), ``event_mode`` (FMI 3 co-simulation: use Event Mode where the FMU has
+    it, :mod:`fmus.cs_events`; required for clocks), ``expose_locals`` (also read the FMU's local variables as
     :func:`cosim.Local`), ``name`` (the block name when simulated alone).
     """
 
     def __init__(self, path, *, interface: str | None = None, name: str | None = None, extract_dir=None,
                  rtol: float = 1e-8, atol: float = 1e-10, solver: str = "cvode", max_step: float | None = None,
                  max_num_steps: int = 5000, early_return: bool = True, expose_locals: bool = False,
-                 validate: bool = True):
+                 validate: bool = True, event_mode: bool = True):
         path = Path(path).resolve()
         spath = str(path)
         if solver.lower() != "cvode" and solver not in SCIPY_METHODS:
@@ -134,7 +143,8 @@ class FmuBlock(CoSimulation, ModelExchange, Block):
         try:
             self._load(spath, md_root=root, interface=interface, name=name, rtol=rtol, atol=atol,
                        solver=solver, max_step=max_step, max_num_steps=max_num_steps,
-                       early_return=early_return, expose_locals=expose_locals, validate=validate)
+                       early_return=early_return, expose_locals=expose_locals, validate=validate,
+                       event_mode=event_mode)
         except FmuError:
             shutil.rmtree(self.unzipdir, ignore_errors=True)
             raise
@@ -146,25 +156,28 @@ class FmuBlock(CoSimulation, ModelExchange, Block):
             raise
 
     def _load(self, spath, *, md_root, interface, name, rtol, atol, solver, max_step, max_num_steps,
-              early_return, expose_locals, validate):
+              early_return, expose_locals, validate, event_mode=True):
         self._cleanup = weakref.finalize(self, shutil.rmtree, str(self.unzipdir), True)
         md = loader.read_model_description(spath, self.unzipdir, validate)
         self.model_description = md
         self.fmi3 = md.fmiVersion.startswith("3")
+        se = getattr(md, "scheduledExecution", None)
         if interface is None:
-            interface = "cs" if md.coSimulation is not None else "me"
-        if interface not in ("cs", "me"):
-            raise ValueError(f"interface must be 'cs' or 'me', got {interface!r}")
-        impl = md.coSimulation if interface == "cs" else md.modelExchange
+            interface = "cs" if md.coSimulation is not None else "me" if md.modelExchange is not None or \
+                se is None else "se"
+        if interface not in ("cs", "me", "se"):
+            raise ValueError(f"interface must be 'cs', 'me' or 'se', got {interface!r}")
+        impl = {"cs": md.coSimulation, "me": md.modelExchange, "se": se}[interface]
         if impl is None:
-            have = [k for k, v in (("cs", md.coSimulation), ("me", md.modelExchange)) if v is not None]
-            what = "co-simulation" if interface == "cs" else "model-exchange"
+            have = [k for k, v in (("cs", md.coSimulation), ("me", md.modelExchange), ("se", se)) if v is not None]
+            what = {"cs": "co-simulation", "me": "model-exchange", "se": "scheduled-execution"}[interface]
             if have:
                 raise UnsupportedFmuError(f"{spath}: the FMU has no {what} interface (it has {', '.join(have)})")
-            se = " (it has only scheduled execution)" if getattr(md, "scheduledExecution", None) else ""
-            raise UnsupportedFmuError(f"{spath}: unsupported: the FMU has neither a co-simulation nor a "
-                                      f"model-exchange interface{se}")
-        self._check_supported(spath, md, interface)
+            raise UnsupportedFmuError(f"{spath}: unsupported: the FMU declares no interface (neither "
+                                      f"co-simulation, model exchange nor scheduled execution)")
+        self.event_mode = bool(md.fmiVersion.startswith("3") and interface == "cs" and event_mode and
+                               getattr(impl, "hasEventMode", False))
+        self.clocks = _clocks.read_clocks(spath, md, md_root, interface, self.event_mode)
         self.interface = interface
         self.impl = impl
         lib = loader.library_path(spath, self.unzipdir, md, impl)
@@ -178,7 +191,9 @@ class FmuBlock(CoSimulation, ModelExchange, Block):
         self.preferred_step = (md.defaultExperiment.stepSize and float(md.defaultExperiment.stepSize)) \
             if md.defaultExperiment is not None and md.defaultExperiment.stepSize else None
         lay = declare_variables(self, md, expose_locals, where=spath,
-                                discrete_inputs_typed=(interface == "me"))
+                                discrete_inputs_typed=(interface == "me"), clocks_handled=self.clocks is not None)
+        if self.clocks is not None:
+            self.clocks.take_clocked(lay)
         self._layout = lay
         self._groups, self._fmitype, self.fmi_names, self.skipped = lay.groups, lay.fmitype, lay.fmi_names, lay.skipped
         self._feedthrough_any = any(v.depends_on is None or v.depends_on for v in self.outputs.values()) \
@@ -187,6 +202,11 @@ class FmuBlock(CoSimulation, ModelExchange, Block):
                                    getattr(impl, "canGetAndSetFMUState", False))
         self._early = bool(self.fmi3 and interface == "cs" and early_return and
                            getattr(impl, "mightReturnEarlyFromDoStep", False) and self.can_save_state)
+        # in Event Mode the block finishes an early-returned step itself (fmus.cs_events)
+        self._early_allowed = bool(self.event_mode and getattr(impl, "mightReturnEarlyFromDoStep", False)
+                                   and early_return)
+        if self.event_mode:
+            self._early = False
         self.can_return_early = self._early
         self._needs_completed = interface == "me" and (
             self.fmi3 or getattr(impl, "needsCompletedIntegratorStep", True) is not False)
@@ -194,13 +214,6 @@ class FmuBlock(CoSimulation, ModelExchange, Block):
         self._raw = loader.bind_raw(spath, self._lib, self.fmi3, interface, self.can_save_state)
         if interface == "me":
             self._me_raw = bind_me(spath, self._lib, self.fmi3)
-
-    @staticmethod
-    def _check_supported(spath, md, interface):
-        clocks = [v.name for v in md.modelVariables if v.type == "Clock"]
-        if clocks:
-            raise UnsupportedFmuError(f"{spath}: unsupported: FMI 3 clocks (variables {clocks[:5]}); "
-                                      f"clocked and scheduled execution are not implemented")
 
     @property
     def type_name(self) -> str:
@@ -214,22 +227,27 @@ class FmuBlock(CoSimulation, ModelExchange, Block):
         s._alive = [False]
         s._failed = False
         s._stop_requested = None
+        s._clocks = None
         return s
 
     def _new_instance(self, s, i):
         from fmpy.fmi2 import FMU2Model, FMU2Slave
-        from fmpy.fmi3 import FMU3Model, FMU3Slave
+        from fmpy.fmi3 import FMU3Model, FMU3ScheduledExecution, FMU3Slave
         md, impl = self.model_description, self.impl
         kw = dict(guid=md.guid if not self.fmi3 else md.instantiationToken, unzipDirectory=str(self.unzipdir),
                   modelIdentifier=impl.modelIdentifier, instanceName=f"{s._path}[{i}]")
         self._forget_stale_pythonfmu_module()
         try:
-            if self.fmi3 and self.interface == "me":
+            if self.interface == "se":
+                fmu = FMU3ScheduledExecution(**kw)
+                fmu.instantiate(logMessage=_fmi3_log)
+            elif self.fmi3 and self.interface == "me":
                 fmu = FMU3Model(**kw)
                 fmu.instantiate(logMessage=_fmi3_log)
             elif self.fmi3:
                 fmu = FMU3Slave(**kw)
-                fmu.instantiate(earlyReturnAllowed=self._early, logMessage=_fmi3_log)
+                fmu.instantiate(eventModeUsed=self.event_mode, earlyReturnAllowed=self._early or self._early_allowed,
+                                logMessage=_fmi3_log)
             elif self.interface == "cs":
                 fmu = FMU2Slave(**kw)
                 fmu.instantiate(callbacks=_fmi2_callbacks())
@@ -279,7 +297,7 @@ class FmuBlock(CoSimulation, ModelExchange, Block):
             s._f3a = [ctypes.addressof(x) for x in s._f3]
         s._fast = None
         typed = any(self._groups[r]["other"] for r in ("input", "output", "local"))
-        if self.interface == "cs" and not typed:
+        if self.interface == "cs" and not typed and not self.event_mode:
             s._fast = self._make_fast(s)
 
     # ------------------------------------------------------------------ typed get / set
@@ -380,6 +398,11 @@ class FmuBlock(CoSimulation, ModelExchange, Block):
                 raise FmuError(f"{self.origin.path}: initializing {s._path}[{i}] failed: {e}") from None
         self._setup_buffers(s)
         s._t = t0
+        s._clocks = self.clocks.state(self, s) if self.clocks is not None else None
+        if self.event_mode:
+            self._cs3_init(s, t0)
+        if self.interface == "se":
+            self._se_init(s, t0)
         if self.interface == "me":
             s._me_time = [t0] * s.n
             s._me_stop_time = t0
@@ -452,6 +475,10 @@ class FmuBlock(CoSimulation, ModelExchange, Block):
             return None
         if self.interface == "me":
             return self._me_step(s, t, h)
+        if self.event_mode:
+            return self._cs3_step(s, t, h)
+        if self.interface == "se":
+            return self._se_step(s, t, h)
         return self._cs_step(s, t, h)
 
     def set(self, ctx, name, value):
@@ -481,6 +508,7 @@ class FmuBlock(CoSimulation, ModelExchange, Block):
         snap["__fmu__"] = _States(self._raw.freeState, list(s._comps), states, s._alive)
         snap["__t__"] = s._t
         snap["__stop__"] = s._stop_requested
+        snap["__events__"] = self._events_snapshot(s)
         if self.interface == "me":
             snap["__me__"] = [dict(m) for m in s._me]
             snap["__me_time__"] = list(s._me_time)
@@ -493,6 +521,7 @@ class FmuBlock(CoSimulation, ModelExchange, Block):
         s._stop_requested = snap.pop("__stop__", None)
         me = snap.pop("__me__", None)
         me_time = snap.pop("__me_time__", None)
+        self._events_restore(s, snap.pop("__events__", None))
         for c, st in zip(s._comps, states.states):
             rc = self._raw.setState(c, st)
             if rc > 1:
