@@ -179,13 +179,30 @@ def platform_dir(fmi_version: str) -> str:
     return "win64"
 
 
-def export_native(block: SymbolicBlock, path, *, fmi_version: str = "2.0", model_identifier: str | None = None,
-                  default_experiment: dict | None = None, cc: str | None = None) -> Path:
+def export_native(block, path, *, fmi_version: str = "2.0", model_identifier: str | None = None,
+                  default_experiment: dict | None = None, cc: str | None = None,
+                  max_substep: float | None = None) -> Path:
     """Export ``block`` as a native FMU at ``path`` (FMI ``"2.0"`` or ``"3.0"``: CS + ME in one binary).
 
+    ``block``: a :class:`SymbolicBlock`; a block with a symbolic form (``microcosim.symbolic``);
+    or a :class:`~cosim.diagram.Diagram` of such blocks, composed into one ODE first
+    (:func:`fmus.compose.compose`; ``max_substep`` sets the composite's RK4 substep).
     ``default_experiment``: ``{"start": 0.0, "stop": 1.0, "step": 1e-3, "tolerance": 1e-6}``
     (missing keys are left out). Returns the FMU path.
     """
+    from cosim.block import Block
+    from cosim.diagram import Diagram
+
+    from .compose import compose, symbolic_of
+    if isinstance(block, Diagram):
+        block = compose(block, max_substep=max_substep)
+    elif isinstance(block, Block) and not isinstance(block, SymbolicBlock):
+        block = symbolic_of(block, re.sub(r"\W", "_", type(block).__name__))
+        if max_substep is not None:
+            block.max_substep = max_substep
+    elif max_substep is not None:
+        raise FmuError("export_native: max_substep is for diagrams and symbolic forms; a SymbolicBlock "
+                       "carries its own (SymbolicBlock(..., max_substep=...))")
     if not isinstance(block, SymbolicBlock):
         raise FmuError(f"native export needs a SymbolicBlock (equations given as CasADi expressions); "
                        f"got {type(block).__name__}: use fmus.export_python for any other block")
