@@ -8,7 +8,13 @@
 * :class:`SymbolicBlock` + :func:`export_native` — equations as CasADi expressions → native FMU
   (C, compiled with the system compiler; FMI 2.0 and 3.0, CS + ME in one binary); see :mod:`fmus.native`
   (C layer: package data ``fmus/templates/*.c``; modelDescription: :mod:`fmus.native_md`).
-* :func:`export_python` — any block or diagram → Python-backed FMI 2.0 CS FMU (pythonfmu).
+* :func:`compose` — a diagram of symbolic blocks (SymbolicBlocks, or physics blocks with a
+  ``microcosim.symbolic`` form) as ONE SymbolicBlock (one ODE, connections substituted, events
+  kept); :func:`export_native` accepts such a diagram directly (one native FMU, no Python at run
+  time); see :mod:`fmus.composite`.
+* :func:`export_python` — any block or diagram → Python-backed FMI 2.0 CS FMU (pythonfmu), with a
+  C shim as its binary so non-Python hosts (C/C++ importers, libcosim) load it too
+  (:mod:`fmus._pyhost`).
 * :func:`write_ssp` / :func:`read_ssp` / :func:`validate_ssp` — SSP 1.0 archives.
 * :mod:`fmus.safety` — safe extraction, safe XML, provenance (:class:`Origin`).
 
@@ -17,6 +23,7 @@ process (pythonfmu's native layer double-frees its state at exit; see :mod:`fmus
 """
 
 from . import _pythonfmu_exit
+from .composite import compose
 from .fmu_block import FmuBlock
 from .native import CompileError, export_native
 from .pyexport import export_python
@@ -29,8 +36,9 @@ _pythonfmu_exit.install()
 
 
 def export_fmu(block, path, *, route: str = "auto", fmi_version: str = "2.0", **options):
-    """Export ``block`` as an FMU: ``route="native"`` (SymbolicBlock only), ``"python"``, or
-    ``"auto"`` (native for a SymbolicBlock, Python-backed otherwise). FMI 3.0: native route only."""
+    """Export ``block`` as an FMU: ``route="native"`` (a SymbolicBlock, a block with a symbolic form,
+    or a diagram of such blocks), ``"python"``, or ``"auto"`` (native for a SymbolicBlock,
+    Python-backed otherwise). FMI 3.0: native route only."""
     if route == "auto":
         route = "native" if isinstance(block, SymbolicBlock) else "python"
     if route == "native":
@@ -43,6 +51,6 @@ def export_fmu(block, path, *, route: str = "auto", fmi_version: str = "2.0", **
     raise ValueError(f"route must be 'auto', 'native' or 'python', got {route!r}")
 
 
-__all__ = ["FmuBlock", "SymbolicBlock", "export_native", "export_python", "export_fmu", "write_ssp",
+__all__ = ["FmuBlock", "SymbolicBlock", "compose", "export_native", "export_python", "export_fmu", "write_ssp",
            "read_ssp", "validate_ssp", "safe_extract", "FmuError", "ModelDescriptionError",
            "PlatformError", "UnsafeArchiveError", "UnsupportedFmuError", "CompileError", "Origin"]

@@ -1,7 +1,8 @@
 """Exit-time guard for pythonfmu FMU binaries loaded into this Python process (Linux).
 
 pythonfmu's native layer (``libpythonfmu-export.so``, copied into every Python-backed FMU as
-``binaries/linux64/<id>.so``; 0.6.x-0.7.x) keeps its interpreter state in a file-scope
+``binaries/linux64/pythonfmu/libpythonfmu-export.so`` behind microcosim's shim, or as
+``binaries/linux64/<id>.so`` with ``host_shim=False``; 0.6.x-0.7.x) keeps its interpreter state in a file-scope
 ``std::shared_ptr`` and also resets that pointer from an ``__attribute__((destructor))`` function,
 ``finalizePythonInterpreter``. The library holds ``STB_GNU_UNIQUE`` symbols, so ``dlclose`` never
 unloads it and both run at process exit, in the wrong order: ``exit()`` first runs the C++ static
@@ -23,8 +24,9 @@ such an FMU is covered too.
 
 Not installed in an embedded interpreter (``sys.orig_argv`` empty), e.g. the one pythonfmu starts
 inside a non-Python host: there the hook would run inside pythonfmu's own ``Py_Finalize``, which
-its state's destructor calls, and resetting that state from within its destructor is not safe. Such
-hosts keep pythonfmu's exit bug.
+its state's destructor calls, and resetting that state from within its destructor is not safe. For
+those hosts the FMU's binary shim (:mod:`fmus._pyhost`) releases the state from a C exit handler
+instead, before the static destructor runs.
 """
 
 from __future__ import annotations

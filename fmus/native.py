@@ -186,14 +186,14 @@ def export_native(block, path, *, fmi_version: str = "2.0", model_identifier: st
 
     ``block``: a :class:`SymbolicBlock`; a block with a symbolic form (``microcosim.symbolic``);
     or a :class:`~cosim.diagram.Diagram` of such blocks, composed into one ODE first
-    (:func:`fmus.compose.compose`; ``max_substep`` sets the composite's RK4 substep).
+    (:func:`fmus.composite.compose`; ``max_substep`` sets the composite's RK4 substep).
     ``default_experiment``: ``{"start": 0.0, "stop": 1.0, "step": 1e-3, "tolerance": 1e-6}``
     (missing keys are left out). Returns the FMU path.
     """
     from cosim.block import Block
     from cosim.diagram import Diagram
 
-    from .compose import compose, symbolic_of
+    from .composite import compose, symbolic_of
     if isinstance(block, Diagram):
         block = compose(block, max_substep=max_substep)
     elif isinstance(block, Block) and not isinstance(block, SymbolicBlock):

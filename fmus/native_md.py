@@ -51,7 +51,10 @@ def model_description(block: SymbolicBlock, fmi_version: str, model_identifier: 
         add(n, "input", "continuous", None, v[n].start, v[n])
     for n, _ in block._outs:
         add(n, "output", "continuous", "calculated", None, v[n])
-    add("time", "independent", "continuous", None, None, None)
+    if fmi3:
+        # FMI 3 requires one independent variable; FMI 2 leaves it implicit ("time"), and the FMI
+        # Library (FMU Compliance Checker, libcosim) rejects an FMI 2 independent without start
+        add("time", "independent", "continuous", None, None, None)
     if fmi3:   # FMI 3 event indicators are variables (value references NR + 1 + i in the C layer)
         for i in range(len(block._events)):
             add(f"eventIndicator{i}", "local", "continuous", "calculated", None, None)

@@ -26,12 +26,21 @@ by reference, so their classes must be importable too. The exporter records the 
 ``sys.path``. Vector and matrix variables are flattened to FMI 2 structured names (``normal[1]``,
 ``A[1,2]``, 1-based); Integer attributes are written as integers.
 
-Exit-time caveat (pythonfmu 0.6-0.7, NTNU-IHB/PythonFMU#228): a Linux process that loaded the
-binary frees pythonfmu's state twice at exit and may abort with ``free(): corrupted unsorted chunks``
-(status 134) after all its work is done. The exported slave installs a guard against it
-(:mod:`fmus._pythonfmu_exit`, also installed by ``import fmus``) in any Python host process, e.g.
-plain FMPy. A non-Python host (pythonfmu then starts its own interpreter) is not covered and can still
-hit the abort. The native route (:func:`~fmus.native.export_native`) has no such issue.
+Binary (:mod:`fmus._pyhost`): ``binaries/linux64/<id>.so`` is a small C shim compiled at export;
+pythonfmu's own library is ``binaries/linux64/pythonfmu/libpythonfmu-export.so``. The shim loads
+the exporting interpreter's libpython (``RTLD_GLOBAL``, recorded in ``resources/mc_python.txt``)
+when the host process has no Python, then pythonfmu's library, so C/C++ hosts (FMI Library based
+checkers, libcosim, the C host of the tests) load the FMU; ``resources/mc_paths.txt`` also
+records the exporting interpreter's ``sys.path`` folders (its venv's site-packages).
+``host_shim=False`` ships pythonfmu's library as the binary (Python hosts only).
+
+Exit-time caveat (pythonfmu 0.6-0.7, NTNU-IHB/PythonFMU#228): a Linux process that loaded
+pythonfmu's library frees pythonfmu's state twice at exit and may abort with ``free(): corrupted
+unsorted chunks`` (status 134) after all its work is done. In a Python host the exported slave
+installs a guard against it (:mod:`fmus._pythonfmu_exit`, also installed by ``import fmus``, e.g.
+plain FMPy); in a non-Python host the shim releases the state from a C exit handler (measured: the
+C host of tests/test_fmus_hosts.py exits 0; without the handler, 134 on every run). The native
+route (:func:`~fmus.native.export_native`) has no such issue.
 """
 
 from __future__ import annotations
@@ -40,6 +49,7 @@ import inspect
 import pickle
 import re
 import sys
+import tempfile
 import uuid
 import zipfile
 from datetime import datetime, timezone
@@ -49,6 +59,7 @@ from xml.sax.saxutils import quoteattr
 from cosim.block import Block
 from cosim.diagram import Diagram
 
+from . import _pyhost
 from .native_md import fmt as _fmt
 from .native_md import unit_definitions
 from .safety import FmuError
@@ -277,6 +288,10 @@ def _model_description(block, rows, model_identifier, guid, default_experiment, 
 
 
 def _import_paths(block) -> list[str]:
+    """Folders the slave adds to ``sys.path``: the one holding ``cosim``, those of the blocks'
+    modules, then every folder of the exporting interpreter's ``sys.path`` (its venv's
+    site-packages: an interpreter that pythonfmu starts in a non-Python host knows only the base
+    installation's)."""
     import cosim
     paths = [str(Path(cosim.__file__).resolve().parent.parent)]
     blocks = [block] + (list(block.blocks.values()) if isinstance(block, Diagram) else [])
@@ -285,6 +300,9 @@ def _import_paths(block) -> list[str]:
         f = getattr(mod, "__file__", None)
         if f:
             paths.append(str(Path(f).resolve().parent))
+    for p in sys.path:
+        if p and Path(p).is_absolute() and Path(p).is_dir():
+            paths.append(str(Path(p).resolve()))
     seen, out = set(), []
     for p in paths:
         if p not in seen:
@@ -294,10 +312,14 @@ def _import_paths(block) -> list[str]:
 
 
 def export_python(block: Block, path, *, values: dict | None = None, model_identifier: str | None = None,
-                  default_experiment: dict | None = None, description: str | None = None) -> Path:
+                  default_experiment: dict | None = None, description: str | None = None,
+                  host_shim: bool = True) -> Path:
     """Export any block or diagram as a Python-backed FMI 2.0 co-simulation FMU at ``path``.
 
     ``values`` override start values of parameters / inputs (they become the FMU's start values).
+    ``host_shim``: the FMU's binary is microcosim's shim (:mod:`fmus._pyhost`, compiled here with
+    the system C compiler) that loads libpython before pythonfmu's library, so non-Python hosts
+    load the FMU too; ``False`` ships pythonfmu's library as the binary (Python hosts only).
     """
     import pythonfmu
     if not isinstance(block, Block):
@@ -326,9 +348,17 @@ def export_python(block: Block, path, *, values: dict | None = None, model_ident
         raise FmuError(f"pythonfmu has no linux64 binary at {so}")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as z:
+    with tempfile.TemporaryDirectory(prefix="mc_pyshim_") as tmp, \
+            zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as z:
         z.writestr("modelDescription.xml", md)
-        z.write(so, f"binaries/linux64/{name}.so")
+        if host_shim:
+            shim = _pyhost.build_shim(Path(tmp), "linux64")
+            z.write(shim, f"binaries/linux64/{name}.so")
+            z.write(so, f"binaries/linux64/{_pyhost.INNER}")
+            z.write(Path(tmp) / "pyshim_fmi2.c", "sources/pyshim_fmi2.c")
+            z.writestr("resources/mc_python.txt", _pyhost.python_record())
+        else:
+            z.write(so, f"binaries/linux64/{name}.so")
         for f in sorted(here.glob("*.py")):
             z.write(f, f"resources/pythonfmu/{f.name}")
         # a module name unique to this export: the embedded interpreter caches imported modules,

@@ -42,6 +42,9 @@ NS = {
     "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
 }
 FMU_TYPE = "application/x-fmu-sharedlibrary"
+#: system annotation holding the exported-port bindings when ``write_ssp(..., ports="annotation")``
+PORTS_ANNOTATION = "org.microcosim.ssp.ports"
+PORTS_NS = "urn:microcosim:ssp-ports:1"
 
 
 def _tag(v):
@@ -77,12 +80,20 @@ def _scalar(v):
 
 
 def write_ssp(diagram: Diagram, path, *, stop_time: float | None = None, fmus: dict | None = None,
-              work_dir=None) -> Path:
+              work_dir=None, ports: str = "connections") -> Path:
     """Write ``diagram`` and its FMUs as an SSP archive at ``path``.
 
     ``fmus`` optionally maps block names to FMU files to use instead of exporting them.
     Per-instance (batched) parameter values cannot be expressed in SSP and raise an error.
+    ``ports``: how the diagram's exported ports are bound to the components. ``"connections"``
+    (SSP 1.0 as written: connections with the system connector as one end, i.e. no
+    ``startElement`` / ``endElement``); ``"annotation"``: the bindings go to a system annotation
+    of type :data:`PORTS_ANNOTATION` instead (the system connectors stay), for readers that need
+    both ends of every connection to be elements -- libcosim refuses the standard form with "No
+    such node (<xmlattr>.startElement)". :func:`read_ssp` reads both.
     """
+    if ports not in ("connections", "annotation"):
+        raise ValueError(f"ports must be 'connections' or 'annotation', got {ports!r}")
     import tempfile
     if not isinstance(diagram, Diagram):
         raise FmuError(f"write_ssp needs a built Diagram, got {type(diagram).__name__}")
@@ -199,21 +210,34 @@ def write_ssp(diagram: Diagram, path, *, stop_time: float | None = None, fmus: d
                               f'offset="{_fmt(c.offset)}"/></ssd:Connection>')
                 else:
                     cl.append(f"      <ssd:Connection {attrs}/>")
+        bindings = []                          # (system connector, element, element connector, kind)
         for ex in diagram.exported_inputs.values():
             for t in ex.targets:
                 tb = diagram.blocks[t.block]
                 for se_, de_ in zip(_elements(ex.name, ex.var.shape),
                                     _elements(fmi_name(tb, t.port), tb.variables[t.port].shape, t.index)):
-                    cl.append(f'      <ssd:Connection startConnector={quoteattr(se_)} endElement={quoteattr(t.block)} '
-                              f'endConnector={quoteattr(de_)}/>')
+                    bindings.append((se_, t.block, de_, "input"))
         for ex in diagram.exported_outputs.values():
             sb = diagram.blocks[ex.src.block]
             for se_, de_ in zip(_elements(fmi_name(sb, ex.src.port), sb.variables[ex.src.port].shape, ex.src.index),
                                 _elements(ex.name, ex.var.shape)):
-                cl.append(f'      <ssd:Connection startElement={quoteattr(ex.src.block)} '
-                          f'startConnector={quoteattr(se_)} endConnector={quoteattr(de_)}/>')
+                bindings.append((de_, ex.src.block, se_, "output"))
+        if ports == "connections":
+            for sys_c, el, el_c, kind in bindings:
+                if kind == "input":
+                    cl.append(f'      <ssd:Connection startConnector={quoteattr(sys_c)} endElement={quoteattr(el)} '
+                              f'endConnector={quoteattr(el_c)}/>')
+                else:
+                    cl.append(f'      <ssd:Connection startElement={quoteattr(el)} '
+                              f'startConnector={quoteattr(el_c)} endConnector={quoteattr(sys_c)}/>')
         if cl:
             lines += ["    <ssd:Connections>"] + cl + ["    </ssd:Connections>"]
+        if ports == "annotation" and bindings:
+            lines += ["    <ssd:Annotations>", f'      <ssc:Annotation type="{PORTS_ANNOTATION}">',
+                      f'        <mc:Ports xmlns:mc="{PORTS_NS}">']
+            lines += [f'          <mc:Port connector={quoteattr(sys_c)} element={quoteattr(el)} '
+                      f'elementConnector={quoteattr(el_c)} kind="{kind}"/>' for sys_c, el, el_c, kind in bindings]
+            lines += ["        </mc:Ports>", "      </ssc:Annotation>", "    </ssd:Annotations>"]
         lines.append("  </ssd:System>")
         if units:
             lines.append("  <ssd:Units>")
@@ -333,17 +357,17 @@ def read_ssp(path, *, extract_dir=None, validate: bool = True, loops: str = "err
     conns = system.find(_q("ssd", "Connections"))
     exported_in: dict[str, list] = {}
     taken_ports: set = set()
+
+    def local(el, con):
+        blk = blocks.get(el)
+        if blk is None:
+            raise FmuError(f"{path}: connection refers to unknown element {el!r}")
+        rev = {v: k for k, v in blk.fmi_names.items()}
+        if con not in rev:
+            raise FmuError(f"{path}: element {el!r} has no connector {con!r}")
+        return f"{el}.{rev[con]}"
     for c in (conns.findall(_q("ssd", "Connection")) if conns is not None else []):
         se, sc_, ee, ec = c.get("startElement"), c.get("startConnector"), c.get("endElement"), c.get("endConnector")
-
-        def local(el, con):
-            blk = blocks.get(el)
-            if blk is None:
-                raise FmuError(f"{path}: connection refers to unknown element {el!r}")
-            rev = {v: k for k, v in blk.fmi_names.items()}
-            if con not in rev:
-                raise FmuError(f"{path}: element {el!r} has no connector {con!r}")
-            return f"{el}.{rev[con]}"
         lt = c.find(_q("ssc", "LinearTransformation"))
         if se is None and ee is not None:
             exported_in.setdefault(sc_, []).append(local(ee, ec))
@@ -361,6 +385,18 @@ def read_ssp(path, *, extract_dir=None, validate: bool = True, loops: str = "err
             dst_v = blocks[ee].variables[local(ee, ec).split(".", 1)[1]]
             b.connect(local(se, sc_), local(ee, ec),
                       convert_units=not _units.same(src_v.unit, dst_v.unit))
+    for ann in system.findall(f"{_q('ssd', 'Annotations')}/{_q('ssc', 'Annotation')}"):
+        if ann.get("type") != PORTS_ANNOTATION:
+            continue
+        for port in ann.iter(f"{{{PORTS_NS}}}Port"):
+            sys_c, el, el_c, kind = (port.get("connector"), port.get("element"), port.get("elementConnector"),
+                                     port.get("kind"))
+            if kind == "input":
+                exported_in.setdefault(sys_c, []).append(local(el, el_c))
+            elif kind == "output":
+                b.export_output(identifier(sys_c, taken_ports), local(el, el_c))
+            else:
+                raise FmuError(f"{path}: {PORTS_ANNOTATION} port {sys_c!r} has kind {kind!r}")
     for name, targets in exported_in.items():
         if sys_kinds.get(name) not in (None, "input", "parameter"):
             raise FmuError(f"{path}: system connector {name!r} feeds inputs but is a {sys_kinds[name]}")

@@ -1,4 +1,4 @@
-"""A diagram of symbolic blocks exports as ONE native FMU (fmus.compose + export_native, issue 11).
+"""A diagram of symbolic blocks exports as ONE native FMU (fmus.composite + export_native, issue 11).
 
 Tolerances: the FMU (C) and the in-process composite SymbolicBlock run the same RK4 substeps with
 the same event location, so they agree to rounding (<= 1e-12 relative). The block-by-block
@@ -9,7 +9,7 @@ import pytest
 
 from cosim import DiagramBuilder, simulate
 from fmus import FmuBlock, FmuError, SymbolicBlock, export_native
-from fmus.compose import compose, symbolic_of
+from fmus.composite import compose, symbolic_of
 from plants.eta import ETA
 from plants.thermal import OptoThermalLumped
 
