@@ -9,8 +9,8 @@ so it exports as one native FMU (:func:`fmus.native.export_native` accepts the d
     b.connect("heat.dT", "eta.dT")
     b.export_input("P", "heat.P")
     b.export_output("d", "eta.d")
-    fused = compose(b.build(), max_substep=1e-5)      # states heat.x, eta.x, eta.v; input P; output d
-    export_native(b.build(), "heat_eta.fmu", max_substep=1e-5)
+    fused = compose(b.build(), max_substep=2e-8)      # states heat.x, eta.x, eta.v; input P; output d
+    export_native(b.build(), "heat_eta.fmu", max_substep=2e-8)   # RK4 below the ETA period (f_n ~ 290 kHz)
 
 Every block must be symbolic: a :class:`SymbolicBlock`, or a block with a symbolic form (its
 ``casadi_dynamics()`` or a form registered under the ``microcosim.symbolic`` entry point, e.g.

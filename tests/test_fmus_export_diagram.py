@@ -193,3 +193,35 @@ def test_physics_block_exports_alone_through_its_form(tmp_path):
     # the exact (block's own) propagation of eq. 4-2 agrees to the RK4 truncation error
     rb = simulate(OptoThermalLumped(input="P"), 1e-3, step=1e-4, inputs={"P": P0})
     np.testing.assert_allclose(rb["T"][:, 0], r["T"][:, 0], rtol=1e-10)
+
+
+def test_unconnected_input_outputs_all_and_nested_diagram():
+    """An input neither connected nor exported holds its start value (as in the diagram);
+    ``outputs="all"`` adds every block output; a nested diagram is composed too."""
+    inner = DiagramBuilder("inner")
+    inner.add("push", push(), tau=0.1)
+    inner.export_input("A", "push.A")
+    inner.export_output("a", "push.a")
+    b = DiagramBuilder("outer")
+    b.add("drive", inner.build())
+    b.add("ball", ball())
+    b.add("free", ball())                          # F unconnected: start value 0
+    b.connect("drive.a", "ball.F")
+    b.export_input("A", "drive.A")
+    b.export_output("height", "ball.height")
+    d = b.build()
+    c = compose(d, outputs="all")
+    assert c.names["x"] == ["drive.push.a", "ball.h", "ball.v", "free.h", "free.v"]
+    assert "drive.push.tau" in c.names["p"] and c.variables["drive.push.tau"].start == 0.1
+    assert [n for n, _ in c._outs] == ["height", "drive.a", "ball.height", "free.height"]
+    r = simulate(c, 0.5, step=0.01, inputs={"A": 2.0})
+    alone = simulate(ball(), 0.5, step=0.01)                  # the same RK4 substeps and event location
+    np.testing.assert_allclose(r["free.height"][:, 0], alone.single("height"), rtol=0, atol=1e-14)
+    assert np.max(np.abs(r["height"][:, 0] - r["free.height"][:, 0])) > 1e-3      # the pushed one differs
+
+
+def test_export_fmu_native_route_takes_a_diagram(tmp_path):
+    from fmus import export_fmu
+    path = export_fmu(ball_diagram(), tmp_path / "pb.fmu", route="native", fmi_version="3.0")
+    md = fmpy.read_model_description(str(path))
+    assert md.fmiVersion == "3.0" and {v.name for v in md.modelVariables} >= {"A", "height", "push.tau", "ball.e"}
