@@ -149,6 +149,10 @@ def test_plain_pythonfmu_binary_fails_in_c_host(c_host, tmp_path):
     fmu = export_python(OptoThermalLumped(input="P"), tmp_path / "plain.fmu", host_shim=False)
     _, p = hosts.run_c_host(c_host, fmu, tmp_path / "run", 1e-3, 5e-4, ["T"], repeats=1)
     assert p.returncode == 3 and "undefined symbol: _Py" in p.stderr
+    # and libcosim without Python in the process cannot either
+    host = hosts.build_cosim_host(tmp_path)
+    _, p = hosts.run_cosim_host(host, fmu, tmp_path / "cosim", 1e-3, 5e-4, ["T"])
+    assert p.returncode == 4 and "undefined symbol" in p.stderr
 
 
 # ------------------------------------------------------------------ libcosim
