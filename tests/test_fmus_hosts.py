@@ -152,7 +152,7 @@ def test_plain_pythonfmu_binary_fails_in_c_host(c_host, tmp_path):
     # and libcosim without Python in the process cannot either
     host = hosts.build_cosim_host(tmp_path)
     _, p = hosts.run_cosim_host(host, fmu, tmp_path / "cosim", 1e-3, 5e-4, ["T"])
-    assert p.returncode == 4 and "undefined symbol" in p.stderr
+    assert p.returncode == 4 and "undefined symbol: _Py" in p.stdout + p.stderr
 
 
 # ------------------------------------------------------------------ libcosim

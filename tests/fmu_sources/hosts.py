@@ -128,5 +128,6 @@ def run_cosim_host(host: Path, fmu, work: Path, stop: float, step: float, output
     Path(work).mkdir(parents=True, exist_ok=True)
     p = subprocess.run(args, capture_output=True, text=True, env={"PATH": "/usr/bin:/bin", "HOME": str(work)},
                        cwd=str(work), timeout=120)
-    rows = [[float(x) for x in line.split(",")] for line in p.stdout.splitlines()[1:]]
+    # libcosim logs to stdout too ("[date] [thread] [error] ..."): the rows are the numeric lines
+    rows = [[float(x) for x in line.split(",")] for line in p.stdout.splitlines()[1:] if line[:1].isdigit()]
     return np.array(rows), p
