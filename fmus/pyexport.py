@@ -72,9 +72,13 @@ import sys
 
 _here = os.path.dirname(os.path.abspath(__file__))
 with open(os.path.join(_here, "mc_paths.txt")) as _f:
-    for _p in _f.read().splitlines():
-        if _p and _p not in sys.path:
-            sys.path.append(_p)
+    _paths = [_p for _p in _f.read().splitlines() if _p]
+if getattr(sys, "orig_argv", None):
+    # a Python host: its own packages come first, the exporter's folders only fill gaps
+    sys.path.extend(_p for _p in _paths if _p not in sys.path)
+else:
+    # the interpreter pythonfmu started in a non-Python host: the exporting interpreter's order
+    sys.path[:] = _paths + [_p for _p in sys.path if _p not in _paths]
 
 import numpy as np
 from pythonfmu import Fmi2Slave
