@@ -75,6 +75,9 @@ def run_libcosim(fmu, stop: float, step: float, outputs, starts=None, name="m"):
     from libcosimpy.CosimObserver import CosimObserver
     from libcosimpy.CosimSlave import CosimLocalSlave
     md, vrs, _, _ = describe(fmu)
+    if not md.fmiVersion.startswith(("1", "2")):
+        # libcosim loads FMI 1/2 only; libcosimpy 0.0.6 passes the failed slave on and crashes
+        raise ValueError(f"libcosim cannot load FMI {md.fmiVersion} FMUs")
     step_ns = int(round(step * 1e9))
     n = int(round(stop / step))
     ex = CosimExecution.from_step_size(step_ns)
