@@ -74,6 +74,6 @@ def test_afam_grid_study_equals_uncertainty_grid(tmp_path):
     f = st.run(tmp_path, progress=False).load()
     g = uncertainty_grid(subset=subset, reuse="none")
     assert len(f) == g.runs == 96
-    tips = f[["tip_um[0]", "tip_um[1]", "tip_um[2]"]].to_numpy()
-    np.testing.assert_allclose(tips, g.tips.reshape(-1, 3), atol=1e-8)         # µm
+    tips = f[["tip[0]", "tip[1]", "tip[2]"]].to_numpy()
+    np.testing.assert_allclose(tips, g.tips.reshape(-1, 3), rtol=0, atol=1e-14)     # m
     assert afam_grid_study().n_variants == 4_084_101

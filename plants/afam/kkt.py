@@ -1,7 +1,14 @@
 """Numerics of the AFAM forward kinematics: batched full-Newton solves of the 9x9 KKT system
 (Algorithm 3-1 with the exact Jacobian and unit step) as a parallel numba kernel with a hand-written
 partially pivoted LU (no BLAS call per 9x9 solve), a numpy reference (``np.linalg.solve`` on
-stacked matrices), and the batched FK API :func:`fk` (µm, like :mod:`plants.afam.model`).
+stacked matrices), and the batched FK API :func:`fk`.
+
+Units (decision D16): every argument and result is SI (lengths in m, multipliers in 1/m). Inside
+:func:`solve_kkt` the system is non-dimensionalised by the reference length :data:`L_REF` = 1 µm:
+positions and parameters are divided by it, multipliers multiplied by it, the step tolerance
+divided by it, and the solution scaled back. In those units the Table I lengths are O(1e2 ... 1e4)
+and the multipliers O(1e-4), the scaling under which the solver was verified; the numba kernel and
+the numpy reference both work on the scaled arrays only.
 """
 
 from __future__ import annotations
@@ -13,7 +20,29 @@ from numba import njit, prange
 
 from .model import AFAMParams, initial_guess, kkt_jacobian, kkt_params, kkt_residual, second_order_max, tip_position
 
-__all__ = ["solve_kkt", "newton", "FKResult", "fk"]
+__all__ = ["L_REF", "solve_kkt", "newton", "FKResult", "fk"]
+
+#: reference length (m) by which the solvers non-dimensionalise the KKT system (decision D16)
+L_REF = 1e-6
+
+
+def to_reference(q, w=None):
+    """Non-dimensional ``q`` (and ``w``): lengths / :data:`L_REF`, multipliers · :data:`L_REF`."""
+    qs = np.asarray(q, dtype=float) / L_REF
+    if w is None:
+        return qs
+    w = np.array(w, dtype=float)
+    w[..., :5] /= L_REF
+    w[..., 5:] *= L_REF
+    return qs, w
+
+
+def from_reference(w):
+    """Inverse of :func:`to_reference` for the unknowns: SI positions (m) and multipliers (1/m)."""
+    w = np.array(w, dtype=float)
+    w[..., :5] *= L_REF
+    w[..., 5:] /= L_REF
+    return w
 
 
 @njit(cache=True, inline="always")
@@ -171,38 +200,41 @@ def _newton_numpy(q, w0, tol, maxit):
     return w, iters
 
 
-def solve_kkt(q, w0, backend="numba", tol=1e-10, maxit=40):
-    """Batched full-Newton solve of the KKT system for parameter rows ``q`` (N, 8).
+def solve_kkt(q, w0, backend="numba", tol=1e-16, maxit=40):
+    """Batched full-Newton solve of the KKT system for parameter rows ``q`` (N, 8), SI.
 
-    ``w0``: start point, (9,) shared or (N, 9). Returns ``(w, iters)``; ``iters[i] < 0`` marks a
-    failure (-1 no convergence in ``maxit``, -2 singular Jacobian, -3 divergence). Convergence: a
-    position step ≤ ``tol`` µm, then one more Newton iteration.
+    ``q`` from :func:`plants.afam.model.kkt_params` (m); ``w0``: start point (positions m,
+    multipliers 1/m), (9,) shared or (N, 9). Returns ``(w, iters)`` with ``w`` (N, 9) in SI;
+    ``iters[i] < 0`` marks a failure (-1 no convergence in ``maxit``, -2 singular Jacobian,
+    -3 divergence). Convergence: a position step ≤ ``tol`` m, then one more Newton iteration.
+    The solve itself runs on the system non-dimensionalised by :data:`L_REF` (decision D16).
     """
-    q = np.ascontiguousarray(q, dtype=float).reshape(-1, 8)
-    w0 = np.ascontiguousarray(w0, dtype=float).reshape(-1, 9)
-    if backend == "numpy":
-        return _newton_numpy(q, w0, tol, maxit)
-    if backend != "numba":
+    if backend not in ("numba", "numpy"):
         raise ValueError(f"backend must be 'numba' or 'numpy', got {backend!r}")
-    if w0.shape[0] != q.shape[0]:
-        w0 = np.ascontiguousarray(np.broadcast_to(w0, (q.shape[0], 9)))
+    q, w0 = to_reference(np.reshape(q, (-1, 8)), np.reshape(w0, (-1, 9)))
+    q = np.ascontiguousarray(q)
+    tol = float(tol) / L_REF
+    if backend == "numpy":
+        w, iters = _newton_numpy(q, np.ascontiguousarray(w0), tol, maxit)
+        return from_reference(w), iters
+    w0 = np.ascontiguousarray(np.broadcast_to(w0, (q.shape[0], 9)))
     out = np.empty((q.shape[0], 9))
     iters = np.empty(q.shape[0], np.int64)
-    newton(q, w0, float(tol), int(maxit), out, iters)
-    return out, iters
+    newton(q, w0, tol, int(maxit), out, iters)
+    return from_reference(out), iters
 
 
 
 
 @dataclass
 class FKResult:
-    """FK solution for a batch of N configurations (µm)."""
+    """FK solution for a batch of N configurations (SI)."""
 
-    tip: np.ndarray          #: (N, 3) tip position (x, y, z)
-    b: np.ndarray            #: (N, 3) middle control point
-    r: np.ndarray            #: (N, 3) pivot (zr = h0)
-    lam: np.ndarray          #: (N, 4) multipliers λ1 ... λ4
-    w: np.ndarray            #: (N, 9) raw unknown vector
+    tip: np.ndarray          #: (N, 3) tip position (x, y, z), m
+    b: np.ndarray            #: (N, 3) middle control point, m
+    r: np.ndarray            #: (N, 3) pivot (zr = h0), m
+    lam: np.ndarray          #: (N, 4) multipliers λ1 ... λ4, 1/m
+    w: np.ndarray            #: (N, 9) raw unknown vector (positions m, multipliers 1/m)
     iterations: np.ndarray   #: (N,) Newton iterations (< 0: failed)
 
     @property
@@ -216,9 +248,10 @@ def _result(w, iters, p):
     return FKResult(tip=tip, b=w[:, 0:3].copy(), r=r, lam=w[:, 5:9].copy(), w=w, iterations=iters)
 
 
-def fk(X, p: AFAMParams = AFAMParams(), backend="numba", w0=None, tol=1e-10, maxit=40) -> FKResult:
-    """Batched forward kinematics: stage inputs ``X`` (4,) or (N, 4) in µm -> :class:`FKResult`.
+def fk(X, p: AFAMParams = AFAMParams(), backend="numba", w0=None, tol=1e-16, maxit=40) -> FKResult:
+    """Batched forward kinematics: stage inputs ``X`` (4,) or (N, 4) in m -> :class:`FKResult` (SI).
 
+    ``tol``: Newton position-step tolerance in m (:func:`solve_kkt`).
     ``backend``: "numba" (parallel kernel) or "numpy". Start point: ``w0`` if given (e.g. a nearby
     solution); else :func:`initial_guess` per row for up to 16 rows, and for larger batches one
     robust start at the median configuration shared by all rows, with every row that fails or is
@@ -229,7 +262,7 @@ def fk(X, p: AFAMParams = AFAMParams(), backend="numba", w0=None, tol=1e-10, max
     q = kkt_params(X, p)
     if w0 is None:
         # one robust start at the median configuration, shared by the batch (inputs span tens
-        # of µm against mm-long links); rows that fail or land off the maximum are redone below
+        # of micrometres against mm-long links); rows that fail or land off the maximum are redone below
         w0 = initial_guess(np.median(q, axis=0))[0] if len(q) > 16 else initial_guess(q)
     w, iters = solve_kkt(q, w0, backend=backend, tol=tol, maxit=maxit)
     bad = iters <= 0

@@ -3,10 +3,11 @@ of the constrained-optimization kinematics (eqs. 3-4 ... 3-12), the closed-form 
 and the reduced parametrization that gives the Newton start point. Plain numpy (the same
 expressions build the CasADi graphs of :mod:`plants.afam.casadi_routes`).
 
-Lengths are in micrometres here (Table I and the acceptance criteria are in µm, and the KKT system
-is well scaled in µm); the co-simulation block :class:`plants.afam.block.AFAMArm` has SI ports.
-The model, its decisions and the numbers it gives are described in :mod:`plants.afam` and
-docs/reproduction.md.
+Units: SI (lengths in m, multipliers in 1/m, angles in rad). The functions here are homogeneous in
+length (no absolute tolerance, no constant with a length unit), so they give the same geometry in
+any consistent unit; the solvers of :mod:`plants.afam.kkt` and :mod:`plants.afam.casadi_routes`
+non-dimensionalise by a reference length internally (decision D16). The model, its decisions and
+the numbers it gives are described in :mod:`plants.afam` and docs/reproduction.md.
 """
 
 from __future__ import annotations
@@ -15,43 +16,95 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-__all__ = ["INPUTS", "TABLE_I", "AFAMParams", "kkt_params", "kkt_residual", "kkt_jacobian",
+from plants.presets import Quantity
+
+__all__ = ["INPUTS", "TABLE_I", "TableIRow", "AFAMParams", "kkt_params", "kkt_residual", "kkt_jacobian",
            "reduced_curve", "initial_guess", "tip_position", "tip_residuals", "second_order_max"]
 
 INPUTS = ("x1", "y1", "x2", "y2")
 
-#: Table I: name -> (nominal µm, error bound ± µm, simulation levels, manufacturing method)
-TABLE_I = {
-    "a0": (1610.0, 5.0, 3, "DRIE"),
-    "c0": (315.0, 5.0, 3, "DRIE"),
-    "d0": (346.830, 10.0, 3, "approximation"),
-    "h0": (1252.0, 10.0, 3, "assembly"),
-    "l0": (7580.0, 50.0, 21, "cable cutting"),
-    "xc1": (-6538.861, 15.0, 7, "DRIE+assembly"),
-    "yc1": (-214.721, 15.0, 7, "DRIE+assembly"),
-    "xc2": (0.0, 15.0, 7, "DRIE+assembly"),
-    "yc2": (0.0, 15.0, 7, "DRIE+assembly"),
+
+@dataclass(frozen=True)
+class TableIRow:
+    """One row of Table I: the nominal size and its ± error bound as :class:`plants.presets.Quantity`
+    rows (value in SI ``unit``, the printed cell, the table of origin), the number of simulation
+    levels of the uncertainty grid and the manufacturing method. ``value``, ``unit``, ``source`` are
+    the nominal's."""
+
+    nominal: Quantity
+    bound: Quantity
+    levels: int
+    method: str
+
+    @property
+    def value(self) -> float:
+        return self.nominal.value
+
+    @property
+    def unit(self) -> str:
+        return self.nominal.unit
+
+    @property
+    def source(self) -> str:
+        return self.nominal.source
+
+    def __float__(self):
+        return float(self.nominal.value)
+
+
+_T1 = "Table I"
+_UM = 1e-6      # m per µm: Table I is printed in µm
+
+
+def _row(symbol, description, nominal_um, printed, bound_um, levels, method):
+    nominal = Quantity(value=nominal_um * _UM, unit="m", symbol=symbol, description=description,
+                       printed=f"{printed} (um)", source=_T1)
+    bound = Quantity(value=bound_um * _UM, unit="m", symbol=f"delta_{symbol}",
+                     description=f"error bound of {symbol} ({method})", printed=f"± {bound_um:g} (um)",
+                     source=_T1)
+    return TableIRow(nominal=nominal, bound=bound, levels=levels, method=method)
+
+
+#: Table I ("AFAM fabrication parameter uncertainty bounds", section 3.2.2), every row, in SI.
+#: Keys are ASCII versions of the printed symbols.
+TABLE_I: dict[str, TableIRow] = {
+    "a0": _row("a_0", "arm length, pivot r to tip point t (3-13 ... 3-15)", 1610.0, "1610", 5.0, 3, "DRIE"),
+    "c0": _row("c_0", "tip offset normal to the arm (3-19)", 315.0, "315", 5.0, 3, "DRIE"),
+    "d0": _row("d_0", "flexible link length, anchor P2 to pivot r (3-6)", 346.830, "346.830", 10.0, 3,
+               "approximation"),
+    "h0": _row("h_0", "height of the pivot plane above the substrate (3-5)", 1252.0, "1252", 10.0, 3,
+               "assembly"),
+    "l0": _row("l_0", "cable length, anchor P1 to middle control point b (3-4)", 7580.0, "7580", 50.0, 21,
+               "cable cutting"),
+    "xc1": _row("x_{c1}", "x offset of the cable anchor P1 on stage 1", -6538.861, "-6538.861", 15.0, 7,
+                "DRIE+assembly"),
+    "yc1": _row("y_{c1}", "y offset of the cable anchor P1 on stage 1", -214.721, "-214.721", 15.0, 7,
+                "DRIE+assembly"),
+    "xc2": _row("x_{c2}", "x offset of the flexible-link anchor P2 on stage 2", 0.0, "0", 15.0, 7,
+                "DRIE+assembly"),
+    "yc2": _row("y_{c2}", "y offset of the flexible-link anchor P2 on stage 2", 0.0, "0", 15.0, 7,
+                "DRIE+assembly"),
 }
 
 
 @dataclass(frozen=True)
 class AFAMParams:
-    """AFAM geometry in µm (Table I nominal values) plus the two choices the text leaves open.
+    """AFAM geometry in m (Table I nominal values) plus the two choices the text leaves open.
 
-    ``b0`` (decision D11): pivot-to-middle-control-point length, default a0/2 = 805 µm.
+    ``b0`` (decision D11): pivot-to-middle-control-point length, default a0/2 = 805e-6 m.
     ``tip_side`` (decision D12): -1 = tip offset c0 toward the substrate (default), +1 = away.
     """
 
-    a0: float = 1610.0
-    b0: float = 805.0
-    c0: float = 315.0
-    d0: float = 346.830
-    h0: float = 1252.0
-    l0: float = 7580.0
-    xc1: float = -6538.861
-    yc1: float = -214.721
-    xc2: float = 0.0
-    yc2: float = 0.0
+    a0: float = TABLE_I["a0"].value
+    b0: float = TABLE_I["a0"].value / 2
+    c0: float = TABLE_I["c0"].value
+    d0: float = TABLE_I["d0"].value
+    h0: float = TABLE_I["h0"].value
+    l0: float = TABLE_I["l0"].value
+    xc1: float = TABLE_I["xc1"].value
+    yc1: float = TABLE_I["yc1"].value
+    xc2: float = TABLE_I["xc2"].value
+    yc2: float = TABLE_I["yc2"].value
     tip_side: int = -1
 
     def replace(self, **kw) -> "AFAMParams":
@@ -59,17 +112,19 @@ class AFAMParams:
 
     def __post_init__(self):
         if self.tip_side not in (-1, 1):
-            raise ValueError("tip_side must be -1 (toward the substrate) or +1")
+            raise ValueError(f"AFAMParams: tip_side must be -1 (toward the substrate) or +1, got {self.tip_side!r}")
         if not (0.0 < self.b0 < self.a0):
-            raise ValueError(f"b0 must lie in (0, a0) (eq. 3-19 puts b between pivot and tip), got {self.b0}")
+            raise ValueError(f"AFAMParams: b0 must lie in (0, a0 = {self.a0!r} m) (eq. 3-19 puts b between "
+                             f"pivot and tip), got b0 = {self.b0!r} m")
 
 
 # --------------------------------------------------------------------- KKT system (3-4 ... 3-12)
 
 def kkt_params(X, p: AFAMParams = AFAMParams()):
-    """Parameter vector ``q = (X1, Y1, X2, Y2, b0, d0, h0, l0)`` of the KKT system, shape (..., 8).
+    """Parameter vector ``q = (X1, Y1, X2, Y2, b0, d0, h0, l0)`` (m) of the KKT system, shape (..., 8).
 
-    ``X1 = x1 + xc1`` etc. are the absolute anchor coordinates; a0 and c0 do not enter.
+    ``X`` (..., 4): stage inputs (m). ``X1 = x1 + xc1`` etc. are the absolute anchor coordinates;
+    a0 and c0 do not enter.
     """
     X = np.asarray(X, dtype=float)
     out = np.empty(X.shape[:-1] + (8,))
@@ -88,8 +143,10 @@ def kkt_residual(w, q, scaled=False):
     """The 9 equations 3-4 ... 3-12 (3-11 corrected, objective maximized) as a list.
 
     ``w`` and ``q`` are indexable by their last axis (numpy arrays) or CasADi vectors; the code uses
-    only arithmetic, so the same function builds the CasADi graph. ``scaled=True`` divides the
-    length constraints by 2·length (residuals in µm; same roots) for absolute tolerances.
+    only arithmetic, so the same function builds the CasADi graph. Units: the constraint rows are
+    lengths squared, the stationarity rows dimensionless (multipliers in 1/length). ``scaled=True``
+    divides the length constraints by 2·length (residuals in the length unit; same roots) for
+    absolute tolerances.
     """
     xb, yb, zb, xr, yr, l1, l2, l3, l4 = (w[..., i] if isinstance(w, np.ndarray) else w[i] for i in range(9))
     X1, Y1, X2, Y2, b0, d0, h0, l0 = (q[..., i] if isinstance(q, np.ndarray) else q[i] for i in range(8))
@@ -258,7 +315,7 @@ def tip_position(w, a0, b0, c0, h0, side=-1):
 
 
 def tip_residuals(tip, w, p: AFAMParams):
-    """Residuals of 3-16, 3-18, 3-19 (µm², for checking the closed form), shape (..., 3)."""
+    """Residuals of 3-16, 3-18, 3-19 (m², for checking the closed form), shape (..., 3)."""
     tip = np.asarray(tip, float)
     w = np.asarray(w, float)
     ax, ay, az = w[..., 0] - w[..., 3], w[..., 1] - w[..., 4], w[..., 2] - p.h0

@@ -104,20 +104,20 @@ def calibration_jacobian(frame, n_free: int, rel: float = 0.03):
 
 
 def afam_grid_study(subset: dict | None = None, X=(0.0, 0.0, 0.0, 0.0), chunk_size: int = 20_000) -> Study:
-    """Table I uncertainty grid of the AFAM arm at stage inputs ``X`` [µm]: levels (3, 3, 3, 3, 21,
+    """Table I uncertainty grid of the AFAM arm at stage inputs ``X`` [m]: levels (3, 3, 3, 3, 21,
     7, 7, 7, 7) in the order a0, c0, d0, h0, l0, xc1, yc1, xc2, yc2 (4,084,101 variants); ``subset``
-    maps a name to fewer levels (1 = nominal). Metric: the tip [µm] (columns tip_um[0..2])."""
+    maps a name to fewer levels (1 = nominal). Metric: the tip [m] (columns tip[0..2])."""
     from plants.afam import TABLE_I, AFAMParams
     from plants.afam.analysis import GRID_ORDER
     p = AFAMParams()
     params = {}
     for name in GRID_ORDER:
-        _, bound, levels, _ = TABLE_I[name]
+        bound, levels = TABLE_I[name].bound.value, TABLE_I[name].levels
         levels = int((subset or {}).get(name, levels))
         lo, hi = (getattr(p, name) - bound, getattr(p, name) + bound) if levels > 1 else (getattr(p, name),) * 2
-        params[name] = Linspace(lo * 1e-6, hi * 1e-6, levels, target=f"afamarm.{name}")
+        params[name] = Linspace(lo, hi, levels, target=f"afamarm.{name}")
     return Study("plants.afam:AFAMArm", params, method="grid", duration=1.0, step=1.0,
-                 values={f"afamarm.{k}": v * 1e-6 for k, v in zip(("x1", "y1", "x2", "y2"), X)} |
-                        {"afamarm.b0": p.b0 * 1e-6},
-                 metrics={"tip_um": Final("afamarm.tip", scale=1e6)}, chunk_size=chunk_size,
+                 values={f"afamarm.{k}": float(v) for k, v in zip(("x1", "y1", "x2", "y2"), X)} |
+                        {"afamarm.b0": p.b0},
+                 metrics={"tip": Final("afamarm.tip")}, chunk_size=chunk_size,
                  name="afam_table_i_grid")
