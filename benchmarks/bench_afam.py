@@ -12,7 +12,7 @@ i7). Timed side by side in this run (median of repeats, JIT compile excluded):
 * baseline B: the same batched Newton in plain numpy (``np.linalg.solve`` on (N, 9, 9)), timed on a
   sample of the 453,789 a0c0 solves and extrapolated.
 
-The CasADi sample is also compared with the grid (must agree to 1e-9 µm).
+The CasADi sample is also compared with the grid (must agree to 1e-15 m; the model is SI, decision D16).
 Run: ``python benchmarks/bench_afam.py [--repeats 3] [--casadi-sample 400] [--skip-none]``.
 Target: the full grid in ≤ 10 s on 2 cores.
 """
@@ -43,7 +43,7 @@ def main(argv=None):
 
     import numba
     p = AFAMParams()
-    print(f"AFAM Table I grid benchmark  (b0 = {p.b0} µm, numba threads = {numba.get_num_threads()}, "
+    print(f"AFAM Table I grid benchmark  (b0 = {p.b0 * 1e6:g} µm, numba threads = {numba.get_num_threads()}, "
           f"cpus = {os.cpu_count()})")
     an.uncertainty_grid(p, subset={k: 1 for k in an.GRID_ORDER})        # JIT warm-up
 
@@ -109,12 +109,12 @@ def main(argv=None):
         print(f"  ours, no reuse                   {t_none / t_a0c0:9.1f}x")
     print(f"  ours, translation reuse          {t_tr / t_a0c0:9.2f}x")
     print(f"  dissertation (45 min, i7 quad)   {45 * 60 / t_a0c0:9.0f}x")
-    print(f"\nagreement: CasADi sample vs grid {d_cas:.2e} µm; numpy vs numba {d_np:.2e} µm; "
-          f"translation vs a0c0 {d_tr:.2e} µm" + (f"; none vs a0c0 {d_none:.2e} µm" if d_none is not None else ""))
-    ext = an.extent(tips)
+    print(f"\nagreement: CasADi sample vs grid {d_cas:.2e} m; numpy vs numba {d_np:.2e} m; "
+          f"translation vs a0c0 {d_tr:.2e} m" + (f"; none vs a0c0 {d_none:.2e} m" if d_none is not None else ""))
+    ext = an.extent(tips) * 1e6                                          # display in µm
     print(f"tip box (Fig. 3-5): {ext[0]:.2f} x {ext[1]:.2f} x {ext[2]:.2f} µm  (text: 20 x 40 x 30 µm)")
     print(f"target: full grid <= 10 s -> ours a0c0 {t_a0c0:.2f} s: {'MET' if t_a0c0 <= 10 else 'NOT MET'}")
-    ok = d_cas < 1e-9 and d_np < 1e-9 and d_tr < 1e-9 and (d_none is None or d_none < 1e-9)
+    ok = d_cas < 1e-15 and d_np < 1e-15 and d_tr < 1e-15 and (d_none is None or d_none < 1e-15)
     return 0 if ok else 1
 
 

@@ -117,6 +117,129 @@ def _solarpede() -> str:
     return md_table(["Fig. 3-10 panel", "speed [µm/s]", "trend"], rows)
 
 
+# ----------------------------------------------------------------------------------- AFAM
+# The AFAM model is SI (decision D16); these tables show µm / nm.
+_UM, _NM = 1e6, 1e9
+
+
+def _afam_box(ext, k=_UM, d=1, unit="µm"):
+    return " × ".join(f"{v * k:.{d}f}" for v in ext) + f" {unit}"
+
+
+def _afam_levels_product(levels):
+    """'3⁴·21·7⁴' from the level counts (in order of first appearance)."""
+    sup = str.maketrans("0123456789", "⁰¹²³⁴⁵⁶⁷⁸⁹")
+    counts = {}
+    for n in levels:
+        counts[n] = counts.get(n, 0) + 1
+    return "·".join(str(n) if c == 1 else f"{n}{str(c).translate(sup)}" for n, c in counts.items())
+
+
+@table("afam_table_i")
+def _afam_table_i() -> str:
+    """Table I from its one source, plants.afam.TABLE_I: as printed (µm) and in SI (m)."""
+    from plants.afam import TABLE_I
+    import numpy as np
+
+    def si(v):
+        return "0" if v == 0 else np.format_float_scientific(v, unique=True, trim="-", exp_digits=1)
+
+    rows = [[f"`{k}`", r.nominal.description, r.nominal.printed.replace("(um)", "µm"),
+             f"{si(r.value)} {r.unit}", f"± {si(r.bound.value)} {r.bound.unit}", str(r.levels), r.method]
+            for k, r in TABLE_I.items()]
+    return md_table(["parameter", "meaning", "Table I (printed)", "SI", "error bound", "levels", "method"], rows)
+
+
+@table("afam_published")
+def _afam_published() -> str:
+    """Figs. 3-5 ... 3-7 and the Monte Carlo count against the printed model (b0 = a0/2)."""
+    import numpy as np
+    from plants.afam import AFAMParams
+    from plants.afam import analysis as an
+    p = AFAMParams()
+    levels = [an.grid_levels(p)[k].size for k in an.GRID_ORDER]
+    runs = int(np.prod(levels))
+    same = "identical: 21 = 3·7" if runs == 3 ** 5 * 7 ** 5 else f"the text's 3⁵·7⁵ = {3 ** 5 * 7 ** 5:,}"
+    ws, _ = an.workspace(p)
+    rep, _ = an.repeatability(p)
+    g = an.uncertainty_grid(p, reuse="translation")      # = reuse="none" to 1e-17 m (tests)
+    rows = [["Monte Carlo count", "\"3⁵·7⁵\"", f"{_afam_levels_product(levels)} = {runs:,} ({same})",
+             "`microcosim afam grid`"],
+            ["workspace (Fig. 3-6)", "≈ 50 × 50 × 800 µm", f"{_afam_box(an.extent(ws))} ({len(ws):,} runs)",
+             "`microcosim afam workspace`"],
+            ["repeatability (Fig. 3-7)", "≈ 40 × 5 × 20 nm", _afam_box(an.extent(rep), _NM, 1, "nm"),
+             "`microcosim afam repeatability`"],
+            ["uncertainty box, Table I grid (Fig. 3-5)", "≈ 20 × 40 × 30 µm",
+             f"{_afam_box(an.extent(g.tips))} ({g.runs:,} runs)", "`microcosim afam grid`"]]
+    return md_table(["published", "paper", f"printed model (b0 = {p.b0 * _UM:g} µm)", "regenerate"], rows)
+
+
+@table("afam_model_numbers")
+def _afam_model_numbers() -> str:
+    """More numbers of the printed model: the tip at X = 0, the arm angles, λ4, the workspace
+    height and linearity, the b0 window of decision D11."""
+    import numpy as np
+    from plants.afam import AFAMParams, fk
+    from plants.afam import analysis as an
+    p = AFAMParams()
+    X0 = np.zeros(4)
+    r = fk(X0, p)
+    up = fk(X0, p.replace(tip_side=1)).tip[0]
+    pitch, yaw = an.arm_angles(r.w[0], p.h0)
+    ws, _ = an.workspace(p)
+    rep, _ = an.repeatability(p)
+    ratio = an.extent(ws) / an.extent(rep)
+    lam4 = float(np.abs(fk(an._input_grid(0.0, 50e-6, 10), p).lam[:, 3]).max())
+    b = an.b0_bounds(p)
+    corner, _ = an.worst_b0_corner(p)
+    names = {"xc1": "x_c1", "yc1": "y_c1", "xc2": "x_c2", "yc2": "y_c2"}
+    corner_txt = ", ".join(f"{names.get(k, k)} {'+' if v > 0 else '−'} {abs(v) * _UM:g}" for k, v in corner.items())
+    t = r.tip[0] * _UM
+    rows = [["tip at X = 0 (offset down, `tip_side=-1`)", f"({t[0]:.3f}, {t[1]:.3f}, {t[2]:.3f}) µm"],
+            ["tip at X = 0, other branch (`tip_side=+1`)", f"z = {up[2] * _UM:.1f} µm above the substrate"],
+            ["arm pitch ψ, yaw at X = 0", f"{np.degrees(pitch):.1f}°, {np.degrees(yaw):.1f}°"],
+            ["max \\|λ4\\| over the workspace (10⁴ solutions)",
+             "below 1e-12 1/m (λ4 = 0, decision D12)" if lam4 < 1e-12 else f"{lam4:.1e} 1/m"],
+            ["workspace height z", f"{ws[:, 2].min() * _UM:.1f} … {ws[:, 2].max() * _UM:.1f} µm (no substrate "
+             "in the model)"],
+            ["workspace box / repeatability box (inputs 0–50 µm / 0–10 nm)",
+             " / ".join(f"{v:.0f}" for v in ratio) + " (x / y / z; 5000 if linear)"],
+            ["b0 ≥ (cable reaches the arm) at X = 0", f"{b['b0_min_at_X0'] * _UM:.2f} µm"],
+            ["b0 ≥ over the 0–50 µm workspace", f"{b['b0_min_workspace'] * _UM:.2f} µm"],
+            ["b0 ≥ over the whole Table I grid", f"{b['b0_min_table_I_grid'] * _UM:.2f} µm (worst corner: "
+             f"{corner_txt} µm)"],
+            ["b0 < (nominal tip above the substrate, z > 0 at X = 0)",
+             f"{b['b0_max_tip_above_substrate'] * _UM:.1f} µm"],
+            ["b0 < a0 (3-19)", f"{b['b0_max_a0'] * _UM:g} µm"]]
+    return md_table(["quantity", f"printed model (b0 = {p.b0 * _UM:g} µm)"], rows)
+
+
+@table("afam_one_at_a_time")
+def _afam_one_at_a_time() -> str:
+    """Tip box when one Table I parameter alone sweeps its levels (X = 0)."""
+    from plants.afam import TABLE_I, AFAMParams
+    from plants.afam import analysis as an
+    boxes = an.one_at_a_time(AFAMParams())
+    rows = [[f"`{k}` ± {TABLE_I[k].bound.value * _UM:g} µm ({TABLE_I[k].levels} levels)", _afam_box(v)]
+            for k, v in boxes.items()]
+    return md_table(["parameter swept alone", "tip box x × y × z"], rows)
+
+
+@table("afam_other_b0", fast=False)
+def _afam_other_b0() -> str:
+    """Workspace and Table I grid boxes for other b0 (decision D11: b0 is never printed)."""
+    from plants.afam import AFAMParams
+    from plants.afam import analysis as an
+    rows = []
+    for b0 in (700e-6, 805e-6, 1000e-6, 1400e-6):
+        p = AFAMParams(b0=b0)
+        ws, _ = an.workspace(p)
+        g = an.uncertainty_grid(p, reuse="translation")
+        rows.append([f"{b0 * _UM:g} µm" + (" (default, a0/2)" if b0 == AFAMParams().b0 else ""),
+                     _afam_box(an.extent(ws), d=0), _afam_box(an.extent(g.tips), d=0)])
+    return md_table(["b0", "workspace box", "Table I grid box"], rows)
+
+
 # ----------------------------------------------------------------------------------- page
 def _pattern(name: str) -> re.Pattern:
     return re.compile(rf"(<!-- generated: {re.escape(name)} -->\n)(.*?)(<!-- end: {re.escape(name)} -->)", re.S)

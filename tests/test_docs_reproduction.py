@@ -1,6 +1,7 @@
 """docs/reproduction.md's generated tables are what the models give today (they cannot go stale).
 
-The fast tables are recomputed here; the slow ones by the CI step ``python docs/reproduce.py --check``.
+The fast tables are recomputed here; the slow ones in the slow test below (``pytest -m slow``) and by
+the CI step ``python docs/reproduce.py --check``.
 """
 
 import importlib.util
@@ -23,6 +24,15 @@ R = _reproduce()
 
 @pytest.mark.parametrize("name", [n for n, t in R.TABLES.items() if t.fast])
 def test_generated_table_is_current(name):
+    tables = R.render([name])
+    page = R.PAGE.read_text(encoding="utf-8")
+    assert R.stale(page, tables) == [], f"run: python docs/reproduce.py --only {name}"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", [n for n, t in R.TABLES.items() if not t.fast])
+def test_slow_generated_table_is_current(name):
+    """The tables that take more than a few seconds (e.g. afam_other_b0: four Table I grids)."""
     tables = R.render([name])
     page = R.PAGE.read_text(encoding="utf-8")
     assert R.stale(page, tables) == [], f"run: python docs/reproduce.py --only {name}"

@@ -44,6 +44,7 @@ def test_table_i_is_the_printed_table_in_si():
         assert row.unit == row.bound.unit == "m" and row.source == row.bound.source == "Table I"
         assert row.value == pytest.approx(nom_um * 1e-6, rel=1e-15, abs=0.0)          # µm -> m
         assert row.bound.value == pytest.approx(bound_um * 1e-6, rel=1e-15)
+        assert row.value == float(f"{row.nominal.printed.split()[0]}e-6")              # nearest double
         assert (row.levels, row.method) == (levels, method)
         assert float(row.nominal.printed.split()[0]) == nom_um                         # printed cell kept
     # one source: the parameters, the block defaults and the grid all come from TABLE_I

@@ -53,37 +53,30 @@ class TableIRow:
 
 
 _T1 = "Table I"
-_UM = 1e-6      # m per µm: Table I is printed in µm
 
 
-def _row(symbol, description, nominal_um, printed, bound_um, levels, method):
-    nominal = Quantity(value=nominal_um * _UM, unit="m", symbol=symbol, description=description,
-                       printed=f"{printed} (um)", source=_T1)
-    bound = Quantity(value=bound_um * _UM, unit="m", symbol=f"delta_{symbol}",
-                     description=f"error bound of {symbol} ({method})", printed=f"± {bound_um:g} (um)",
-                     source=_T1)
+def _row(symbol, description, nominal_um, bound_um, levels, method):
+    """A Table I row from its printed cells (µm, as text): the SI value is the printed decimal with
+    exponent e-6, the double nearest to it."""
+    nominal = Quantity(value=float(f"{nominal_um}e-6"), unit="m", symbol=symbol, description=description,
+                       printed=f"{nominal_um} (um)", source=_T1)
+    bound = Quantity(value=float(f"{bound_um}e-6"), unit="m", symbol=f"delta_{symbol}",
+                     description=f"error bound of {symbol} ({method})", printed=f"± {bound_um} (um)", source=_T1)
     return TableIRow(nominal=nominal, bound=bound, levels=levels, method=method)
 
 
 #: Table I ("AFAM fabrication parameter uncertainty bounds", section 3.2.2), every row, in SI.
 #: Keys are ASCII versions of the printed symbols.
 TABLE_I: dict[str, TableIRow] = {
-    "a0": _row("a_0", "arm length, pivot r to tip point t (3-13 ... 3-15)", 1610.0, "1610", 5.0, 3, "DRIE"),
-    "c0": _row("c_0", "tip offset normal to the arm (3-19)", 315.0, "315", 5.0, 3, "DRIE"),
-    "d0": _row("d_0", "flexible link length, anchor P2 to pivot r (3-6)", 346.830, "346.830", 10.0, 3,
-               "approximation"),
-    "h0": _row("h_0", "height of the pivot plane above the substrate (3-5)", 1252.0, "1252", 10.0, 3,
-               "assembly"),
-    "l0": _row("l_0", "cable length, anchor P1 to middle control point b (3-4)", 7580.0, "7580", 50.0, 21,
-               "cable cutting"),
-    "xc1": _row("x_{c1}", "x offset of the cable anchor P1 on stage 1", -6538.861, "-6538.861", 15.0, 7,
-                "DRIE+assembly"),
-    "yc1": _row("y_{c1}", "y offset of the cable anchor P1 on stage 1", -214.721, "-214.721", 15.0, 7,
-                "DRIE+assembly"),
-    "xc2": _row("x_{c2}", "x offset of the flexible-link anchor P2 on stage 2", 0.0, "0", 15.0, 7,
-                "DRIE+assembly"),
-    "yc2": _row("y_{c2}", "y offset of the flexible-link anchor P2 on stage 2", 0.0, "0", 15.0, 7,
-                "DRIE+assembly"),
+    "a0": _row("a_0", "arm length, pivot r to tip point t (3-13 ... 3-15)", "1610", "5", 3, "DRIE"),
+    "c0": _row("c_0", "tip offset normal to the arm (3-19)", "315", "5", 3, "DRIE"),
+    "d0": _row("d_0", "flexible link length, anchor P2 to pivot r (3-6)", "346.830", "10", 3, "approximation"),
+    "h0": _row("h_0", "height of the pivot plane above the substrate (3-5)", "1252", "10", 3, "assembly"),
+    "l0": _row("l_0", "cable length, anchor P1 to middle control point b (3-4)", "7580", "50", 21, "cable cutting"),
+    "xc1": _row("x_{c1}", "x offset of the cable anchor P1 on stage 1", "-6538.861", "15", 7, "DRIE+assembly"),
+    "yc1": _row("y_{c1}", "y offset of the cable anchor P1 on stage 1", "-214.721", "15", 7, "DRIE+assembly"),
+    "xc2": _row("x_{c2}", "x offset of the flexible-link anchor P2 on stage 2", "0", "15", 7, "DRIE+assembly"),
+    "yc2": _row("y_{c2}", "y offset of the flexible-link anchor P2 on stage 2", "0", "15", 7, "DRIE+assembly"),
 }
 
 
