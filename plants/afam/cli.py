@@ -16,7 +16,7 @@ import sys
 
 __all__ = ["add_parser", "run", "main"]
 
-UM = 1e-6       #: m per µm, the display unit of this CLI
+UM_PER_M = 1e6  #: the display unit of this CLI is µm (exact factor: µm -> m by division, m -> µm by product)
 _LENGTHS = ("a0", "b0", "c0", "d0", "h0", "l0", "xc1", "yc1", "xc2", "yc2")
 
 
@@ -25,13 +25,13 @@ def _m(values_um):
     if values_um is None:
         return None
     import numpy as np
-    return np.asarray(values_um, float) * UM
+    return np.asarray(values_um, float) / UM_PER_M
 
 
 def _um(values_m):
     """m from the library -> µm for display (a list for JSON)."""
     import numpy as np
-    return (np.asarray(values_m, float) / UM).tolist()
+    return (np.asarray(values_m, float) * UM_PER_M).tolist()
 
 
 def _params_from_args(args):
@@ -40,7 +40,7 @@ def _params_from_args(args):
     for name in _LENGTHS:
         v = getattr(args, name, None)
         if v is not None:
-            kw[name] = v * UM
+            kw[name] = v / UM_PER_M
     if getattr(args, "tip_side", None):
         kw["tip_side"] = -1 if args.tip_side == "down" else 1
     return AFAMParams(**kw)
@@ -124,7 +124,7 @@ def _out(args, obj, text):
 
 def _params_um(p):
     """The geometry in µm for display, with the tip branch."""
-    return {**{k: getattr(p, k) / UM for k in _LENGTHS}, "tip_side": p.tip_side}
+    return {**{k: getattr(p, k) * UM_PER_M for k in _LENGTHS}, "tip_side": p.tip_side}
 
 
 def run(args):
@@ -136,7 +136,7 @@ def run(args):
     from .kkt import fk
     from .planner import plan_line
     p = _params_from_args(args)
-    b0 = f"[b0 = {p.b0 / UM:g} µm]"
+    b0 = f"[b0 = {p.b0 * UM_PER_M:g} µm]"
     cmd = args.afam_cmd
     if cmd == "fk":
         X = _m(args.X)
@@ -153,13 +153,13 @@ def run(args):
         fix = None
         if args.fix:
             k, v = args.fix.split("=")
-            fix = {k.strip(): float(v) * UM}
+            fix = {k.strip(): float(v) / UM_PER_M}
         sol = ik(_m(args.target), p, x_ref=_m(args.x_ref), fix=fix)
         _out(args, {"X_um": _um(sol.X), "tip_um": _um(sol.tip)},
              "x1 y1 x2 y2 = " + " ".join(f"{v:.9f}" for v in _um(sol.X)) + " µm")
     elif cmd == "plan":
-        plan = plan_line(_m(args.target), _m(args.X0), p, step=args.step * UM)
-        dev = float(np.max(np.linalg.norm(plan.tip - plan.via, axis=1))) / UM
+        plan = plan_line(_m(args.target), _m(args.X0), p, step=args.step / UM_PER_M)
+        dev = float(np.max(np.linalg.norm(plan.tip - plan.via, axis=1))) * UM_PER_M
         t = np.asarray(_um(plan.t))
         _out(args, {"via_um": _um(plan.via), "X_um": _um(plan.X), "max_dev_um": dev},
              f"{len(t) - 1} steps over {t[-1]:.3f} µm "
@@ -171,7 +171,7 @@ def run(args):
             an.plot_stage_trajectories(plan, args.stages_plot)
     elif cmd in ("workspace", "repeatability"):
         f = an.workspace if cmd == "workspace" else an.repeatability
-        tips, X = f(p, hi=args.range * UM, levels=args.levels)
+        tips, X = f(p, hi=args.range / UM_PER_M, levels=args.levels)
         ext = an.extent(tips)
         unit = "µm" if cmd == "workspace" else "nm"
         e = ext * an.DISPLAY[unit]
@@ -192,7 +192,7 @@ def run(args):
             an.plot_cloud(g.tips.reshape(-1, 3), args.plot, title="AFAM tip uncertainty (Table I grid)",
                           unit="µm", projection="xy", max_points=200_000)
     elif cmd == "bounds":
-        b = {f"{k}_um": v / UM for k, v in an.b0_bounds(p).items()}
+        b = {f"{k}_um": v * UM_PER_M for k, v in an.b0_bounds(p).items()}
         _out(args, b, "\n".join(f"{k[:-3]}: {v:.3f} µm" for k, v in b.items()))
     elif cmd == "figures":
         paths = an.write_figures(args.outdir, p)
