@@ -77,3 +77,17 @@ def test_afam_grid_study_equals_uncertainty_grid(tmp_path):
     tips = f[["tip[0]", "tip[1]", "tip[2]"]].to_numpy()
     np.testing.assert_allclose(tips, g.tips.reshape(-1, 3), rtol=0, atol=1e-14)     # m
     assert afam_grid_study().n_variants == 4_084_101
+
+
+
+def test_afam_example_file_is_table_i():
+    """examples/afam_grid.toml writes Table I's levels out (SI): they are those of plants.afam.TABLE_I."""
+    toml = Study.from_toml(EXAMPLES / "afam_grid.toml").to_dict()
+    ref = afam_grid_study({"l0": 5, "xc1": 3, "yc1": 3, "xc2": 3, "yc2": 3}).to_dict()
+    assert toml["parameters"].keys() == ref["parameters"].keys() and toml["metrics"] == ref["metrics"]
+    for name, spec in toml["parameters"].items():
+        lo, hi, n = spec["linspace"]
+        rlo, rhi, rn = ref["parameters"][name]["linspace"]
+        assert n == rn and spec["target"] == ref["parameters"][name]["target"]
+        assert lo == pytest.approx(rlo, rel=1e-12, abs=1e-18) and hi == pytest.approx(rhi, rel=1e-12, abs=1e-18)
+    assert toml["values"]["afamarm.b0"] == pytest.approx(ref["values"]["afamarm.b0"], rel=1e-12)
