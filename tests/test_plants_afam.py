@@ -68,8 +68,9 @@ def test_kkt_jacobian_matches_finite_differences():
     # blocks of one unit each (constraint rows m² / stationarity rows 1, by positions m / multipliers 1/m);
     # the absolute tolerance of each is relative to the block's size
     assert (J[0:4, 5:9] == 0).all() and (Jn[0:4, 5:9] == 0).all()
-    for rows, cols, atol in ((slice(0, 4), slice(0, 5), 1e-10), (slice(4, 9), slice(0, 5), 1e-6),
-                             (slice(4, 9), slice(5, 9), 1e-10)):
+    # (the former µm test's atol = 1e-6 was 6.6e-11 of the largest entry, 1.5e4 µm, of the two outer blocks)
+    for rows, cols, atol in ((slice(0, 4), slice(0, 5), 5e-11), (slice(4, 9), slice(0, 5), 1e-6),
+                             (slice(4, 9), slice(5, 9), 5e-11)):
         np.testing.assert_allclose(Jn[rows, cols], J[rows, cols], rtol=1e-6,
                                    atol=atol * np.abs(J[rows, cols]).max())
 

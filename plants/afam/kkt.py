@@ -20,7 +20,7 @@ from numba import njit, prange
 
 from .model import AFAMParams, initial_guess, kkt_jacobian, kkt_params, kkt_residual, second_order_max, tip_position
 
-__all__ = ["L_REF", "solve_kkt", "newton", "FKResult", "fk"]
+__all__ = ["L_REF", "to_reference", "from_reference", "solve_kkt", "newton", "FKResult", "fk"]
 
 #: reference length (m) by which the solvers non-dimensionalise the KKT system (decision D16)
 L_REF = 1e-6
