@@ -144,7 +144,7 @@ def _afam_table_i() -> str:
     def si(v):
         return "0" if v == 0 else np.format_float_scientific(v, unique=True, trim="-", exp_digits=1)
 
-    rows = [[f"`{k}`", r.nominal.description, r.nominal.printed.replace("(um)", "µm"),
+    rows = [[f"`{k}`", r.nominal.description, r.nominal.printed.replace(" um", " µm"),
              f"{si(r.value)} {r.unit}", f"± {si(r.bound.value)} {r.bound.unit}", str(r.levels), r.method]
             for k, r in TABLE_I.items()]
     return md_table(["parameter", "meaning", "Table I (printed)", "SI", "error bound", "levels", "method"], rows)

@@ -15,6 +15,7 @@ from plants.afam import (INPUTS, TABLE_I, AFAMArm, AFAMParams, fk, fk_casadi, fk
                          tip_residuals)
 from plants.afam import analysis as an
 from plants.afam import cli as afam_cli
+from cosim import units
 from plants.presets import Quantity
 
 P = AFAMParams()
@@ -46,7 +47,9 @@ def test_table_i_is_the_printed_table_in_si():
         assert row.bound.value == pytest.approx(bound_um * 1e-6, rel=1e-15)
         assert row.value == float(f"{row.nominal.printed.split()[0]}e-6")              # nearest double
         assert (row.levels, row.method) == (levels, method)
-        assert float(row.nominal.printed.split()[0]) == nom_um                         # printed cell kept
+        for q, number in ((row.nominal, nom_um), (row.bound, bound_um)):              # printed cells kept
+            num, unit = q.printed.split()
+            assert float(num) == number and units.conversion(unit, q.unit) == (1e-6, 0.0)
     # one source: the parameters, the block defaults and the grid all come from TABLE_I
     for name, row in TABLE_I.items():
         assert getattr(P, name) == row.value

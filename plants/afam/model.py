@@ -57,11 +57,12 @@ _T1 = "Table I"
 
 def _row(symbol, description, nominal_um, bound_um, levels, method):
     """A Table I row from its printed cells (µm, as text): the SI value is the printed decimal with
-    exponent e-6, the double nearest to it."""
+    exponent e-6, the double nearest to it. ``printed`` is ``"<number> um"`` (:mod:`cosim.units`
+    syntax); the bound's cell is the ± half-width."""
     nominal = Quantity(value=float(f"{nominal_um}e-6"), unit="m", symbol=symbol, description=description,
-                       printed=f"{nominal_um} (um)", source=_T1)
+                       printed=f"{nominal_um} um", source=_T1)
     bound = Quantity(value=float(f"{bound_um}e-6"), unit="m", symbol=f"delta_{symbol}",
-                     description=f"error bound of {symbol} ({method})", printed=f"± {bound_um} (um)", source=_T1)
+                     description=f"± error bound of {symbol} ({method})", printed=f"{bound_um} um", source=_T1)
     return TableIRow(nominal=nominal, bound=bound, levels=levels, method=method)
 
 
