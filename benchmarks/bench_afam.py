@@ -12,7 +12,7 @@ i7). Timed side by side in this run (median of repeats, JIT compile excluded):
 * baseline B: the same batched Newton in plain numpy (``np.linalg.solve`` on (N, 9, 9)), timed on a
   sample of the 453,789 a0c0 solves and extrapolated.
 
-The CasADi sample is also compared with the grid (must agree to 1e-15 m; the model is SI, decision D16).
+The CasADi sample is also compared with the grid (must agree to 1e-15 m; the model is SI, decision D20).
 Run: ``python benchmarks/bench_afam.py [--repeats 3] [--casadi-sample 400] [--skip-none]``.
 Target: the full grid in ≤ 10 s on 2 cores.
 """

@@ -118,7 +118,7 @@ def _solarpede() -> str:
 
 
 # ----------------------------------------------------------------------------------- AFAM
-# The AFAM model is SI (decision D16); these tables show µm / nm.
+# The AFAM model is SI (decision D20); these tables show µm / nm.
 _UM, _NM = 1e6, 1e9
 
 

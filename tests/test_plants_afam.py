@@ -1,6 +1,6 @@
 """AFAM kinematics (seed 3.1-3.2): KKT solvers, tip, IK, planner, Table I grid, b0 bounds, CLI.
 
-Everything in SI (m, 1/m for the multipliers; decision D16). The tolerances are the former
+Everything in SI (m, 1/m for the multipliers; decision D20). The tolerances are the former
 micrometre ones converted: 1e-9 µm = 1e-15 m on lengths, µm² -> m² (x 1e-12)."""
 
 import argparse
@@ -80,7 +80,7 @@ def test_kkt_jacobian_matches_finite_differences():
 
 def test_solvers_are_homogeneous_in_length():
     """SI in, SI out: the same mechanism 1000x larger (and the tolerance with it) scales the
-    solution exactly; the non-dimensionalisation inside the solver is invisible (decision D16)."""
+    solution exactly; the non-dimensionalisation inside the solver is invisible (decision D20)."""
     k = 1e3
     X = RNG.uniform(0, 50e-6, (6, 4))
     big = P.replace(**{n: getattr(P, n) * k for n in ("a0", "b0", "c0", "d0", "h0", "l0", "xc1", "yc1", "xc2", "yc2")})

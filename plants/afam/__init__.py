@@ -15,7 +15,7 @@ loaded on first use):
 * :mod:`plants.afam.cli` -- ``microcosim afam ...``;
 * :mod:`plants.afam.analysis` -- workspace, repeatability, Table I grid, b0 bounds, figures.
 
-Units (decision D16): **SI** everywhere -- every public function, table, parameter and result is in
+Units (decision D20): **SI** everywhere -- every public function, table, parameter and result is in
 metres (multipliers in 1/m, angles in rad), the block :class:`AFAMArm` included. :data:`TABLE_I` is
 the one source of Table I (rows of :class:`plants.presets.Quantity`: SI value, unit, printed µm
 cell, table of origin). The solvers (:mod:`plants.afam.kkt`, :mod:`plants.afam.casadi_routes`)

@@ -3,7 +3,7 @@ IPOPT on the optimization 3-3 itself (an independent check of the KKT reading), 
 kinematics (FK optimality system plus the tip equations, with the redundancy closed by a held input
 or by the inputs nearest to a reference). CasADi is imported on first use.
 
-Units (decision D16): arguments and results are SI (m, 1/m for the multipliers). The CasADi
+Units (decision D20): arguments and results are SI (m, 1/m for the multipliers). The CasADi
 graphs are built on the system non-dimensionalised by :data:`plants.afam.kkt.L_REF` = 1 µm, and
 the rootfinders' absolute tolerances apply to it: they treat length rows (in units of L_REF) and
 dimensionless stationarity rows alike, which only makes sense in those units.
@@ -175,7 +175,7 @@ def ik(target, p: AFAMParams = AFAMParams(), x_ref=None, fix=None, x0=None, tol=
     is closed by ``fix={"y2": v}`` (hold one input at ``v`` m) or else by the inputs nearest to
     ``x_ref`` (m; default: ``x0``, else the nominal X = 0). ``x0`` is the start (default ``x_ref``).
     ``tol`` bounds the residual of the non-dimensionalised system (lengths in units of
-    :data:`plants.afam.kkt.L_REF`, decision D16). If the Newton solve fails from far away, the
+    :data:`plants.afam.kkt.L_REF`, decision D20). If the Newton solve fails from far away, the
     target is approached by continuation (halving).
     """
     target = np.asarray(target, float).reshape(3)

@@ -1,5 +1,5 @@
 """``microcosim afam ...``: the AFAM kinematics from the command line (FK, IK, planner, workspace,
-repeatability, Table I grid, b0 bounds, figures). The library is SI (decision D16); lengths on
+repeatability, Table I grid, b0 bounds, figures). The library is SI (decision D20); lengths on
 the command line and in the printed results (text and JSON, keys ending in ``_um``) are in µm, a
 display choice (Table I is printed in µm): this module converts at its boundary. ``grid --save``
 writes metres.

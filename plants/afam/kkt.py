@@ -3,7 +3,7 @@
 partially pivoted LU (no BLAS call per 9x9 solve), a numpy reference (``np.linalg.solve`` on
 stacked matrices), and the batched FK API :func:`fk`.
 
-Units (decision D16): every argument and result is SI (lengths in m, multipliers in 1/m). Inside
+Units (decision D20): every argument and result is SI (lengths in m, multipliers in 1/m). Inside
 :func:`solve_kkt` the system is non-dimensionalised by the reference length :data:`L_REF` = 1 µm:
 positions and parameters are divided by it, multipliers multiplied by it, the step tolerance
 divided by it, and the solution scaled back. In those units the Table I lengths are O(1e2 ... 1e4)
@@ -22,7 +22,7 @@ from .model import AFAMParams, initial_guess, kkt_jacobian, kkt_params, kkt_resi
 
 __all__ = ["L_REF", "to_reference", "from_reference", "solve_kkt", "newton", "FKResult", "fk"]
 
-#: reference length (m) by which the solvers non-dimensionalise the KKT system (decision D16)
+#: reference length (m) by which the solvers non-dimensionalise the KKT system (decision D20)
 L_REF = 1e-6
 
 
@@ -207,7 +207,7 @@ def solve_kkt(q, w0, backend="numba", tol=1e-16, maxit=40):
     multipliers 1/m), (9,) shared or (N, 9). Returns ``(w, iters)`` with ``w`` (N, 9) in SI;
     ``iters[i] < 0`` marks a failure (-1 no convergence in ``maxit``, -2 singular Jacobian,
     -3 divergence). Convergence: a position step ≤ ``tol`` m, then one more Newton iteration.
-    The solve itself runs on the system non-dimensionalised by :data:`L_REF` (decision D16).
+    The solve itself runs on the system non-dimensionalised by :data:`L_REF` (decision D20).
     """
     if backend not in ("numba", "numpy"):
         raise ValueError(f"backend must be 'numba' or 'numpy', got {backend!r}")

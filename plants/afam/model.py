@@ -6,7 +6,7 @@ expressions build the CasADi graphs of :mod:`plants.afam.casadi_routes`).
 Units: SI (lengths in m, multipliers in 1/m, angles in rad). The functions here are homogeneous in
 length (no absolute tolerance, no constant with a length unit), so they give the same geometry in
 any consistent unit; the solvers of :mod:`plants.afam.kkt` and :mod:`plants.afam.casadi_routes`
-non-dimensionalise by a reference length internally (decision D16). The model, its decisions and
+non-dimensionalise by a reference length internally (decision D20). The model, its decisions and
 the numbers it gives are described in :mod:`plants.afam` and docs/reproduction.md.
 """
 
