@@ -17,8 +17,15 @@ def lazy_exports(package: str, where: dict[str, str]):
         mod = where.get(name)
         if mod is None:
             raise AttributeError(f"module {package!r} has no attribute {name!r}")
-        value = getattr(importlib.import_module(f".{mod}", package), name)
-        setattr(sys.modules[package], name, value)
+        sub = importlib.import_module(f".{mod}", package)
+        value = getattr(sub, name)
+        pkg = sys.modules[package]
+        setattr(pkg, name, value)
+        # importing submodule ``mod`` bound the package attribute ``mod`` to the module; a public
+        # name spelled like its submodule (cosim.ident.tfest the function, in module tfest) must
+        # win, or a later ``from package import mod`` would return the module
+        if mod in where and where[mod] == mod:
+            setattr(pkg, mod, getattr(sub, mod))
         return value
 
     def __dir__():

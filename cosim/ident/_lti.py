@@ -79,11 +79,11 @@ def expm_stack(M: np.ndarray) -> np.ndarray:
 def lsq(X: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Least squares through column-scaled normal equations (tall, well-scaled problems; avoids
     LAPACK's threaded SVD, slow on a shared machine)."""
-    d = np.sqrt(np.einsum("ij,ij->j", X, X))
+    G0 = X.T @ X                         # one pass over X for both products' scaling
+    d = np.sqrt(np.diag(G0)).copy()
     d[d == 0] = 1.0
-    Xs = X / d
-    G = Xs.T @ Xs
-    g = Xs.T @ y
+    G = G0 / np.outer(d, d)
+    g = (X.T @ y) / d
     try:
         th = np.linalg.solve(G, g)
     except np.linalg.LinAlgError:
@@ -112,12 +112,14 @@ class Grid:
     """A propagation grid: interval groups, held input values and slopes on each interval, and
     where the sample times sit on the grid. Built once per (experiment, delay)."""
 
-    __slots__ = ("lengths", "gidx", "u", "du", "sample_idx", "u_at", "du_at", "n_points")
+    __slots__ = ("lengths", "gidx", "u", "du", "sample_idx", "u_at", "du_at", "n_points", "identity")
 
-    def __init__(self, lengths, gidx, u, du, sample_idx, u_at, du_at):
+    def __init__(self, lengths, gidx, u, du, sample_idx, u_at, du_at, identity=False):
         self.lengths, self.gidx, self.u, self.du = lengths, gidx, u, du
         self.sample_idx, self.u_at, self.du_at = sample_idx, u_at, du_at
         self.n_points = gidx.size + 1
+        # the samples are the grid points themselves (no delay): propagate skips the gather
+        self.identity = bool(identity)
 
 
 def make_grid(t: np.ndarray, u: np.ndarray, hold: str, delay: float = 0.0, h_ref: float | None = None
@@ -140,8 +142,8 @@ def make_grid(t: np.ndarray, u: np.ndarray, hold: str, delay: float = 0.0, h_ref
     eps = TIME_RTOL * h_ref
     if delay <= eps:
         lengths, gidx = group_lengths(h, h_ref)
-        return Grid(lengths, gidx, u[:-1].copy(), slope[:-1].copy(), np.arange(N), u.copy(),
-                    slope.copy())
+        u = u.copy()                                 # the grid owns its values (views of one copy)
+        return Grid(lengths, gidx, u[:-1], slope[:-1], np.arange(N), u, slope, identity=True)
     b = t + delay                                    # delayed switching times
     b_in = b[b < t[-1] - eps]
     T = np.concatenate((t, b_in))
@@ -170,8 +172,11 @@ def propagate(A: np.ndarray, B: np.ndarray, grid: Grid, foh: bool, u=None, du=No
     """States at the grid's sample times (N, nx), starting at rest; ``u``/``du`` override the grid's
     input values (e.g. to filter the output signal through the same system)."""
     Phi, G0, G1 = discretize(A, B, grid.lengths, foh)
-    X = np.zeros((grid.n_points, A.shape[0]))
+    X = np.empty((grid.n_points, A.shape[0]))
+    X[0] = 0.0
     _propagate(Phi, G0, G1, grid.gidx, grid.u if u is None else u, grid.du if du is None else du, X)
+    if grid.identity:                      # no delay: every grid point is a sample time
+        return X
     return X[grid.sample_idx]
 
 

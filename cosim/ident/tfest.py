@@ -38,9 +38,19 @@ import numpy as np
 from scipy import stats
 from scipy.optimize import least_squares
 
+from ._corr import lag_sums
 from ._stats import intervals
 from ._lti import Grid, companion, lsq, make_grid, propagate
 from .data import Experiment, as_experiments
+
+
+#: relative convergence of the SRIVC iterations that start the Gauss-Newton refinement
+SRIVC_START_TOL = 1e-5
+
+
+def _cat(arrays):
+    """``np.concatenate`` that hands back a single array itself (one experiment: no copy)."""
+    return arrays[0] if len(arrays) == 1 else np.concatenate(arrays)
 
 
 # ----------------------------------------------------------------------------------- problem
@@ -54,11 +64,12 @@ class _Problem:
             raise ValueError(f"need poles >= 1 and 0 <= zeros <= poles, got poles={n}, zeros={m}")
         self.exps, self.n, self.m, self.hold, self.foh = exps, n, m, hold, hold == "foh"
         self.N = sum(e.n for e in exps)
-        h = np.concatenate([np.diff(e.t) for e in exps])
-        self.h_med = float(np.median(h))
+        h = _cat([np.diff(e.t) for e in exps])
+        hmin, hmax = (float(h.min()), float(h.max())) if h.size else (0.0, 0.0)
+        self.h_med = hmin if hmin == hmax else float(np.median(h))     # uniform: no sort
         self.span = float(max(e.t[-1] - e.t[0] for e in exps))
-        uu = np.concatenate([e.u for e in exps])
-        yy = np.concatenate([e.y for e in exps])
+        uu = _cat([e.u for e in exps])
+        yy = _cat([e.y for e in exps])
         self.su = float(np.sqrt(np.mean(uu ** 2)))
         if self.su == 0.0:
             raise ValueError("the input is identically zero: nothing to identify")
@@ -72,7 +83,7 @@ class _Problem:
         self.tn = [(e.t - e.t[0]) * self.c for e in self.exps]
         self.un = [e.u / self.su for e in self.exps]
         self.yn = [e.y / self.sy for e in self.exps]
-        self.yn_all = np.concatenate(self.yn)
+        self.yn_all = _cat(self.yn)
         self.h_ref = self.h_med * self.c
         self.ygrids = [make_grid(t, y, "foh", 0.0, self.h_ref) for t, y in zip(self.tn, self.yn)]
         self._grid_cache = {}
@@ -119,7 +130,7 @@ class _Problem:
             ud = g.u_at
             yhat = xi @ Cb + Db * ud
             parts.append((xi, eta, ud, yhat, g))
-        yh = np.concatenate([p[3] for p in parts])
+        yh = _cat([p[3] for p in parts])
         if not jac:
             return yh, None, parts
         p = n + m + 1 + (1 if tau_free else 0)
@@ -158,8 +169,8 @@ class _Problem:
                     phi = self._regressor(xi, psi, g.u_at, ar)
                     rows_phi.append(phi)
                     rhs.append(y - psi @ ar)
-                Phi = np.vstack(rows_phi)
-                theta = lsq(Phi, np.concatenate(rhs))
+                Phi = rows_phi[0] if len(rows_phi) == 1 else np.vstack(rows_phi)
+                theta = lsq(Phi, rhs[0] if len(rhs) == 1 else np.concatenate(rhs))
             else:
                 _, _, parts = self.simulate(a, b, tau_n, jac=False)
                 Sz = np.zeros((n + m + 1, n + m + 1))
@@ -185,11 +196,13 @@ class _Problem:
     def _regressor(self, xi, chain, ud, ar):
         """[-chain^(n-1) ... -chain^(0), u_f^(m) ... u_f^(0)] with u_f = xi (filtered input)."""
         n, m = self.n, self.m
-        cols = [-chain[:, n - i] for i in range(1, n + 1)]
+        out = np.empty((xi.shape[0], n + m + 1), order="F")   # column writes, zeta.T @ phi on rows
+        for i in range(1, n + 1):
+            np.negative(chain[:, n - i], out=out[:, i - 1])
         for j in range(m + 1):
             k = m - j
-            cols.append(xi[:, k] if k < n else ud - xi @ ar)
-        return np.column_stack(cols)
+            out[:, n + j] = xi[:, k] if k < n else ud - xi @ ar
+        return out
 
     # ---- initial time scale: discrete ARX pre-fit
     def arx_scale(self, delay_samples: int = 0) -> tuple[float, np.ndarray]:
@@ -210,7 +223,7 @@ class _Problem:
         fallback = 1.0 / (0.1 * self.span) if self.span > 0 else 1.0 / self.h_med
         if not rows:
             return fallback, None
-        th = lsq(np.vstack(rows), np.concatenate(rhs))
+        th = lsq(rows[0] if len(rows) == 1 else np.vstack(rows), rhs[0] if len(rhs) == 1 else np.concatenate(rhs))
         z = np.roots(np.concatenate(([1.0], th[:n])))
         with np.errstate(divide="ignore", invalid="ignore"):
             p = np.log(z.astype(complex)) / self.h_med
@@ -268,15 +281,11 @@ def residual_analysis(exps: list[Experiment], residuals: list[np.ndarray], max_l
     for e, r in zip(exps, residuals):
         u = e.u - e.u.mean()
         r = r - r.mean()
-        n = r.size
-        N += n
-        for k in range(min(L, n - 1) + 1):
-            Re[k] += np.dot(r[:n - k], r[k:])
-            Ru[k] += np.dot(u[:n - k], u[k:])
-        for k in range(-M, M + 1):
-            if abs(k) >= n:
-                continue
-            Rue[k + M] += np.dot(u[:n - k], r[k:]) if k >= 0 else np.dot(u[-k:], r[:n + k])
+        N += r.size
+        re, ru, rue = lag_sums(r, u, L, M)       # sum_i r[i] r[i+k], u u, u[i] r[i+k] (_corr)
+        Re += re
+        Ru += ru
+        Rue += rue
     e0 = Re[0] if Re[0] > 0 else 1.0
     u0 = Ru[0] if Ru[0] > 0 else 1.0
     rho_e = Re / e0
@@ -697,7 +706,9 @@ def tfest(data, poles: int, zeros: int = 0, *, delay=None, hold: str = "zoh", ma
         if init == "svf":
             a, b = pr.srivc(a_start, tau_n, iters=0)
         else:
-            a, b = pr.srivc(a_start, tau_n, iters=srivc_iters)
+            # a start for Gauss-Newton, which converges to the output-error optimum from here
+            # in one or two steps: SRIVC to 1e-5 (not 1e-7) saves a pass over the data
+            a, b = pr.srivc(a_start, tau_n, iters=srivc_iters, tol=SRIVC_START_TOL)
         th0 = np.concatenate((a, b))
         return _refine(pr, th0, tau_n, False, nfev)
 
@@ -759,7 +770,7 @@ def tfest(data, poles: int, zeros: int = 0, *, delay=None, hold: str = "zoh", ma
         tau_free = True
 
     return _finish(pr, theta_n, tau_n, tau_free, confidence, residual_lags, tau_fixed,
-                   tau_max=tau_max if estimate_delay else None)
+                   tau_max=tau_max if estimate_delay else None, at=None if estimate_delay else res)
 
 
 def _rank_delays(pr: _Problem, grid, a0, iters):
@@ -810,18 +821,86 @@ def _refine(pr: _Problem, th0, tau_n, tau_free, max_nfev, tau_max=None, tau_min=
             res = least_squares(fun, th0, jac=jac, method="trf", bounds=(lb, ub), x_scale="jac",
                                 ftol=1e-10, xtol=1e-10, gtol=1e-10, max_nfev=max_nfev)
         else:
-            res = least_squares(fun, th0, jac=jac, method="lm", x_scale="jac", ftol=1e-12,
-                                xtol=1e-10, gtol=1e-12, max_nfev=max_nfev)
+            res = _levenberg_marquardt(evaluate, th0, max_nfev, ftol=1e-12, xtol=1e-10, gtol=1e-12)
     if not np.isfinite(res.cost):
         res.cost = np.inf
+    if isinstance(res, _LMResult):
+        res.tau = tau_n
     return res
 
 
+@dataclass
+class _LMResult:
+    x: np.ndarray
+    cost: float
+    nfev: int
+    status: int
+    fun: np.ndarray = None       # residual (model - data) at x
+    jac: np.ndarray = None       # Jacobian at x
+    tau: float | None = None     # the fixed delay the Jacobian belongs to
+
+
+def _levenberg_marquardt(evaluate, th0, max_nfev, ftol, xtol, gtol):
+    """Levenberg-Marquardt on ``evaluate(th) -> (residual, Jacobian)`` for tall problems (many
+    samples, a handful of parameters): each step solves the damped normal equations
+    ``(J^T J + mu D) dx = -J^T r`` (``D`` = diag(J^T J): the Jacobian scaling of MINPACK's
+    ``x_scale="jac"``), so an iteration costs one model evaluation and two passes over ``J``,
+    where MINPACK (``least_squares(method="lm")``) also copies and QR-factorizes the whole
+    N x p Jacobian. The fixed point is the same (``J^T r = 0``); the stopping tests are MINPACK's
+    (relative cost reduction ``ftol``, relative step ``xtol``, scaled gradient ``gtol``), the step
+    test also on an undamped Gauss-Newton step before it is evaluated (at the optimum the cost
+    changes only by rounding, which MINPACK's acceptance test would take for an uphill step)."""
+    th = np.asarray(th0, float).copy()
+    r, J = evaluate(th)
+    cost = 0.5 * float(r @ r)
+    nfev, mu, status = 1, 0.0, 0
+    while nfev < max_nfev:
+        if not np.isfinite(cost):
+            break
+        H = J.T @ J
+        g = J.T @ r
+        d = np.diag(H).copy()
+        d[~(d > 0)] = 1.0
+        if np.max(np.abs(g) / np.sqrt(d * max(2.0 * cost, 1e-300))) <= gtol:
+            status = 1
+            break
+        while True:
+            try:
+                dx = np.linalg.solve(H + mu * np.diag(d), -g)
+            except np.linalg.LinAlgError:
+                dx = np.linalg.lstsq(H + mu * np.diag(d), -g, rcond=None)[0]
+            if mu == 0.0 and np.all(np.abs(dx) * np.sqrt(d) <= xtol * (np.abs(th) * np.sqrt(d) + xtol)):
+                # the undamped Gauss-Newton step is below xtol: th is the fixed point to that
+                # tolerance (evaluating there would only show rounding-level cost changes)
+                return _LMResult(th, cost, nfev, 2, r, J)
+            th_new = th + dx
+            r_new, J_new = evaluate(th_new)
+            nfev += 1
+            cost_new = 0.5 * float(r_new @ r_new)
+            if np.isfinite(cost_new) and cost_new <= cost:
+                break
+            mu = max(10.0 * mu, 1e-4)
+            if nfev >= max_nfev or mu > 1e12:
+                return _LMResult(th, cost, nfev, 0, r, J)
+        small_step = np.all(np.abs(dx) * np.sqrt(d) <= xtol * (np.abs(th) * np.sqrt(d) + xtol))
+        small_gain = cost - cost_new <= ftol * cost
+        th, r, J, cost = th_new, r_new, J_new, cost_new
+        mu = 0.0 if mu <= 1e-4 else 0.1 * mu
+        if small_step or small_gain:
+            status = 2 if small_step else 3
+            break
+    return _LMResult(th, cost, nfev, status, r, J)
+
+
 def _finish(pr: _Problem, theta_n, tau_n, tau_free, confidence, residual_lags, tau_fixed,
-            tau_max=None):
+            tau_max=None, at=None):
     n, m, c = pr.n, pr.m, pr.c
     a_n, b_n = theta_n[:n], theta_n[n:n + m + 1]
-    yh_n, J, _ = pr.simulate(a_n, b_n, tau_n, jac=True, tau_free=tau_free)
+    if (isinstance(at, _LMResult) and at.jac is not None and not tau_free and at.tau == tau_n
+            and np.array_equal(at.x, theta_n)):
+        yh_n, J = at.fun + pr.yn_all, at.jac          # the refinement's last evaluation is the estimate
+    else:
+        yh_n, J, _ = pr.simulate(a_n, b_n, tau_n, jac=True, tau_free=tau_free)
     r_n = pr.yn_all - yh_n
     p = J.shape[1]
     N = pr.N
