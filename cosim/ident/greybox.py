@@ -66,6 +66,38 @@ def register(block_type: type, factory: Callable) -> None:
     _REGISTRY[block_type] = factory
 
 
+def element_values(block) -> dict:
+    """Scalar values of the block's float parameters for a symbolic form: each scalar parameter
+    by its name, and each element of an array parameter as ``name_i`` (``i`` the flat, row-major
+    index: ``a_max_0``, ``a_max_1``; ``l0_3`` is ``l0[1, 1]`` of a (2, 2) parameter)."""
+    out = {}
+    for k, v in block.parameters.items():
+        if v.type != "float":
+            continue
+        a = np.asarray(v.start, float)
+        if v.shape == ():
+            out[k] = float(a)
+        else:
+            flat = np.broadcast_to(a, v.shape).ravel()
+            for i, x in enumerate(flat):
+                name = f"{k}_{i}"
+                if name not in block.parameters:
+                    out[name] = float(x)
+    return out
+
+
+def parameter_declaration(block, name: str):
+    """``(declaration, flat index or None)`` of parameter ``name`` or element ``name_i``."""
+    known = block.parameters
+    if name in known:
+        return known[name], None
+    base, _, idx = name.rpartition("_")
+    if base in known and idx.isdigit() and known[base].shape != () and \
+            int(idx) < int(np.prod(known[base].shape)):
+        return known[base], int(idx)
+    raise KeyError(name)
+
+
 GROUP_SYMBOLIC = "microcosim.symbolic"
 _PLUGINS_LOADED = False
 
@@ -247,7 +279,7 @@ def _bounds_of(block, params, bounds):
     """(npar, 2) array of [lo, hi]: the block's declared min/max intersected with ``bounds``."""
     B = np.array([[-np.inf, np.inf]] * len(params), float)
     for i, p in enumerate(params):
-        v = block.parameters[p]
+        v, _ = parameter_declaration(block, p)
         if v.min is not None:
             B[i, 0] = float(v.min)
         if v.max is not None:
@@ -365,7 +397,7 @@ def estimate(block, data, params, *, initial: dict | None = None, values: dict |
              bounds: dict | None = None, confidence: float = 0.95, max_iter: int = 50,
              tol: float = 1e-10, step: float | None = None, rel_step: float = 1e-6,
              starts: int = 4, spread: float = 1.0, seed: int = 0, restart: str = "auto",
-             verbose: bool = False) -> GreyboxEstimate:
+             form: SymbolicDynamics | None = None, verbose: bool = False) -> GreyboxEstimate:
     """Estimate parameters ``params`` (names) of ``block`` from ``data`` (``(t, u, y)`` with the
     input held between samples, an Experiment, or a list of them: several experiments).
 
@@ -376,6 +408,10 @@ def estimate(block, data, params, *, initial: dict | None = None, values: dict |
     form: exact derivatives) or ``"simulate"`` (any block: bounded trust-region least squares with
     a finite-difference Jacobian, one batched ``cosim.simulate`` run per Jacobian).
     ``segment``: samples per shooting segment; ``substeps``: RK4 sub-steps per sample interval.
+    ``form``: the symbolic form to fit (default: the block's own, :func:`symbolic_dynamics`),
+    e.g. a smoothed form built with a chosen smoothing width (``plants.symbolic``). On the
+    symbolic routes an element of an array parameter is named ``name_i`` (flat index, see
+    :func:`element_values`), so ``params=["a_max_0"]`` frees one axis' limit.
     ``x0``: initial state (default the block's start values); ``estimate_x0`` frees it per
     experiment (symbolic routes; ``result.x0`` is the first experiment's, all are in
     ``result.info["x0_per_experiment"]``).
@@ -400,17 +436,21 @@ def estimate(block, data, params, *, initial: dict | None = None, values: dict |
     params = list(params)
     if not params:
         raise ValueError("greybox.estimate: give at least one parameter name to estimate")
-    known = block.parameters
-    for p in params:
-        if p not in known:
-            raise ValueError(f"greybox.estimate: block {block.type_name} has no parameter {p!r} "
-                             f"(it has {sorted(known)})")
     if method not in ("gauss-newton", "ipopt", "simulate"):
         raise ValueError(f"method must be 'gauss-newton', 'ipopt' or 'simulate', got {method!r}")
-    if int(starts) < 1:
-        raise ValueError(f"greybox.estimate: starts must be >= 1, got {starts!r}")
+    known = block.parameters
+    symbolic = method in ("gauss-newton", "ipopt")
     vals = {k: float(np.asarray(v.start, float)) for k, v in known.items() if v.type == "float"
             and v.shape == ()}
+    if symbolic:
+        vals = element_values(block)
+    for p in params:
+        if p not in vals:
+            raise ValueError(f"greybox.estimate: block {block.type_name} has no parameter {p!r} to "
+                             f"estimate (scalar float parameters, and on the symbolic routes an array "
+                             f"parameter's element name_i; it has {sorted(known)})")
+    if int(starts) < 1:
+        raise ValueError(f"greybox.estimate: starts must be >= 1, got {starts!r}")
     vals.update(values or {})
     init = {p: float(vals[p]) for p in params}
     init.update(initial or {})
@@ -422,8 +462,8 @@ def estimate(block, data, params, *, initial: dict | None = None, values: dict |
                              f"[{B[i, 0]}, {B[i, 1]}] (block {block.type_name})")
     logp = _log_param(B, th_init)
     exps = _experiments(data)
-    if method in ("gauss-newton", "ipopt"):
-        sym = symbolic_dynamics(block)
+    if symbolic:
+        sym = form if form is not None else symbolic_dynamics(block)
         if sym is None:
             raise ValueError(f"block {block.type_name} has no symbolic form (no casadi_dynamics() "
                              f"and no registered adapter): use method='simulate'")
