@@ -22,6 +22,9 @@ Encoder readout: ``encoder = floor(pos / resolution)`` counts per axis (zero at 
 
 Defaults are assumptions in the range of such stages, not seed values: ``v_max`` 0.4 mm/s,
 ``a_max`` 20 mm/s^2, ``resolution`` 0.1 um.
+
+A smoothed CasADi form of these laws (gray-box estimation with exact derivatives, native FMU
+export) is :func:`plants.symbolic.stage_dynamics` (decision D18).
 """
 
 from __future__ import annotations

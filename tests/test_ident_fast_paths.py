@@ -57,3 +57,14 @@ def test_tfest_optimum_is_the_output_error_minimum():
     assert 0.5 * float(res(est.theta) @ res(est.theta)) <= sol.cost * (1 + 1e-9)
     assert np.all(np.abs(sol.x - est.theta) < 1e-3 * est.stderr)
     assert np.all(np.abs(est.theta - np.array([600.0, 9e5, 300.0, 9e5])) < 4 * est.stderr)
+
+
+def test_lazy_name_spelled_like_its_submodule_is_the_function():
+    """``from cosim.ident import arx, tfest`` in a fresh interpreter: importing the submodule
+    ``tfest`` for ``arx`` must not leave the package attribute ``tfest`` bound to the module."""
+    import subprocess
+    import sys
+    code = ("import types\nfrom cosim.ident import arx, tfest\n"
+            "assert callable(tfest) and not isinstance(tfest, types.ModuleType), tfest\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr

@@ -254,3 +254,13 @@ def test_native_fmu_of_the_smoothed_form_runs_in_fmpy(tmp_path, case):
         a, ref = f[o][:n], r[f"m.{o}"][:n, 0]
         assert np.max(np.abs(ref)) > 0
         assert np.allclose(a, ref, rtol=1e-10, atol=1e-10 * np.max(np.abs(ref))), o
+
+
+def test_forms_registered_for_the_estimator():
+    from cosim.ident.greybox import symbolic_dynamics
+    st, sb = symbolic_dynamics(Stage()), symbolic_dynamics(SerpenBotDynamics())
+    assert st.inputs == ["v_cmd_0", "v_cmd_1"] and len(st.states) == 4
+    assert len(sb.states) == 14 and sb.inputs == ["F_L", "F_R"]
+    # the legs start at their attachment points, at rest (as the block's init puts them)
+    l0 = np.asarray(SerpenBotDynamics().parameters["l0"].start).ravel()
+    assert np.allclose(sb.x0[6:10], l0) and not np.any(sb.x0[10:])
