@@ -5,7 +5,7 @@
 * ``Re[k] = sum_i r[i] r[i+k]`` and ``Ru[k] = sum_i u[i] u[i+k]`` for ``k = 0 .. L``;
 * ``Rue[k + M] = sum_i u[i] r[i+k]`` for ``k = -M .. M`` (over the indices where both exist);
 
-the ``np.dot`` sums of shifted slices that :func:`cosim.ident.tfest.residual_analysis` needs.
+the ``np.dot`` sums of shifted slices that :func:`cosim.ident.residual_analysis` needs.
 Instead of ``2 L + 2 M + 3`` passes over the data (each a ``dot`` of two 1e6-sample arrays that do
 not stay in cache), the signals are cut into rows of ``B = max(L, M) + 1`` samples: with ``X`` the
 rows (``nb x B``), sample ``i = j B + a`` and ``i + k`` (``0 <= k <= B``) sit in row ``j`` at
