@@ -11,7 +11,7 @@ ETA spring/damper and pushed along the body axis X_R by the ETA force ``F_L`` / 
 :attr:`plants.eta.ETA.F`. The legs touch the substrate with Coulomb friction f21, f22. The block
 integrates internally (Coulomb stick-slip, semi-implicit Euler sub-steps of at most ``dt_max``).
 :func:`plants.symbolic.serpenbot_dynamics` is its smoothed CasADi form (regularized friction,
-decision D18).
+decision D21).
 
 :class:`LegSpeeds` is eq. 6-9: the leg speed is a second-order resonance response to the laser
 frequency ``f``. The leg input ``I_L`` / ``I_R`` is the laser power [W] on that leg, so

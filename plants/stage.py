@@ -24,7 +24,7 @@ Defaults are assumptions in the range of such stages, not seed values: ``v_max``
 ``a_max`` 20 mm/s^2, ``resolution`` 0.1 um.
 
 A smoothed CasADi form of these laws (gray-box estimation with exact derivatives, native FMU
-export) is :func:`plants.symbolic.stage_dynamics` (decision D18).
+export) is :func:`plants.symbolic.stage_dynamics` (decision D21).
 """
 
 from __future__ import annotations

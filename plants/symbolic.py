@@ -16,7 +16,7 @@ estimator integrates the same ODE with RK4 sub-steps):
 * :class:`plants.serpenbot.DifferentialDrive` -- eq. 6-8 in continuous time:
   ``x' = v cos theta``, ``y' = v sin theta``, ``theta' = (v_R - v_L) / l``.
 
-Smoothed forms of blocks whose laws are not smooth (decision D18: each has an explicit smoothing
+Smoothed forms of blocks whose laws are not smooth (decision D21: each has an explicit smoothing
 width, and its limit width -> 0 is the block's exact law):
 
 * :class:`plants.stage.Stage` -- :func:`stage_dynamics`: per axis ``x' = v``,
@@ -111,7 +111,7 @@ STAGE_EPS = 1e-4
 
 
 def stage_dynamics(block: Stage, eps: float = STAGE_EPS, mode: int | None = None) -> SymbolicDynamics:
-    """Smoothed form of :class:`plants.stage.Stage` (decision D18), smoothing time ``eps`` [s].
+    """Smoothed form of :class:`plants.stage.Stage` (decision D21), smoothing time ``eps`` [s].
 
     Per axis ``j``: ``x_j' = v_j``, ``v_j' = a_max_j tanh((v_ref - v_j) / (a_max_j eps))`` (the
     bang-bang ``a_max sign``; the ramp ends in an exponential approach with time constant
@@ -164,7 +164,7 @@ _V_ST_REF = 1.0     # m/s: v_st = sqrt(v_eps * 1 m/s) by default
 
 
 def _friction(vx, vy, N, mu_s, mu_d, v_eps, v_st):
-    """Regularized planar Coulomb friction with static peak (decision D18)."""
+    """Regularized planar Coulomb friction with static peak (decision D21)."""
     import casadi as ca
     s2 = vx * vx + vy * vy
     mu = mu_d + (mu_s - mu_d) * ca.exp(-s2 / (v_st * v_st))
@@ -176,7 +176,7 @@ def serpenbot_dynamics(block: SerpenBotDynamics, v_eps: float = SERPENBOT_V_EPS,
                        v_st: float | None = None) -> SymbolicDynamics:
     """Smoothed form of :class:`plants.serpenbot.SerpenBotDynamics` (eqs. 6-3 .. 6-6 with the
     block's decisions: body-axis stiffness ``diag(k, k_lat)``, damping relative to the attachment
-    point, exact reactions and moments on the body), decision D18 for the contacts.
+    point, exact reactions and moments on the body), decision D21 for the contacts.
 
     Each contact (dimple, left leg, right leg) gets ``f = -N mu(|v|) v / sqrt(|v|^2 + v_eps^2)``,
     ``mu(s) = mu_d + (mu_s - mu_d) exp(-(s / v_st)^2)``: at rest it resists any force up to

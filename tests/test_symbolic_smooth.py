@@ -1,4 +1,4 @@
-"""Smoothed CasADi forms of the non-smooth blocks (decision D18): plants.stage.Stage (speed and
+"""Smoothed CasADi forms of the non-smooth blocks (decision D21): plants.stage.Stage (speed and
 acceleration limits, time-optimal position moves) and plants.serpenbot.SerpenBotDynamics (Coulomb
 stick-slip). Each form converges to the block's own trajectories as its smoothing width shrinks,
 gray-box estimation with exact derivatives on it recovers the block's parameters from the
