@@ -5,7 +5,10 @@ exported ports; :meth:`DiagramBuilder.build` validates them and returns a
 Validation at :meth:`DiagramBuilder.build`: unknown and duplicate names, inputs driven twice,
 required inputs left unconnected, unit mismatches (compatible units convert only when asked, with
 ``convert_units=True`` or an explicit ``scale``), shape mismatches (a scalar drives a vector input
-only with ``broadcast=True``), type mismatches (a float output cannot drive an int or bool input),
+only with ``broadcast=True``), type mismatches (a float output cannot drive an int or bool input, a
+string or binary output drives only an input of its own type), a scale, offset, unit conversion
+or linear extrapolation into a non-float input (integers, booleans, strings and bytes are passed
+exactly or not at all; into a float input an integer is promoted to float64 first),
 and algebraic loops (cycles of direct feed-through, named port by port) unless ``loops="solve"``
 selects the loop solver.
 """
@@ -182,6 +185,13 @@ class DiagramBuilder:
                         raise UnitMismatchError(f"connection {c}: unit of {c.src} is {sv.unit!r} but "
                                                 f"{c.dst} expects {dv.unit!r} ({hint})")
                     c.scale, c.offset = _units.conversion(sv.unit, dv.unit)
+            if dv.type != "float" and (c.scale != 1.0 or c.offset != 0.0 or c.extrapolation == "linear"):
+                what = (f"scale {c.scale!r} / offset {c.offset!r}" if c.extrapolation != "linear" else
+                        "linear extrapolation")
+                raise DiagramError(
+                    f"connection {c}: {c.dst} ({self._blocks[c.dst.block].type_name}) is a {dv.type} input, "
+                    f"which takes values exactly; {what} would compute a float (only a float input "
+                    f"accepts a scaled, offset or extrapolated value)")
             mask = np.zeros(dv.shape or (), dtype=bool)
             if c.dst.index is None:
                 mask = np.ones(dv.shape or (), dtype=bool)

@@ -36,7 +36,7 @@ from .errors import (
     SimulationError,
 )
 from .timebase import HALF_TICK, TICK, to_ticks
-from .variables import check_range, check_type, per_instance
+from .variables import TEXT_TYPES, check_range, check_type, per_instance
 
 
 class Engine:
@@ -123,17 +123,18 @@ class Engine:
                 if c.extrapolation == "linear":
                     hist = self._hist.setdefault((c.src.block, c.src.port), [None, None, None, None])
                 bdims = len(c.dst.selected_shape(var)) if c.broadcast else 0
-                parts.append((sd, c.src.port, sidx, didx, c.scale, c.offset, hist, bdims))
+                parts.append((sd, c.src.port, sidx, didx, c.scale, c.offset, hist, bdims,
+                              c.scale == 1.0 and c.offset == 0.0))
             else:
                 _, ename, t = src
-                parts.append((self._exported_in, ename, full, full + (t.index or ()), 1.0, 0.0, None, 0))
+                parts.append((self._exported_in, ename, full, full + (t.index or ()), 1.0, 0.0, None, 0, True))
         has_slope = any(p[6] is not None for p in parts)
         slopes = ctx._slopes
 
         def pull(t):
             val = base.copy()
             slope = np.zeros_like(base) if has_slope else None
-            for sd, sp, sidx, didx, scale, offset, hist, bdims in parts:
+            for sd, sp, sidx, didx, scale, offset, hist, bdims, exact in parts:
                 y = sd[sp]
                 if hist is not None and hist[0] is not None and hist[2] != hist[0]:
                     dy = (hist[3] - hist[1]) / (hist[2] - hist[0])
@@ -144,6 +145,8 @@ class Engine:
                     else:
                         val[didx] = scale * yv[sidx] + offset
                         slope[didx] = scale * dy[sidx]
+                elif exact:      # no arithmetic: integers, bools, strings and bytes stay exact
+                    val[didx] = np.asarray(y)[sidx].reshape((-1,) + (1,) * bdims) if bdims else np.asarray(y)[sidx]
                 elif bdims:
                     val[didx] = (scale * np.asarray(y)[sidx] + offset).reshape((-1,) + (1,) * bdims)
                 else:
@@ -637,7 +640,7 @@ def check_assignment(path: str, var, value, connected: bool = False) -> None:
         arr = np.asarray(value)
     except Exception:  # noqa: BLE001 - ragged or odd objects
         raise ParameterError(f"{what} = {value!r}: not a number or array") from None
-    if arr.dtype == object:
+    if arr.dtype == object and var.type not in TEXT_TYPES:
         raise ParameterError(f"{what} = {value!r}: not a number (expected {var.type} [{var.unit}])")
     try:
         check_type(var, arr)

@@ -16,10 +16,15 @@ Layout (tidy, one row per record point and instance)::
 
     time [float64, s] | tick [int64, 1 ps] | instance [int32] | body.x [float64] | body.q[0] | body.q[1] ...
 
+Every column keeps its variable's type exactly: float64 for float, int64 for int (FMI Integer,
+Enumeration, Int64, ...), uint64 for uint, bool for bool, Arrow ``string`` for string and ``binary``
+for binary variables; reading back gives the same numpy dtype (object arrays of ``str`` / ``bytes``
+for the last two).
+
 A scalar signal is one column named after it; a signal of shape ``s`` has one column per element,
 ``name[i]`` or ``name[i,j]``. Each field's metadata has ``unit``, ``signal`` and ``index``; the
 schema metadata key ``microcosim`` holds JSON: ``format``, ``format_version``, ``n``, ``signals``
-(name, unit, shape, columns) and ``run`` (the run's metadata).
+(name, unit, shape, columns, type) and ``run`` (the run's metadata).
 
 Files of the earlier private ``.mcr`` format (a JSON header and float64 rows) are still read.
 """
@@ -48,12 +53,35 @@ META_KEY = b"microcosim"
 FLUSH_SECONDS = 1.0
 
 
+#: variable type -> (numpy dtype of the in-memory array, Arrow type name)
+_TYPES = {"float": (np.float64, "float64"), "int": (np.int64, "int64"), "uint": (np.uint64, "uint64"),
+          "bool": (np.bool_, "bool_"), "string": (np.object_, "string"), "binary": (np.object_, "binary")}
+
+
+def type_of(arr: np.ndarray) -> str:
+    """The variable type of a recorded array (object arrays: ``binary`` when it holds bytes)."""
+    k = arr.dtype.kind
+    if k == "O":
+        first = next(iter(arr.ravel()), "")
+        return "binary" if isinstance(first, bytes) else "string"
+    return {"b": "bool", "i": "int", "u": "uint"}.get(k, "float")
+
+
+def _arrow_type(pa, type_: str):
+    return getattr(pa, _TYPES[type_][1])()
+
+
 @dataclass
 class SignalSpec:
     name: str
     unit: str
     shape: tuple
     offset: int = 0   # column offset in a row (.mcr only)
+    type: str = "float"
+
+    @property
+    def dtype(self):
+        return _TYPES[self.type][0]
 
     @property
     def width(self):
@@ -75,12 +103,15 @@ class Result:
     batch was dropped).
     """
 
-    def __init__(self, time, signals: dict, units: dict, n: int, meta: dict | None = None):
+    def __init__(self, time, signals: dict, units: dict, n: int, meta: dict | None = None,
+                 types: dict | None = None):
         self.time = np.asarray(time)
         self.signals = signals
         self.units = units
         self.n = n
         self.meta = meta or {}
+        #: signal -> variable type ("float", "int", "uint", "bool", "string", "binary")
+        self.types = {k: (types or {}).get(k) or type_of(np.asarray(v)) for k, v in signals.items()}
 
     def __getitem__(self, key):
         if isinstance(key, tuple):
@@ -121,7 +152,8 @@ class Result:
 
     def instance(self, i: int) -> "Result":
         """The recording of instance ``i`` of the batch, as a result with n = 1."""
-        return Result(self.time, {k: v[:, i:i + 1] for k, v in self.signals.items()}, self.units, 1, self.meta)
+        return Result(self.time, {k: v[:, i:i + 1] for k, v in self.signals.items()}, self.units, 1, self.meta,
+                      self.types)
 
     def final(self, name) -> np.ndarray:
         """The last recorded value of ``name`` for every instance: ``(n, *shape)``."""
@@ -149,8 +181,7 @@ class Result:
         a second column level gives the instance."""
         import pandas as pd
         cols, data = self._columns()
-        frame = pd.DataFrame(np.column_stack(data) if data else np.empty((len(self.time), 0)),
-                             index=pd.Index(self.time, name="time [s]"))
+        frame = pd.DataFrame({j: d for j, d in enumerate(data)}, index=pd.Index(self.time, name="time [s]"))
         if self.n == 1:
             frame.columns = [c[0] for c in cols]
         else:
@@ -184,9 +215,18 @@ class Result:
         """CSV with a header row ``time [s], block.port [unit], ...`` (``#i`` marks instance i)."""
         cols, data = self._columns()
         header = ["time [s]"] + [f"{c[0]}{'' if self.n == 1 else '#' + str(c[2])} [{c[1]}]" for c in cols]
-        arr = np.column_stack([self.time] + data)
         path = Path(path)
-        np.savetxt(path, arr, delimiter=",", header=",".join(header), comments="", fmt="%.12g")
+        if all(d.dtype.kind == "f" for d in data):
+            arr = np.column_stack([self.time] + data)
+            np.savetxt(path, arr, delimiter=",", header=",".join(header), comments="", fmt="%.12g")
+            return path
+        import csv                   # exact integers, strings quoted, binary as hex
+        fmt = [_csv_cell(d.dtype) for d in data]
+        with open(path, "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(header)
+            for r, t in enumerate(self.time):
+                w.writerow([f"{t:.12g}"] + [fm(d[r]) for fm, d in zip(fmt, data)])
         return path
 
     def save(self, path) -> Path:
@@ -195,12 +235,12 @@ class Result:
         specs = self._specs()
         w = ArrowStreamWriter(path, specs, self.n, self.meta)
         ticks = np.rint(self.time / TICK).astype(np.int64) if len(self.time) else np.empty(0, np.int64)
-        w.write(self.time, ticks, [self.signals[s.name].reshape(len(self.time), self.n, -1) for s in specs])
+        w.write(self.time, ticks, [self.signals[s.name].reshape(len(self.time), self.n, s.width) for s in specs])
         w.close()
         return path
 
     def _specs(self):
-        return [SignalSpec(k, self.units.get(k, "1"), v.shape[2:]) for k, v in self.signals.items()]
+        return [SignalSpec(k, self.units.get(k, "1"), v.shape[2:], type=self.types[k]) for k, v in self.signals.items()]
 
     @classmethod
     def load(cls, path) -> "Result":
@@ -233,6 +273,17 @@ class Result:
         return f"<Result {len(self.time)} samples, {span}, n={self.n}, signals={list(self.signals)}>"
 
 
+def _csv_cell(dtype):
+    k = dtype.kind
+    if k == "f":
+        return lambda x: f"{x:.12g}"
+    if k == "b":
+        return lambda x: "1" if x else "0"
+    if k in "iu":
+        return lambda x: str(int(x))
+    return lambda x: x.hex() if isinstance(x, bytes) else str(x)
+
+
 # ---------------------------------------------------------------------------------------- Arrow
 def _schema(specs: list[SignalSpec], n: int, meta: dict):
     import pyarrow as pa
@@ -243,9 +294,9 @@ def _schema(specs: list[SignalSpec], n: int, meta: dict):
     for s in specs:
         cols = s.columns()
         for c, idx in zip(cols, np.ndindex(*s.shape) if s.shape else [()]):
-            fields.append(pa.field(c, pa.float64(), metadata={
-                "unit": s.unit, "signal": s.name, "index": ",".join(map(str, idx))}))
-        signals.append({"name": s.name, "unit": s.unit, "shape": list(s.shape), "columns": cols})
+            fields.append(pa.field(c, _arrow_type(pa, s.type), metadata={
+                "unit": s.unit, "signal": s.name, "index": ",".join(map(str, idx)), "type": s.type}))
+        signals.append({"name": s.name, "unit": s.unit, "shape": list(s.shape), "columns": cols, "type": s.type})
     info = {"format": FORMAT, "format_version": FORMAT_VERSION, "n": n, "tick_s": TICK,
             "signals": signals, "run": meta or {}}
     return pa.schema(fields, metadata={META_KEY: json.dumps(info, default=_json_default).encode()})
@@ -274,7 +325,8 @@ class ArrowStreamWriter:
         self._f = open(self.path, "wb")
         try:
             self._w = ipc.new_stream(self._f, self.schema)
-            self._write_arrays(np.empty(0), np.empty(0, np.int64), [np.empty((0, n, s.width)) for s in specs])
+            self._write_arrays(np.empty(0), np.empty(0, np.int64),
+                               [np.empty((0, n, s.width), s.dtype) for s in specs])
         except BaseException:
             self._f.close()
             raise
@@ -288,8 +340,11 @@ class ArrowStreamWriter:
                 pa.array(np.tile(np.arange(n, dtype=np.int32), r))]
         for s, b in zip(self.specs, blocks):
             flat = b.reshape(r * n, s.width)
+            at = _arrow_type(pa, s.type)
             for j in range(s.width):
-                cols.append(pa.array(np.ascontiguousarray(flat[:, j])))
+                col = flat[:, j]
+                cols.append(pa.array(col.tolist(), type=at) if s.type in ("string", "binary") else
+                            pa.array(np.ascontiguousarray(col, dtype=s.dtype), type=at))
         self._w.write_batch(pa.record_batch(cols, schema=self.schema))
         self._f.flush()
 
@@ -365,21 +420,26 @@ def _load_arrow(path: Path, file_format: bool = False) -> "Result":
     T = rows // n
     try:
         time = table.column("time").to_numpy()[::n] if T else np.empty(0)
-        signals, units = {}, {}
+        signals, units, types = {}, {}, {}
         for s in sig:
             shape = tuple(int(d) for d in s["shape"])
-            cols = [table.column(c).to_numpy() for c in s["columns"]]
+            typ = s.get("type", "float")          # files of format 2 before typed columns: float64
+            if typ not in _TYPES:
+                raise ValueError(f"signal {s['name']!r}: unknown type {typ!r}")
+            dt = _TYPES[typ][0]
+            cols = [np.asarray(table.column(c).to_numpy(zero_copy_only=False), dtype=dt) for c in s["columns"]]
             width = int(np.prod(shape, dtype=int))
             if len(cols) != width:
                 raise ValueError(f"signal {s['name']!r}: {len(cols)} columns for shape {shape}")
-            a = np.column_stack(cols) if cols and T else np.empty((rows, width))
+            a = np.column_stack(cols) if cols and T else np.empty((rows, width), dt)
             signals[s["name"]] = a.reshape((T, n) + shape)
             units[s["name"]] = s.get("unit", "1")
+            types[s["name"]] = typ
     except (KeyError, ValueError, TypeError) as e:
         raise ResultFileError(f"{path}: columns do not match the microcosim metadata ({e})") from None
     meta = dict(info.get("run") or {})
     meta["truncated"] = truncated
-    return Result(time, signals, units, n, meta)
+    return Result(time, signals, units, n, meta, types)
 
 
 # ---------------------------------------------------------------------------------------- .mcr
@@ -471,7 +531,7 @@ class Recorder:
 
     def _new_chunk(self):
         self._ticks = np.empty(self.chunk, np.int64)
-        self._bufs = [np.empty((self.chunk, self.n) + s.shape) for s in self.specs]
+        self._bufs = [np.empty((self.chunk, self.n) + s.shape, s.dtype) for s in self.specs]
         self._pairs = list(zip(self.getters, self._bufs))
         self._i = 0          # rows filled
         self._w = 0          # rows of this chunk already written to the stream
@@ -520,7 +580,8 @@ class Recorder:
         parts = self._full + [(self._ticks[:self._i], [b[:self._i] for b in self._bufs])]
         ticks = np.concatenate([p[0][:len(p[0])] for p in parts])
         signals = {s.name: np.concatenate([p[1][j] for p in parts]) for j, s in enumerate(self.specs)}
-        return Result(ticks * TICK, signals, {s.name: s.unit for s in self.specs}, self.n, meta)
+        return Result(ticks * TICK, signals, {s.name: s.unit for s in self.specs}, self.n, meta,
+                      {s.name: s.type for s in self.specs})
 
     def close(self):
         """Flush and close the stream; a write error is raised once (the rows stay in memory)."""

@@ -281,7 +281,7 @@ class Simulator:
         for name in self._record_names:
             g, var = self._getter(name)
             getters.append(g)
-            specs.append(SignalSpec(self._label(name), var.unit, var.shape))
+            specs.append(SignalSpec(self._label(name), var.unit, var.shape, type=var.type))
         meta = {"diagram": self.diagram.name, "master": self.master.name, "master_options": repr(self.master),
                 "n": self.n, "version": _version(), **self.meta}
         if self._single:

@@ -51,7 +51,10 @@ from .errors import DeclarationError
 
 CAUSALITIES = ("parameter", "input", "output", "state", "local")
 VARIABILITIES = ("constant", "fixed", "tunable", "discrete", "continuous")
-_DTYPES = {"float": np.float64, "int": np.int64, "uint": np.uint64, "bool": np.bool_}
+_DTYPES = {"float": np.float64, "int": np.int64, "uint": np.uint64, "bool": np.bool_,
+           "string": np.object_, "binary": np.object_}
+#: the non-numeric types: values are Python ``str`` / ``bytes`` objects in object arrays
+TEXT_TYPES = {"string": str, "binary": bytes}
 
 
 class per_instance:
@@ -109,7 +112,7 @@ class Variable:
         self._owner: Any = None
         self._validate_static()
         if self.start is None:          # no start given: 0 (False for bool); an Input is then required
-            self.start = False if self.type == "bool" else 0
+            self.start = _zero(self.type)
 
     # ------------------------------------------------------------------ checks
     def _where(self, owner=None) -> str:
@@ -149,6 +152,15 @@ class Variable:
         start = self.start
         if start is None:
             return
+        if self.type in TEXT_TYPES:
+            try:
+                check_type(self, _text_array(start, self.type))
+            except ValueError as e:
+                raise DeclarationError(f"{where}: {e}") from None
+            if np.shape(_text_array(start, self.type)) not in ((), self.shape):
+                raise DeclarationError(f"{where}: start value of shape {np.shape(start)} does not match "
+                                       f"shape={self.shape}")
+            return
         if isinstance(start, str):
             raise DeclarationError(
                 f"{where}: the start value must be a number, got the string {start!r}; the unit is "
@@ -185,9 +197,10 @@ class Variable:
 
     @property
     def default_start(self):
-        """The start value used when none was declared (False for bool, 0 otherwise)."""
+        """The start value used when none was declared (False for bool, "" for a string, b"" for
+        binary, 0 otherwise)."""
         if self.start is None:
-            return False if self.type == "bool" else 0
+            return _zero(self.type)
         return self.start
 
     def replace(self, **changes) -> "Variable":
@@ -222,6 +235,8 @@ class Variable:
         and a ``bool`` for a float, a non-integer for an int, a value outside ``[min, max]`` — is a
         ``ValueError`` naming the variable."""
         full = (n,) + self.shape
+        if self.type in TEXT_TYPES:
+            return self._initial_text(n, value)
         if isinstance(value, per_instance):
             a = value.values
             check_type(self, a)
@@ -251,6 +266,29 @@ class Variable:
             f"value of shape {a.shape} does not fit variable {self.name!r} of shape "
             f"{self.shape or 'scalar'} with batch {n}: give a scalar or shape {self.shape} (shared by "
             f"all instances) or shape {full} (one per instance){hint}")
+
+    def _initial_text(self, n: int, value) -> np.ndarray:
+        """:meth:`initial` of a string / binary variable: an object array ``(n,) + shape`` of
+        ``str`` / ``bytes`` (a scalar, one per instance, or :func:`per_instance`)."""
+        full = (n,) + self.shape
+        per = isinstance(value, per_instance)
+        v = value.values if per else (self.default_start if value is None else value)
+        a = _text_array(v, self.type)
+        check_type(self, a)
+        if per and a.shape[:1] != (n,):
+            raise ValueError(f"per_instance value for variable {self.name!r} has {a.shape[0]} entries "
+                             f"but the batch has {n} instances")
+        if a.shape == full or (a.shape == self.shape or a.ndim == 0) and not per:
+            out = np.empty(full, dtype=object)
+            out[...] = a
+            return out
+        if per and a.shape == (n,):
+            out = np.empty(full, dtype=object)
+            out[...] = a.reshape((n,) + (1,) * len(self.shape))
+            return out
+        raise ValueError(f"value of shape {a.shape} does not fit {self.type} variable {self.name!r} of shape "
+                         f"{self.shape or 'scalar'} with batch {n}: give one value (shared by all "
+                         f"instances) or shape {full} (one per instance)")
 
     def check_name(self, owner=None):
         parts = self.name.split(".")
@@ -360,6 +398,14 @@ class Work:
 def check_type(var: Variable, a: np.ndarray) -> None:
     """A value of the right kind for the variable: no ``bool`` for a float or int, integers for an
     int, 0/1 or booleans for a bool. Raises ``ValueError`` naming the variable and the value."""
+    if var.type in TEXT_TYPES:
+        want = TEXT_TYPES[var.type]
+        a = _text_array(a, var.type)
+        for x in a.ravel():
+            if type(x) is not want:
+                raise ValueError(f"{var._kind.lower()} {var.name!r} is a {var.type} but got "
+                                 f"{type(x).__name__} {x!r} (a {var.type} takes only {want.__name__} values)")
+        return
     a = np.asarray(a)
     kind = a.dtype.kind
     if kind not in "biuf":
@@ -404,6 +450,29 @@ def check_range(var: Variable, a: np.ndarray) -> None:
         bad = a[a > hi].ravel()[0].item()
         raise ValueError(f"{var._kind.lower()} {var.name!r} = {bad!r} [{var.unit}] is above its maximum "
                          f"{hi!r} (allowed range {rng})")
+
+
+def _zero(type_: str):
+    """The start value of a variable declared without one."""
+    return {"bool": False, "string": "", "binary": b""}.get(type_, 0)
+
+
+def _text_array(v, type_: str) -> np.ndarray:
+    """``v`` (a ``str``/``bytes``, a nested list of them, or an array) as an object array, element
+    objects kept exactly (no fixed-width conversion, which would strip trailing NUL bytes); numpy
+    ``U``/``S`` arrays become ``str`` / ``bytes`` objects. Other elements are kept as they are, for
+    :func:`check_type` to refuse."""
+    if isinstance(v, np.ndarray) and v.ndim == 0:
+        v = v.item()
+    if isinstance(v, (bytearray, memoryview)):
+        v = bytes(v)
+    if isinstance(v, (str, bytes)) or np.ndim(v) == 0:
+        out = np.empty((), dtype=object)
+        out[()] = v.item() if isinstance(v, np.generic) else v
+        return out
+    if isinstance(v, np.ndarray):
+        return v.astype(object) if v.dtype != object else v
+    return np.array(v, dtype=object)
 
 
 def _show(a) -> str:
