@@ -17,9 +17,12 @@ exchange) through FMPy.
   ``canGetAndSetFMUstate``; otherwise ``can_save_state`` is False and masters that need rollback
   say so.
 * Every FMI type stays exact: Float64/Real outputs are float64 arrays, Int64 / Integer /
-  Enumeration int64, UInt64 uint64, Boolean bool. FMI 3 array variables are ports of their shape.
-  String, Binary and Clock inputs / outputs raise ``UnsupportedFmuError("…unsupported: …")``;
-  such parameters keep the FMU's start value and are listed in :attr:`FmuBlock.skipped`.
+  Enumeration int64, UInt64 uint64, Boolean bool, String (FMI 2 and 3) object arrays of ``str``
+  and Binary (FMI 3) object arrays of ``bytes`` — copied out of the FMU's memory at once, since
+  the FMU owns it only until its next call. FMI 3 array variables are ports of their shape (String
+  and Binary arrays are not supported). Clock inputs / outputs raise
+  ``UnsupportedFmuError("…unsupported: …")``; such parameters keep the FMU's start value and are
+  listed in :attr:`FmuBlock.skipped`.
 
 Errors are :class:`~fmus.safety.FmuError` subclasses naming file and reason: broken archives, a
 missing or malformed modelDescription, no binary for this platform, unsupported features. An FMU
@@ -45,7 +48,7 @@ from cosim.timebase import HALF_TICK
 from . import loader
 from .cosimulation import CoSimulation
 from .model_exchange import SCIPY_METHODS, ModelExchange, _Stop, bind_me
-from .modeldesc import FLOAT_TYPES, declare_variables
+from .modeldesc import FLOAT_TYPES, TEXT_TYPES, declare_variables
 from .safety import FmuError, Origin, UnsupportedFmuError, safe_extract, sha256_file
 
 log = logging.getLogger("microcosim.fmus")
@@ -87,6 +90,10 @@ def _fmi2_callbacks():
 
 def _fmi3_log(env, status, category, message):
     _log_message(status, b"", category, message)
+
+
+class _BadText(Exception):
+    """A String / Binary value the FMU returned that is not a value (NULL, not UTF-8)."""
 
 
 class _States:
@@ -135,8 +142,10 @@ class FmuBlock(CoSimulation, ModelExchange, Block):
             self._load(spath, md_root=root, interface=interface, name=name, rtol=rtol, atol=atol,
                        solver=solver, max_step=max_step, max_num_steps=max_num_steps,
                        early_return=early_return, expose_locals=expose_locals, validate=validate)
-        except FmuError:
+        except FmuError as e:
             shutil.rmtree(self.unzipdir, ignore_errors=True)
+            if spath not in str(e):          # every error names the file
+                e.args = (f"{spath}: {e.args[0] if e.args else ''}",) + tuple(e.args[1:])
             raise
         except Exception as e:     # noqa: BLE001 - whatever a hostile archive provokes
             shutil.rmtree(self.unzipdir, ignore_errors=True)
@@ -299,13 +308,15 @@ class FmuBlock(CoSimulation, ModelExchange, Block):
         by_type: dict[str, tuple[list, list]] = {}
         for nm, vr in items:
             t = self._fmitype[nm]
-            conv = bool if t == "Boolean" else float if t in FLOAT_TYPES else int
+            conv = bool if t == "Boolean" else float if t in FLOAT_TYPES else str if t == "String" else \
+                bytes if t == "Binary" else int
             vrs, vals = by_type.setdefault(t, ([], []))
             vrs.append(vr)
             if nm in self._layout.shapes:       # FMI 3 array: row-major values after one vr
                 vals.extend(conv(x) for x in d[nm][i].ravel().tolist())
             else:
-                vals.append(conv(d[nm][i].item()))
+                x = d[nm][i]
+                vals.append(conv(x.item() if isinstance(x, (np.ndarray, np.generic)) else x))
         for t, (vrs, vals) in by_type.items():
             try:
                 self._typed_method(fmu, "set", t)(vrs, vals)
@@ -328,9 +339,15 @@ class FmuBlock(CoSimulation, ModelExchange, Block):
                 for t, group in by_type.items():
                     sizes = [self.variables[nm].size for nm, _ in group]
                     try:
-                        get = self._typed_method(fmu, "get", t)
                         vrs = [vr for _, vr in group]
-                        vals = get(vrs, sum(sizes)) if self.fmi3 else get(vrs)
+                        if t in TEXT_TYPES:
+                            vals = self._get_text(fmu, t, vrs)
+                        else:
+                            get = self._typed_method(fmu, "get", t)
+                            vals = get(vrs, sum(sizes)) if self.fmi3 else get(vrs)
+                    except _BadText as e:
+                        raise SimulationError(f"FMU {self.model_description.modelName!r} ({s._path}, instance "
+                                              f"{i}): {e}", block=s._path, time=getattr(s, "_t", None)) from None
                     except Exception as e:   # noqa: BLE001
                         self._typed_failed(s, i, e, "getting", [nm for nm, _ in group])
                     k = 0
@@ -340,6 +357,38 @@ class FmuBlock(CoSimulation, ModelExchange, Block):
             for nm, vals in cols.items():
                 var = self.variables[nm]
                 d[nm] = np.array(vals, dtype=var.dtype).reshape((s.n,) + var.shape)
+
+    def _get_text(self, fmu, t, vrs):
+        """String / Binary values of ``vrs``, copied at once into Python ``str`` / ``bytes`` (the
+        memory belongs to the FMU and is valid only until its next call). A NULL pointer or a
+        String that is not UTF-8 is a :class:`_BadText` naming the variable."""
+        import ctypes
+        n = len(vrs)
+        vr = (ctypes.c_uint * n)(*vrs)
+        if t == "Binary":
+            from fmpy.fmi3 import fmi3Binary
+            val, size = (fmi3Binary * n)(), (ctypes.c_size_t * n)()
+            fmu.fmi3GetBinary(fmu.component, vr, n, size, val, n)
+            out = [ctypes.string_at(p, sz) if p else None for p, sz in zip(val, size)]
+        else:
+            val = (ctypes.c_char_p * n)()
+            if self.fmi3:
+                fmu.fmi3GetString(fmu.component, vr, n, val, n)
+            else:
+                fmu.fmi2GetString(fmu.component, vr, n, val)
+            out = list(val)           # c_char_p items: bytes copies (or None)
+        names = {v: k for k, v in self._layout.vr_by_type(t).items()}
+        res = []
+        for v, x in zip(vrs, out):
+            if x is None:
+                raise _BadText(f"get{t}: the FMU returned a NULL pointer for {names.get(v, v)!r}")
+            if t == "String":
+                try:
+                    x = x.decode("utf-8")
+                except UnicodeDecodeError as e:
+                    raise _BadText(f"getString: {names.get(v, v)!r} is not UTF-8 ({e})") from None
+            res.append(x)
+        return res
 
     def _typed_failed(self, s, i, e, verb, names):
         st = getattr(e, "status", 3)

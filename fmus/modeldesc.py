@@ -22,6 +22,8 @@ from .safety import ModelDescriptionError, UnsupportedFmuError
 FLOAT_TYPES = {"Real", "Float64", "Float32"}
 INT_TYPES = {"Integer", "Enumeration", "Int8", "UInt8", "Int16", "UInt16", "Int32", "UInt32", "Int64", "UInt64"}
 BOOL_TYPES = {"Boolean"}
+#: FMI type -> cosim variable type of the non-numeric types (object arrays of str / bytes)
+TEXT_TYPES = {"String": "string", "Binary": "binary"}
 ROLES = ("parameter", "input", "output", "local")
 
 
@@ -101,10 +103,21 @@ def array_shape(md, var, where="") -> tuple:
 
 
 def start_value(var, kind, shape=()):
-    """The FMI start value as a Python value of ``kind`` ("float", "int", "uint", "bool") — an
-    array of ``shape`` for an FMI 3 array variable (row-major) — or None."""
+    """The FMI start value as a Python value of ``kind`` ("float", "int", "uint", "bool", "string",
+    "binary": FMI 3 writes a Binary start as hexadecimal digits) — an array of ``shape`` for an
+    FMI 3 array variable (row-major) — or None."""
     if var.start is None:
         return None
+    if kind == "string":
+        return str(var.start)
+    if kind == "binary":
+        text = str(var.start).strip()
+        text = text[2:] if text[:2] in ("0x", "0X") else text
+        try:
+            return bytes.fromhex(text)
+        except ValueError:
+            raise ModelDescriptionError(f"variable {var.name!r}: Binary start value {var.start!r} is not "
+                                        f"hexadecimal") from None
     if shape:
         import numpy as np
         items = str(var.start).split()
@@ -136,6 +149,11 @@ class Layout:
     skipped: list = field(default_factory=list)
     shapes: dict = field(default_factory=dict)      # block name -> shape of FMI 3 array variables
 
+    def vr_by_type(self, fmitype: str) -> dict:
+        """{block name: value reference} of the variables of FMI type ``fmitype``."""
+        return {nm: vr for role in self.groups.values() for items in role.values() for nm, vr in items
+                if self.fmitype.get(nm) == fmitype}
+
     def vr_of(self, name):
         for role in self.groups.values():
             for items in role.values():
@@ -155,7 +173,7 @@ def declare_variables(block, md, expose_locals: bool, where: str = "",
     by_var = {}
     for v in md.modelVariables:
         kind = "float" if v.type in FLOAT_TYPES else "uint" if v.type == "UInt64" else \
-            "int" if v.type in INT_TYPES else "bool" if v.type in BOOL_TYPES else None
+            "int" if v.type in INT_TYPES else "bool" if v.type in BOOL_TYPES else TEXT_TYPES.get(v.type)
         caus = v.causality
         role = {"parameter": "parameter", "input": "input", "output": "output",
                 "local": "local", "calculatedParameter": "local"}.get(caus)
@@ -166,21 +184,25 @@ def declare_variables(block, md, expose_locals: bool, where: str = "",
         if kind is None or v.type == "Clock":
             if role in ("input", "output"):
                 # never silently dropped: a run without this port would be a different model
-                raise UnsupportedFmuError(f"{where}: unsupported: {v.type} {role} {v.name!r} (String, "
-                                          f"Binary and Clock ports are not implemented)")
+                raise UnsupportedFmuError(f"{where}: unsupported: {v.type} {role} {v.name!r} (Clock "
+                                          f"ports are not implemented)")
             lay.skipped.append(f"{v.name} ({v.type} {caus}, FMU start value kept)")
             continue
         shape = array_shape(md, v, where) if getattr(v, "dimensions", None) else ()
+        if shape and kind in ("string", "binary"):
+            raise UnsupportedFmuError(f"{where}: unsupported: {v.type} array {role} {v.name!r} of shape "
+                                      f"{shape} (String and Binary variables are supported as scalars)")
         pname = identifier(v.name, taken)
         lay.fmi_names[pname] = v.name
         by_var[id(v)] = pname
         unit = unit_string(md, v) if kind == "float" else "1"
         start = start_value(v, kind, shape)
         num = float if kind == "float" else int          # Int64 limits stay exact
-        vmin = num(v.min) if v.min is not None and kind != "bool" else None
-        vmax = num(v.max) if v.max is not None and kind != "bool" else None
+        ranged = kind in ("float", "int", "uint")
+        vmin = num(v.min) if v.min is not None and ranged else None
+        vmax = num(v.max) if v.max is not None and ranged else None
         desc = v.description or ""
-        s0 = start if start is not None else 0
+        s0 = start if start is not None else {"string": "", "binary": b""}.get(kind, 0)
         if role == "parameter":
             var = Parameter(s0, unit=unit, shape=shape, min=vmin, max=vmax, description=desc, type=kind,
                             variability="tunable" if v.variability == "tunable" else "fixed",

@@ -195,20 +195,48 @@ def test_fmu_error_during_run_is_not_masked(std):
     assert "Terminate" not in str(ei.value)
 
 
-def test_string_parameter_listed_not_silent(std):
+def test_string_parameter_is_a_settable_parameter(std):
     fmu = FmuBlock(std["Feedthrough"])
-    assert "string_param (String parameter, FMU start value kept)" in fmu.skipped
+    assert fmu.skipped == []
+    v = fmu.parameters["string_param"]
+    assert v.type == "string" and v.start == "Set me!"
 
 
-def test_string_ports_give_a_precise_unsupported_error(tmp_path):
-    """A String input/output cannot be dropped silently: loading names the feature and variable.
-    (The FMU itself is valid: FMPy runs it.)"""
-    from fmus import UnsupportedFmuError
-    path = fmu_build.build("StringFeedthrough", tmp_path)
+def test_fmi2_string_feedthrough_equals_fmpy(tmp_path):
+    """FMI 2 String input and output through the block, equal to FMPy's getString on the same FMU
+    driven by hand (FMPy's simulate_fmu records no String variables)."""
+    path = str(fmu_build.build("StringFeedthrough", tmp_path))
     from fmpy.validation import validate_fmu
-    assert validate_fmu(str(path)) == []
-    with pytest.raises(UnsupportedFmuError, match=r"unsupported: String input 'string_in'"):
-        FmuBlock(path)
+    assert validate_fmu(path) == []
+
+    class Words(Block):
+        y = Output(type="string", start="", depends_on=())
+
+        def output(self, s, t):
+            s.y = np.array([f"w{round(t * 10)} äö"] * s.n, dtype=object)
+
+    b = DiagramBuilder("s2")
+    b.add("w", Words())
+    b.add("ft", FmuBlock(path, interface="cs"))
+    b.connect("w.y", "ft.string_in")
+    res = simulate(b.build(), 0.5, step=0.1, record=["ft.string_out"])
+    ours = res.single("ft.string_out").tolist()
+    md = fmpy.read_model_description(path)
+    unz = fmpy.extract(path, str(tmp_path / "ref"))
+    fmu = fmpy.fmi2.FMU2Slave(guid=md.guid, unzipDirectory=unz, modelIdentifier=md.coSimulation.modelIdentifier,
+                              instanceName="r")
+    fmu.instantiate()
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    fmu.exitInitializationMode()
+    ref = []
+    for k in range(6):
+        fmu.setString([0], [f"w{k} äö"])
+        ref.append(fmu.getString([1])[0].decode())
+        fmu.doStep(k * 0.1, 0.1)
+    fmu.terminate()
+    fmu.freeInstance()
+    assert ours == ref == [f"w{k} äö" for k in range(6)]
 
 
 def test_units_with_factor_from_the_base_unit(tmp_path):
