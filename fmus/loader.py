@@ -10,11 +10,13 @@ continuous states, variables), an FMI version other than 2.0 / 3.x, a missing bi
 from __future__ import annotations
 
 import ctypes
-import re
+
 from ctypes import c_bool, c_double, c_int, c_size_t, c_void_p
 from pathlib import Path
 from types import SimpleNamespace
 
+from .elfcheck import check_binary
+from .mdcheck import check_model_identifier, check_root
 from .safety import (
     FmuError,
     ModelDescriptionError,
@@ -29,7 +31,24 @@ MAX_VARIABLES = 1_000_000
 MAX_STATES = 1_000_000
 MAX_EVENT_INDICATORS = 1_000_000
 
-_PLAIN_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_.\-]*$")
+#: the functions every binary must export (FMI 2.0 §2.1 / 3.0 §2.3: all of them, also those a model
+#: does not need; the optional capability functions are bound when used)
+REQUIRED = {
+    ("fmi2", None): ("GetTypesPlatform", "GetVersion", "SetDebugLogging", "Instantiate", "FreeInstance",
+                     "SetupExperiment", "EnterInitializationMode", "ExitInitializationMode", "Terminate",
+                     "Reset", "GetReal", "GetInteger", "GetBoolean", "GetString", "SetReal", "SetInteger",
+                     "SetBoolean", "SetString"),
+    ("fmi2", "cs"): ("DoStep",),
+    ("fmi2", "me"): ("EnterEventMode", "NewDiscreteStates", "EnterContinuousTimeMode", "CompletedIntegratorStep",
+                     "SetTime", "SetContinuousStates", "GetDerivatives", "GetEventIndicators", "GetContinuousStates",
+                     "GetNominalsOfContinuousStates"),
+    ("fmi3", None): ("GetVersion", "SetDebugLogging", "FreeInstance", "EnterInitializationMode",
+                     "ExitInitializationMode", "Terminate", "GetFloat64", "SetFloat64"),
+    ("fmi3", "cs"): ("InstantiateCoSimulation", "DoStep"),
+    ("fmi3", "me"): ("InstantiateModelExchange", "EnterEventMode", "UpdateDiscreteStates", "EnterContinuousTimeMode",
+                     "CompletedIntegratorStep", "SetTime", "SetContinuousStates", "GetContinuousStateDerivatives",
+                     "GetEventIndicators", "GetContinuousStates", "GetNominalsOfContinuousStates"),
+}
 
 
 def read_root(spath: str):
@@ -43,6 +62,7 @@ def read_root(spath: str):
     if not (version == "2.0" or version.startswith("3.")):
         raise UnsupportedFmuError(f"{spath}: FMI version {version!r} is not supported (FMI 2.0 and 3.0 are)")
     _check_counts(spath, root)
+    check_root(spath, root)
     return root
 
 
@@ -79,14 +99,6 @@ def read_model_description(spath: str, unzipdir: Path, validate: bool):
     return md
 
 
-def check_model_identifier(spath: str, mid) -> str:
-    """``modelIdentifier`` must be a plain file name: no path separators, no ``..``."""
-    if not isinstance(mid, str) or not _PLAIN_NAME.match(mid) or ".." in mid or len(mid) > 200:
-        raise ModelDescriptionError(f"{spath}: modelIdentifier {mid!r} is not a plain file name "
-                                    f"(letters, digits, '_', '.', '-'; no path): refusing to load it")
-    return mid
-
-
 def library_path(spath: str, unzipdir: Path, md, impl) -> Path:
     """The binary for this platform inside ``unzipdir`` (checked to stay inside it)."""
     import fmpy
@@ -103,6 +115,7 @@ def library_path(spath: str, unzipdir: Path, md, impl) -> Path:
             if (unzipdir / "sources").is_dir() else ""
         raise PlatformError(f"{spath}: no binary for this platform ({plat}): expected "
                             f"binaries/{plat}/{lib.name}; the FMU has binaries for {have or 'no platform'}{src}")
+    check_binary(spath, lib, root)
     return lib
 
 
@@ -124,6 +137,11 @@ def bind_raw(spath: str, L, fmi3: bool, interface: str, can_save: bool) -> Simpl
             raise FmuError(f"{spath}: the binary does not export {p + name}") from None
         f.argtypes, f.restype = argtypes, restype
         return f
+    missing = [p + f for key in ((p, None), (p, interface)) for f in REQUIRED[key] if not hasattr(L, p + f)]
+    if missing:
+        raise FmuError(f"{spath}: the binary does not export {', '.join(missing[:8])}"
+                       f"{f' (and {len(missing) - 8} more)' if len(missing) > 8 else ''}: not an FMI "
+                       f"{p[-1]} {'co-simulation' if interface == 'cs' else 'model-exchange'} binary")
     r = SimpleNamespace()
     if fmi3:
         r.setR = fn("SetFloat64", [c_void_p, c_void_p, c_size_t, c_void_p, c_size_t])

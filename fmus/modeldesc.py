@@ -92,6 +92,9 @@ def array_shape(md, var, where="") -> tuple:
             n = int(d.start)
         else:
             p = by_vr.get(d.valueReference)
+            if p is not None and p.type not in INT_TYPES:
+                raise ModelDescriptionError(f"{where}: array variable {var.name!r}: dimension refers to the "
+                                            f"{p.type} {p.name!r}, not an integer structural parameter")
             if p is None or p.start is None:
                 raise ModelDescriptionError(f"{where}: array variable {var.name!r}: dimension refers to "
                                             f"value reference {d.valueReference!r} without a start value")
@@ -201,6 +204,8 @@ def declare_variables(block, md, expose_locals: bool, where: str = "",
         ranged = kind in ("float", "int", "uint")
         vmin = num(v.min) if v.min is not None and ranged else None
         vmax = num(v.max) if v.max is not None and ranged else None
+        if vmin is not None and vmax is not None and vmin > vmax:
+            raise ModelDescriptionError(f"{where}: variable {v.name!r}: min={v.min!r} is above max={v.max!r}")
         desc = v.description or ""
         s0 = start if start is not None else {"string": "", "binary": b""}.get(kind, 0)
         if role == "parameter":

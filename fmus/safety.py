@@ -14,6 +14,7 @@ An FMU is a zip archive of native code plus XML. Before anything in it is loaded
 from __future__ import annotations
 
 import hashlib
+import lzma
 import os
 import shutil
 import stat
@@ -86,6 +87,7 @@ def check_archive(path, *, max_total: int = MAX_TOTAL_BYTES, max_members: int = 
     except (zipfile.BadZipFile, zipfile.LargeZipFile, OSError, EOFError, ValueError, NotImplementedError) as e:
         raise FmuError(f"{path}: not a valid zip archive ({e}); an FMU/SSP must be a zip file") from None
     with zf:
+        _check_end_record(path)
         infos = zf.infolist()
         if len(infos) > max_members:
             raise UnsafeArchiveError(f"{path}: {len(infos)} members exceed the limit of {max_members}")
@@ -112,6 +114,21 @@ def check_archive(path, *, max_total: int = MAX_TOTAL_BYTES, max_members: int = 
                                      f"{len(infos)} members (ratio above {max_ratio:g}): looks like a "
                                      f"zip bomb; refusing to extract")
         return infos
+
+
+def _check_end_record(path: str) -> None:
+    """A split (multi-disk) archive is refused: zipfile ignores the disk numbers and would read
+    the parts it has as if they were the whole archive."""
+    size = os.path.getsize(path)
+    with open(path, "rb") as f:
+        f.seek(max(0, size - (22 + 65535)))
+        tail = f.read()
+    i = tail.rfind(b"PK\x05\x06")
+    if i >= 0 and len(tail) >= i + 8:
+        disk, cd_disk = int.from_bytes(tail[i + 4:i + 6], "little"), int.from_bytes(tail[i + 6:i + 8], "little")
+        if (disk, cd_disk) not in ((0, 0), (0xFFFF, 0xFFFF)):      # 0xFFFF: see the zip64 record
+            raise FmuError(f"{path}: a split (multi-disk) zip archive (disk {disk}, central directory on disk "
+                           f"{cd_disk}) is not supported")
 
 
 def safe_extract(path, target_dir=None, **limits) -> Path:
@@ -159,7 +176,7 @@ def safe_extract(path, target_dir=None, **limits) -> Path:
         shutil.rmtree(out, ignore_errors=True)
         raise
     except (zipfile.BadZipFile, OSError, EOFError, RuntimeError, ValueError, NotImplementedError,
-            zlib.error) as e:
+            zlib.error, lzma.LZMAError) as e:
         shutil.rmtree(out, ignore_errors=True)
         raise FmuError(f"{path}: cannot extract the archive: {type(e).__name__}: {e}") from None
     except BaseException:
@@ -182,7 +199,7 @@ def read_member(path, name: str, max_bytes: int = MAX_XML_BYTES) -> bytes:
         try:
             return zf.read(info)
         except (zipfile.BadZipFile, OSError, EOFError, RuntimeError, ValueError, NotImplementedError,
-                zlib.error) as e:
+                zlib.error, lzma.LZMAError) as e:
             raise FmuError(f"{path}: cannot read {name}: {type(e).__name__}: {e}") from None
 
 
