@@ -68,7 +68,11 @@ with open(os.path.join(_here, "mc_paths.txt")) as _f:
 import numpy as np
 from pythonfmu import Fmi2Slave
 from pythonfmu.enums import Fmi2Causality, Fmi2Variability
-from pythonfmu.variables import Boolean, Integer, Real
+from pythonfmu.variables import Boolean, Integer, Real, String
+
+
+def _scalar(x):
+    return x.item() if hasattr(x, "item") else x     # numpy scalar -> Python; str as it is
 
 # pythonfmu's binary frees its state twice at process exit (NTNU-IHB/PythonFMU#228): install
 # microcosim's exit guard in the host process (a no-op in an interpreter the binary started itself)
@@ -94,7 +98,7 @@ class McSlave(Fmi2Slave):
             fname, causality, vtype, start, variability, vname, idx = row
             if vname not in self.mc_values:
                 self.mc_values[vname] = np.array(spec["starts"][vname])
-            cls = {"float": Real, "int": Integer, "bool": Boolean}[vtype]
+            cls = {"float": Real, "int": Integer, "bool": Boolean, "string": String}[vtype]
             caus = getattr(Fmi2Causality, causality)
             var = getattr(Fmi2Variability, variability)
             self.register_variable(cls(fname, causality=caus, variability=var,
@@ -104,7 +108,7 @@ class McSlave(Fmi2Slave):
     # ---- values (FMI scalars are elements ``idx`` of the block's variables)
     def _mc_get(self, name, idx):
         if self.mc_engine is None:
-            return self.mc_values[name][idx].item()
+            return _scalar(self.mc_values[name][idx])
         blk, ctx = self.mc_block, self.mc_ctx
         if name in blk.outputs:
             if self.mc_dirty:
@@ -115,7 +119,8 @@ class McSlave(Fmi2Slave):
             v = ctx.__dict__[name]
         else:
             v = blk.get(ctx, name) if hasattr(blk, "get") and name not in ctx.__dict__ else ctx.__dict__[name]
-        return np.asarray(v)[0][idx].item()
+        row = np.asarray(v)[0]        # a str / bytes object itself for a scalar of an object array
+        return _scalar(row[idx] if isinstance(row, np.ndarray) else row)
 
     def _mc_set(self, name, idx, value):
         arr = np.array(self.mc_values[name])
@@ -199,16 +204,24 @@ def _layout(block: Block, values: dict):
     for name, v in block.variables.items():
         if v.causality not in ("parameter", "input", "output"):
             continue
-        if v.type not in ("float", "int", "bool"):
-            raise FmuError(f"export_python: unsupported: {v.type} variable {name!r}")
+        if v.type not in ("float", "int", "bool", "string"):
+            why = {"uint": "FMI 2.0 has no 64-bit unsigned type",
+                   "binary": "FMI 2.0 has no Binary type"}.get(v.type, "")
+            raise FmuError(f"export_python: unsupported: {v.type} variable {name!r}"
+                           f"{f' ({why}; the exported FMU is FMI 2.0)' if why else ''}")
         start = np.broadcast_to(np.asarray(values.get(name, v.start), dtype=v.dtype), v.shape).copy()
         starts[name] = start
         variability = ("tunable" if v.variability == "tunable" else "fixed") if v.causality == "parameter" else \
             ("discrete" if v.type != "float" or v.variability == "discrete" else "continuous")
         for fname, ix in _element_names(name, v.shape):
-            s = start[ix].item()
+            s = _scalar(start[ix])
             rows.append((fname, v.causality, v.type, s, variability, name, ix))
     return rows, starts
+
+
+def _scalar(x):
+    """A Python scalar of one element (``str`` of a string variable as it is)."""
+    return x.item() if hasattr(x, "item") else x
 
 
 def _num(x, vtype):
@@ -247,16 +260,18 @@ def _model_description(block, rows, model_identifier, guid, default_experiment, 
         d = f" description={quoteattr(var.description)}" if var.description else ""
         out.append(f'    <ScalarVariable name={quoteattr(name)} valueReference="{vr}"{d} causality="{caus}" '
                    f'variability="{variability}"{initial}>')
-        tag = {"float": "Real", "int": "Integer", "bool": "Boolean"}[vtype]
+        tag = {"float": "Real", "int": "Integer", "bool": "Boolean", "string": "String"}[vtype]
         attrs = ""
         if vtype == "float" and var.unit not in ("", "1"):
             attrs += f" unit={quoteattr(var.unit)}"
-        if vtype != "bool" and caus != "output":
+        if vtype in ("float", "int") and caus != "output":
             if var.min is not None:
                 attrs += f' min="{_num(var.min, vtype)}"'
             if var.max is not None:
                 attrs += f' max="{_num(var.max, vtype)}"'
-        if caus != "output":
+        if caus != "output" and vtype == "string":
+            attrs += f" start={quoteattr(start)}"
+        elif caus != "output":
             sv = ("true" if start else "false") if vtype == "bool" else _num(start, vtype)
             attrs += f' start="{sv}"'
         out.append(f"      <{tag}{attrs}/>\n    </ScalarVariable>")

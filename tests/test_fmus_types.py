@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cosim import Block, DiagramBuilder, Output, Result, simulate
+from cosim import Block, DiagramBuilder, Input, Output, Parameter, Result, simulate
 from cosim.errors import DiagramError, ParameterError
 from fmus import FmuBlock, ModelDescriptionError, UnsupportedFmuError
 
@@ -142,7 +142,6 @@ def test_string_parameter_type_checked_and_string_output_cannot_drive_a_float(fm
         simulate(FmuBlock(fmus["s3"], extract_dir=tmp_path), 0.1, step=0.1, values={"prefix": 1.0})
 
     class Gain(Block):
-        from cosim import Input
         u = Input(0.0)
         y = Output(depends_on=("u",))
 
@@ -182,3 +181,39 @@ def test_binary_start_not_hex_and_string_arrays_are_precise_errors(fmus, tmp_pat
                                        'variability="discrete" />', arr + "</String>")
     with pytest.raises(UnsupportedFmuError, match=r"unsupported: String array output 's_out' of shape \(2,\)"):
         FmuBlock(p, extract_dir=tmp_path)
+
+
+class Greeter(Block):
+    """``y = greeting + ", " + who``; ``length`` the length of ``y`` (a String parameter, input, output)."""
+
+    greeting = Parameter("hello", type="string", variability="tunable")
+    who = Input("world", type="string")
+    y = Output(type="string", start="", depends_on=("who",))
+    length = Output(type="int", depends_on=("who",))
+
+    def output(self, s, t):
+        s.y = np.array([f"{g}, {w}" for g, w in zip(s.greeting, s.who)], dtype=object)
+        s.length = np.array([len(x) for x in s.y], dtype=np.int64)
+
+
+def test_string_variables_export_through_pythonfmu_and_back(tmp_path):
+    from fmus import FmuError, export_python
+    p = export_python(Greeter(), tmp_path / "greeter.fmu")
+    from fmpy.validation import validate_fmu
+    assert validate_fmu(str(p)) == []
+    md = fmpy.read_model_description(str(p))
+    assert {v.name: v.type for v in md.modelVariables} == {"greeting": "String", "who": "String", "y": "String",
+                                                          "length": "Integer"}
+    fb = FmuBlock(p, name="g", extract_dir=tmp_path)
+    vals = {"g.greeting": ["grüß dich", "hi"], "g.who": "µbot"}
+    native = Greeter()
+    native.name = "g"
+    a = simulate(native, 0.2, step=0.1, values=vals, n=2)
+    b = simulate(fb, 0.2, step=0.1, values=vals, n=2)
+    assert b["g.y"].tolist() == a["g.y"].tolist() and b.single("g.y", 0)[0] == "grüß dich, µbot"
+    assert np.array_equal(a["g.length"], b["g.length"]) and b["g.length"].dtype == np.int64
+
+    class Blob(Block):
+        b = Parameter(b"", type="binary")
+    with pytest.raises(FmuError, match=r"unsupported: binary variable 'b' \(FMI 2.0 has no Binary type"):
+        export_python(Blob(), tmp_path / "blob.fmu")
