@@ -217,3 +217,33 @@ def test_string_variables_export_through_pythonfmu_and_back(tmp_path):
         b = Parameter(b"", type="binary")
     with pytest.raises(FmuError, match=r"unsupported: binary variable 'b' \(FMI 2.0 has no Binary type"):
         export_python(Blob(), tmp_path / "blob.fmu")
+
+
+def test_null_and_non_utf8_strings_from_an_fmu_are_named_errors(fmus, tmp_path):
+    """fmi2GetString leaving a NULL pointer, or returning bytes that are not UTF-8: a
+    SimulationError naming FMU, instance and variable (never a raw exception or a None value)."""
+    from cosim.errors import SimulationError
+    blk = FmuBlock(fmus["r2"], extract_dir=tmp_path)
+    ctx = blk.create_context(1)
+    blk.init(ctx, 0.0)
+    real = ctx._inst[0]
+
+    class Fake:
+        component = real.component
+
+        def __init__(self, value):
+            self.value = value
+
+        def fmi2GetString(self, c, vr, n, val):
+            for k in range(n):
+                val[k] = self.value
+
+    try:
+        for value, msg in ((None, r"getString: the FMU returned a NULL pointer for 'content'"),
+                           (b"\xff\xfe", r"getString: 'content' is not UTF-8")):
+            ctx._inst[0] = Fake(value)
+            with pytest.raises(SimulationError, match=r"FMU 'Resource2' \(.*instance 0\): .*" + msg):
+                blk.output(ctx, 0.0)
+    finally:
+        ctx._inst[0] = real
+        blk.terminate(ctx)
