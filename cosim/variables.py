@@ -64,7 +64,7 @@ class per_instance:
     __slots__ = ("values",)
 
     def __init__(self, values):
-        self.values = np.asarray(values)
+        self.values = as_array(values)
         if self.values.ndim == 0:
             raise ValueError("per_instance() needs one value per instance (an array with a leading "
                              "batch axis), got a scalar")
@@ -252,7 +252,7 @@ class Variable:
                                  f"({n},) or {full})") from None
             return out
         v = self.default_start if value is None else value
-        a = np.asarray(v)
+        a = as_array(v)
         if value is not None:
             check_type(self, a)
         a = a.astype(self.dtype, copy=False) if a.dtype != self.dtype else a
@@ -450,6 +450,25 @@ def check_range(var: Variable, a: np.ndarray) -> None:
         bad = a[a > hi].ravel()[0].item()
         raise ValueError(f"{var._kind.lower()} {var.name!r} = {bad!r} [{var.unit}] is above its maximum "
                          f"{hi!r} (allowed range {rng})")
+
+
+def as_array(v) -> np.ndarray:
+    """``np.asarray(v)``, except that a list of Python integers stays exact: numpy makes
+    ``[2**64 - 1, 2**53 + 1]`` a float64 array (both rounded); here it is uint64 (int64 when every
+    value fits). Other values are unchanged."""
+    if isinstance(v, (list, tuple)):
+        a = np.asarray(v)
+        if a.dtype.kind == "f":
+            o = np.array(v, dtype=object)
+            flat = o.ravel().tolist()
+            if flat and all(isinstance(x, (int, np.integer)) and not isinstance(x, (bool, np.bool_)) for x in flat):
+                ints = [int(x) for x in flat]
+                if all(-2 ** 63 <= x < 2 ** 63 for x in ints):
+                    return np.array(ints, dtype=np.int64).reshape(o.shape)
+                if all(0 <= x < 2 ** 64 for x in ints):
+                    return np.array(ints, dtype=np.uint64).reshape(o.shape)
+        return a
+    return np.asarray(v)
 
 
 def _zero(type_: str):

@@ -190,3 +190,13 @@ def test_string_parameters_are_checked_and_settable():
     with pytest.raises(Exception, match=r"'q' is a binary but got str 'x'"):
         class Bad2(Block):
             q = Parameter("x", type="binary")
+
+
+def test_lists_of_large_python_integers_stay_exact():
+    """numpy turns [2**64 - 1, 2**53 + 1] into float64 (both rounded); a value given as such a
+    list (or per_instance of it) still arrives exactly."""
+    from cosim import per_instance
+    big = [2 ** 64 - 1, 2 ** 53 + 1]
+    for v in (big, per_instance(big)):
+        r = simulate(Sink(), 0.1, step=0.1, n=2, values={"ui": v, "ki": [2 ** 62 + 1, -2 ** 63]}, record=["uo", "ko"])
+        assert [int(x) for x in r["uo"][0]] == big and [int(x) for x in r["ko"][0]] == [2 ** 62 + 1, -2 ** 63]

@@ -247,3 +247,18 @@ def test_null_and_non_utf8_strings_from_an_fmu_are_named_errors(fmus, tmp_path):
     finally:
         ctx._inst[0] = real
         blk.terminate(ctx)
+
+
+def test_fmi3_int64_uint64_and_arrays_recorded_exactly(tmp_path):
+    """Feedthrough3's Int64 / UInt64 outputs at the extremes of their types, through the recorder
+    and the Arrow file: no rounding through float64."""
+    import build as fmu_build
+    path = fmu_build.build_fmi3_feedthrough(tmp_path / "f3")
+    blk = FmuBlock(path, extract_dir=tmp_path)
+    res = simulate(blk, 0.2, step=0.1, n=2, record=["i_out", "u_out", "a_out"], output_dir=tmp_path / "out",
+                   values={"i_in": [2 ** 63 - 1, -2 ** 63], "u_in": [2 ** 64 - 1, 2 ** 53 + 1]})
+    for r in (res, Result.load(tmp_path / "out" / "results.arrow")):
+        assert r["i_out"].dtype == np.int64 and r["u_out"].dtype == np.uint64
+        assert [int(x) for x in r["i_out"][-1]] == [2 ** 63 - 1, -2 ** 63]
+        assert [int(x) for x in r["u_out"][-1]] == [2 ** 64 - 1, 2 ** 53 + 1]
+        np.testing.assert_array_equal(r["a_out"][-1], [[2.0, 4.0, 6.0]] * 2)
