@@ -257,9 +257,14 @@ class FmuBlock(CoSimulation, ModelExchange, Block):
         f = self.unzipdir / "resources" / "slavemodule.txt"
         if not f.is_file():
             return
-        mod = sys.modules.get(f.read_text().strip())
-        if mod is not None and not str(getattr(mod, "__file__", "")).startswith(str(self.unzipdir)):
-            del sys.modules[f.read_text().strip()]
+        name = f.read_text(errors="replace").strip()
+        mod = sys.modules.get(name)
+        mfile = Path(str(getattr(mod, "__file__", "") or ""))
+        # only a slave module of another extracted FMU (<folder>/resources/<name>.py next to a
+        # modelDescription.xml): a hostile slavemodule.txt naming "os" or "cosim" changes nothing
+        other_fmu = mfile.parent.name == "resources" and (mfile.parent.parent / "modelDescription.xml").is_file()
+        if mod is not None and other_fmu and not str(mfile).startswith(str(self.unzipdir)):
+            del sys.modules[name]
 
     def _setup_buffers(self, s):
         n = s.n

@@ -701,3 +701,15 @@ def test_the_canary_detects_a_load(hb, tmp_path):
 
 def test_case_count():
     assert len(CASES) + len(MORE) + len(ODD_BUT_VALID) >= 130
+
+
+@pytest.mark.parametrize("module", ["json", "cosim", "fmus.safety"])
+def test_slavemodule_txt_cannot_unload_host_modules(base, tmp_path, module):
+    """pythonfmu's resources/slavemodule.txt names the module the host drops from sys.modules
+    before instantiating; a hostile one naming a module of the host changes nothing."""
+    import importlib
+    mod = importlib.import_module(module)
+    p = _zip(tmp_path / "slave.fmu", _with(base, extra=[("resources/slavemodule.txt", module.encode())]))
+    from cosim import simulate
+    simulate(FmuBlock(p, extract_dir=tmp_path / "x"), 0.1, step=0.1)
+    assert sys.modules[module] is mod
