@@ -45,6 +45,7 @@ REQUIRED = {
     ("fmi3", None): ("GetVersion", "SetDebugLogging", "FreeInstance", "EnterInitializationMode",
                      "ExitInitializationMode", "Terminate", "GetFloat64", "SetFloat64"),
     ("fmi3", "cs"): ("InstantiateCoSimulation", "DoStep"),
+    ("fmi3", "se"): ("InstantiateScheduledExecution", "ActivateModelPartition"),
     ("fmi3", "me"): ("InstantiateModelExchange", "EnterEventMode", "UpdateDiscreteStates", "EnterContinuousTimeMode",
                      "CompletedIntegratorStep", "SetTime", "SetContinuousStates", "GetContinuousStateDerivatives",
                      "GetEventIndicators", "GetContinuousStates", "GetNominalsOfContinuousStates"),

@@ -611,7 +611,6 @@ MORE = {
     "fmi3_string_array_port": lambda b, p: _zip(p, _with3(b, md=_md3(
         b, "</ModelVariables>", '<String name="sa" valueReference="32" causality="input" variability="discrete">'
         '<Dimension start="2"/><Start value="a"/><Start value="b"/></String></ModelVariables>'))),
-    "fmi3_scheduled_execution_only": lambda b, p: _zip(p, _with3(b, md=_md3(b, "<CoSimulation ", "<ScheduledExecution "))),
     "fmi3_version_junk": lambda b, p: _zip(p, _with3(b, md=_md3(b, 'fmiVersion="3.0"', 'fmiVersion="3.x"'))),
 }
 
