@@ -184,10 +184,115 @@ def kernel_1d(u1, u2, v1, v2, z, vz, par, F0, dF, h, printed, flight, out):
 
 
 # ================================================================================== 2D
+#: layout of the per-instance 2D sub-step state vector used by :func:`substep_2d`
+#: (x2 [2], v2 [2], v1 [2], theta, omega, d = x2 - x1 [2], stuck [3])
+NS2D = 13
+
+
+@njit(cache=True)
+def substep_2d(S, p, Fa, Fl, ds, tilt, spring_torque, nn, lifts, px, py, cc, hk, res):
+    """One sub-step ``ds`` of the 2D body (eqs. 4-11 ... 4-16) with the actuator force ``(Fa, Fl)``
+    (body frame). ``S`` (:data:`NS2D`) is updated in place, ``p`` is the packed parameter row
+    (:data:`P2D`); ``nn`` (3) receives the normal forces, ``lifts`` (3) the running maximum of the
+    lift-off flags; ``px, py, cc, hk`` (2) and ``res`` (5) are work arrays."""
+    m11, m12, m2, k, b, hd, l0, I, g = p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7], p[8]
+    M1 = m11 + m12
+    v2x, v2y, v1x, v1y = S[2], S[3], S[4], S[5]
+    th, om, dx, dy = S[6], S[7], S[8], S[9]
+    c = math.cos(th)
+    sn = math.sin(th)
+    q0 = dx - l0 * c                    # spring deflection d - R l0 (eq. 4-14)
+    q1 = dy - l0 * sn
+    Fx = Fa * c - Fl * sn
+    Fy = Fa * sn + Fl * c
+    F2x = Fx - k * q0 - b * (v2x - v1x)       # eq. 4-14 (frame, dimple)
+    F2y = Fy - k * q1 - b * (v2y - v1y)
+    F1x = -F2x                                # eq. 4-15 (feet), third law
+    F1y = -F2y
+    if tilt:
+        D = dx * c + dy * sn
+        tanb = hd / D if D > 0.0 else 0.0
+        Ph = (Fx - k * q0) * c + (Fy - k * q1) * sn
+        Vt = Ph * tanb
+    else:
+        Vt = 0.0
+    n2, la = clamp_normal(m2 * g + Vt)
+    n11, lb = clamp_normal(m11 * g - Vt * m11 / M1)
+    n12, lc = clamp_normal(m12 * g - Vt * m12 / M1)
+    nn[0] = n11
+    nn[1] = n12
+    nn[2] = n2
+    lifts[0] = max(lifts[0], lb)
+    lifts[1] = max(lifts[1], lc)
+    lifts[2] = max(lifts[2], la)
+    # dimple (contact 2): point contact on m2
+    sp = math.sqrt(v2x * v2x + v2y * v2y)
+    mu = p[16] if S[12] != 0.0 else stribeck_mu(sp, p[16], p[19], p[25])
+    nvx, nvy = point_contact(m2, v2x + ds * F2x / m2, v2y + ds * F2y / m2, mu * n2 * ds, ds * p[22])
+    S[12] = 1.0 if (nvx == 0.0 and nvy == 0.0) else 0.0
+    # feet (contacts 0, 1): rigid body (x1, phi), eq. 4-13 / 4-16 torques
+    for f in range(2):
+        px[f] = p[10 + f] * math.cos(th + p[12 + f])
+        py[f] = p[10 + f] * math.sin(th + p[12 + f])
+        ux = v1x - om * py[f]
+        uy = v1y + om * px[f]
+        spf = math.sqrt(ux * ux + uy * uy)
+        muf = p[14 + f] if S[10 + f] != 0.0 else stribeck_mu(spf, p[14 + f], p[17 + f], p[23 + f])
+        cc[f] = muf * nn[f] * ds
+        hk[f] = ds * p[20 + f]
+    if spring_torque:
+        # tau = -dE/dphi of E = k/2 |d - R l0|^2 = k l0 (q . e_perp), linearly implicit
+        tau = k * l0 * (-q0 * sn + q1 * c)
+        kth = k * l0 * (l0 + q0 * c + q1 * sn)
+        Ie = I + ds * ds * max(kth, 0.0)
+        w_s = (I * om + ds * tau) / Ie
+    else:
+        Ie = I
+        w_s = om
+    two_contact_body(M1, Ie, v1x + ds * F1x / M1, v1y + ds * F1y / M1, w_s, px, py, cc, hk, res)
+    v1x, v1y, om = res[0], res[1], res[2]
+    S[10] = res[3]
+    S[11] = res[4]
+    v2x, v2y = nvx, nvy
+    S[0] += ds * v2x
+    S[1] += ds * v2y
+    S[2], S[3], S[4], S[5] = v2x, v2y, v1x, v1y
+    S[7] = om
+    S[8] = dx + ds * (v2x - v1x)
+    S[9] = dy + ds * (v2y - v1y)
+    S[6] = th + ds * om
+
+
+@njit(cache=True)
+def load_2d(S, i, X, V2, Q, V1, TH, OM, ST, l0):
+    """Instance ``i`` of the block states into the sub-step vector ``S`` (:data:`NS2D`)."""
+    S[0], S[1] = X[i, 0], X[i, 1]
+    S[2], S[3] = V2[i, 0], V2[i, 1]
+    S[4], S[5] = V1[i, 0], V1[i, 1]
+    S[6] = TH[i]
+    S[7] = OM[i]
+    S[8] = Q[i, 0] + l0 * math.cos(TH[i])        # d = x2 - x1
+    S[9] = Q[i, 1] + l0 * math.sin(TH[i])
+    S[10], S[11], S[12] = ST[i, 0], ST[i, 1], ST[i, 2]
+
+
+@njit(cache=True)
+def store_2d(S, i, X, V2, Q, V1, TH, OM, ST, l0):
+    """The sub-step vector ``S`` back into the block states of instance ``i``."""
+    X[i, 0], X[i, 1] = S[0], S[1]
+    V2[i, 0], V2[i, 1] = S[2], S[3]
+    V1[i, 0], V1[i, 1] = S[4], S[5]
+    TH[i] = S[6]
+    OM[i] = S[7]
+    Q[i, 0] = S[8] - l0 * math.cos(S[6])
+    Q[i, 1] = S[9] - l0 * math.sin(S[6])
+    ST[i, 0], ST[i, 1], ST[i, 2] = S[10], S[11], S[12]
+
+
 @njit(cache=True)
 def kernel_2d(X, V2, Q, V1, TH, OM, ST, F0, dF, L0, dL, par, h, tilt, spring_torque, out_n, out_lift):
-    """Sub-steps of the 2D body (eqs. 4-11 ... 4-16) over one master step, batched; ``par`` is the
-    packed parameter matrix (:data:`P2D`). States are updated in place."""
+    """Fixed sub-steps (``ceil(h / dt_internal)`` equal ones) of the 2D body over one master step,
+    batched; ``par`` is the packed parameter matrix (:data:`P2D`). States are updated in place."""
     n = X.shape[0]
     px = np.empty(2)
     py = np.empty(2)
@@ -196,95 +301,20 @@ def kernel_2d(X, V2, Q, V1, TH, OM, ST, F0, dF, L0, dL, par, h, tilt, spring_tor
     res = np.empty(5)
     lifts = np.zeros(3)
     nn = np.zeros(3)
+    S = np.empty(NS2D)
     for i in range(n):
         p = par[i]
-        m11, m12, m2, k, b, hd, l0, I, g = p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7], p[8]
         ns = max(1, int(math.ceil(h / p[9] - 1e-9)))
         ds = h / ns
-        M1 = m11 + m12
-        x2x, x2y = X[i, 0], X[i, 1]
-        v2x, v2y = V2[i, 0], V2[i, 1]
-        v1x, v1y = V1[i, 0], V1[i, 1]
-        th = TH[i]
-        om = OM[i]
-        dx = Q[i, 0] + l0 * math.cos(th)        # d = x2 - x1
-        dy = Q[i, 1] + l0 * math.sin(th)
+        load_2d(S, i, X, V2, Q, V1, TH, OM, ST, p[6])
         for c3 in range(3):
             lifts[c3] = 0.0
             nn[c3] = 0.0
         for j in range(ns):
-            c = math.cos(th)
-            sn = math.sin(th)
-            q0 = dx - l0 * c                    # spring deflection d - R l0 (eq. 4-14)
-            q1 = dy - l0 * sn
             Fa = F0[i] + dF[i] * (j + 0.5) * ds
             Fl = L0[i] + dL[i] * (j + 0.5) * ds
-            Fx = Fa * c - Fl * sn
-            Fy = Fa * sn + Fl * c
-            F2x = Fx - k * q0 - b * (v2x - v1x)       # eq. 4-14 (frame, dimple)
-            F2y = Fy - k * q1 - b * (v2y - v1y)
-            F1x = -F2x                                # eq. 4-15 (feet), third law
-            F1y = -F2y
-            if tilt:
-                D = dx * c + dy * sn
-                tanb = hd / D if D > 0.0 else 0.0
-                Ph = (Fx - k * q0) * c + (Fy - k * q1) * sn
-                Vt = Ph * tanb
-            else:
-                Vt = 0.0
-            n2, la = clamp_normal(m2 * g + Vt)
-            n11, lb = clamp_normal(m11 * g - Vt * m11 / M1)
-            n12, lc = clamp_normal(m12 * g - Vt * m12 / M1)
-            nn[0] = n11
-            nn[1] = n12
-            nn[2] = n2
-            lifts[0] = max(lifts[0], lb)
-            lifts[1] = max(lifts[1], lc)
-            lifts[2] = max(lifts[2], la)
-            # dimple (contact 2): point contact on m2
-            sp = math.sqrt(v2x * v2x + v2y * v2y)
-            mu = p[16] if ST[i, 2] != 0.0 else stribeck_mu(sp, p[16], p[19], p[25])
-            nvx, nvy = point_contact(m2, v2x + ds * F2x / m2, v2y + ds * F2y / m2, mu * n2 * ds, ds * p[22])
-            ST[i, 2] = 1.0 if (nvx == 0.0 and nvy == 0.0) else 0.0
-            # feet (contacts 0, 1): rigid body (x1, phi), eq. 4-13 / 4-16 torques
-            for f in range(2):
-                px[f] = p[10 + f] * math.cos(th + p[12 + f])
-                py[f] = p[10 + f] * math.sin(th + p[12 + f])
-                ux = v1x - om * py[f]
-                uy = v1y + om * px[f]
-                spf = math.sqrt(ux * ux + uy * uy)
-                muf = p[14 + f] if ST[i, f] != 0.0 else stribeck_mu(spf, p[14 + f], p[17 + f], p[23 + f])
-                cc[f] = muf * nn[f] * ds
-                hk[f] = ds * p[20 + f]
-            if spring_torque:
-                # tau = -dE/dphi of E = k/2 |d - R l0|^2 = k l0 (q . e_perp), linearly implicit
-                tau = k * l0 * (-q0 * sn + q1 * c)
-                kth = k * l0 * (l0 + q0 * c + q1 * sn)
-                Ie = I + ds * ds * max(kth, 0.0)
-                w_s = (I * om + ds * tau) / Ie
-            else:
-                Ie = I
-                w_s = om
-            two_contact_body(M1, Ie, v1x + ds * F1x / M1, v1y + ds * F1y / M1, w_s, px, py, cc, hk, res)
-            v1x, v1y, om = res[0], res[1], res[2]
-            ST[i, 0] = res[3]
-            ST[i, 1] = res[4]
-            v2x, v2y = nvx, nvy
-            x2x += ds * v2x
-            x2y += ds * v2y
-            dx += ds * (v2x - v1x)
-            dy += ds * (v2y - v1y)
-            th += ds * om
-        X[i, 0] = x2x
-        X[i, 1] = x2y
-        V2[i, 0] = v2x
-        V2[i, 1] = v2y
-        V1[i, 0] = v1x
-        V1[i, 1] = v1y
-        TH[i] = th
-        OM[i] = om
-        Q[i, 0] = dx - l0 * math.cos(th)
-        Q[i, 1] = dy - l0 * math.sin(th)
+            substep_2d(S, p, Fa, Fl, ds, tilt, spring_torque, nn, lifts, px, py, cc, hk, res)
+        store_2d(S, i, X, V2, Q, V1, TH, OM, ST, p[6])
         for c3 in range(3):
             out_n[i, c3] = nn[c3]
             out_lift[i, c3] = lifts[c3]
