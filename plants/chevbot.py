@@ -62,6 +62,7 @@ from cosim import Block, Input, Local, Output, Parameter, State
 from cosim.block import require
 from cosim.errors import ParameterError
 
+from .chevbot_adaptive import adaptive_2d
 from .chevbot_kernels import NP1D, NP2D, P1D, P2D, kernel_1d, kernel_2d, pack
 from .contact import GRAVITY
 from .presets import TABLE_III_CTA
@@ -382,9 +383,24 @@ class ChevBot2D(Block):
     normal_k = Local(0.0, unit="N", shape=(3,), description="normal forces of the last sub-step")
     lift_k = Local(0.0, shape=(3,), description="lift-off flags of the last step")
 
-    def __init__(self, tilt_loading: bool = True, spring_torque: bool = False):
+    def __init__(self, tilt_loading: bool = True, spring_torque: bool = False, integrator: str = "substep"):
         self.tilt_loading = bool(tilt_loading)
         self.spring_torque = bool(spring_torque)
+        if integrator not in ("substep", "adaptive"):
+            raise ValueError(f"ChevBot2D: integrator must be 'substep' or 'adaptive', got {integrator!r}")
+        self.integrator = integrator
+        if integrator == "adaptive":
+            self.declare("atol_x", Parameter(1e-12, unit="m", min=0.0,
+                                             description="adaptive: position tolerance per step"))
+            self.declare("atol_v", Parameter(1e-6, unit="m/s", min=0.0,
+                                             description="adaptive: velocity tolerance per step"))
+            self.declare("dt_min", Parameter(2.5e-9, unit="s", min=1e-15,
+                                             description="adaptive: smallest sub-step (transitions)"))
+            self.declare("dt_max", Parameter(2e-6, unit="s", min=1e-15, description="adaptive: largest sub-step"))
+            self.declare("dt_next", State(0.0, unit="s", description="adaptive: sub-step to start the next step"))
+            self.declare("work", Local(0.0, description="adaptive: sub-step evaluations in the last step"))
+            self.declare("work_stats", Local(0.0, shape=(4,), description="adaptive: accepted, accepted at dt_min, "
+                                             "rejected (error), rejected (mode change) sub-steps, last step"))
 
     def init(self, s, t0):
         n = s.n
@@ -397,9 +413,16 @@ class ChevBot2D(Block):
         n = s.n
         X, V2, Q, V1 = (_own(s, k) for k in ("pos", "vel", "q", "v_feet_s"))
         TH, OM, ST = (_own(s, k) for k in ("theta_s", "omega_s", "stuck_s"))
-        kernel_2d(X, V2, Q, V1, TH, OM, ST, _vec(s.F, n), _vec(s.slope("F"), n), _vec(s.F_lat, n),
-                  _vec(s.slope("F_lat"), n), s.par, float(h), self.tilt_loading, self.spring_torque,
-                  s.normal_k, s.lift_k)
+        args = (_vec(s.F, n), _vec(s.slope("F"), n), _vec(s.F_lat, n), _vec(s.slope("F_lat"), n), s.par, float(h),
+                self.tilt_loading, self.spring_torque)
+        if self.integrator == "adaptive":
+            work = np.zeros(n)
+            s.work_stats = np.zeros((n, 4))
+            adaptive_2d(X, V2, Q, V1, TH, OM, ST, _own(s, "dt_next"), *args, _vec(s.atol_x, n), _vec(s.atol_v, n),
+                        _vec(s.dt_min, n), _vec(s.dt_max, n), s.normal_k, s.lift_k, work, s.work_stats)
+            s.work = work
+        else:
+            kernel_2d(X, V2, Q, V1, TH, OM, ST, *args, s.normal_k, s.lift_k)
 
     def output(self, s, t):
         s.x = s.pos[:, 0].copy()

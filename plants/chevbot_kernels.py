@@ -190,11 +190,12 @@ NS2D = 13
 
 
 @njit(cache=True)
-def substep_2d(S, p, Fa, Fl, ds, tilt, spring_torque, nn, lifts, px, py, cc, hk, res):
+def substep_2d(S, p, Fa, Fl, ds, tilt, spring_torque, nn, lifts, px, py, cc, hk, res, wm):
     """One sub-step ``ds`` of the 2D body (eqs. 4-11 ... 4-16) with the actuator force ``(Fa, Fl)``
     (body frame). ``S`` (:data:`NS2D`) is updated in place, ``p`` is the packed parameter row
     (:data:`P2D`); ``nn`` (3) receives the normal forces, ``lifts`` (3) the running maximum of the
-    lift-off flags; ``px, py, cc, hk`` (2) and ``res`` (5) are work arrays."""
+    lift-off flags; ``px, py, cc, hk`` (2), ``res`` (5) and ``wm`` (3) are work arrays (the feet
+    body's velocities of the previous sub-step warm-start the two-contact solve)."""
     m11, m12, m2, k, b, hd, l0, I, g = p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7], p[8]
     M1 = m11 + m12
     v2x, v2y, v1x, v1y = S[2], S[3], S[4], S[5]
@@ -249,7 +250,10 @@ def substep_2d(S, p, Fa, Fl, ds, tilt, spring_torque, nn, lifts, px, py, cc, hk,
     else:
         Ie = I
         w_s = om
-    two_contact_body(M1, Ie, v1x + ds * F1x / M1, v1y + ds * F1y / M1, w_s, px, py, cc, hk, res)
+    wm[0] = v1x
+    wm[1] = v1y
+    wm[2] = om
+    two_contact_body(M1, Ie, v1x + ds * F1x / M1, v1y + ds * F1y / M1, w_s, px, py, cc, hk, res, True, wm)
     v1x, v1y, om = res[0], res[1], res[2]
     S[10] = res[3]
     S[11] = res[4]
@@ -299,6 +303,7 @@ def kernel_2d(X, V2, Q, V1, TH, OM, ST, F0, dF, L0, dL, par, h, tilt, spring_tor
     cc = np.empty(2)
     hk = np.empty(2)
     res = np.empty(5)
+    wm = np.empty(3)
     lifts = np.zeros(3)
     nn = np.zeros(3)
     S = np.empty(NS2D)
@@ -313,7 +318,7 @@ def kernel_2d(X, V2, Q, V1, TH, OM, ST, F0, dF, L0, dL, par, h, tilt, spring_tor
         for j in range(ns):
             Fa = F0[i] + dF[i] * (j + 0.5) * ds
             Fl = L0[i] + dL[i] * (j + 0.5) * ds
-            substep_2d(S, p, Fa, Fl, ds, tilt, spring_torque, nn, lifts, px, py, cc, hk, res)
+            substep_2d(S, p, Fa, Fl, ds, tilt, spring_torque, nn, lifts, px, py, cc, hk, res, wm)
         store_2d(S, i, X, V2, Q, V1, TH, OM, ST, p[6])
         for c3 in range(3):
             out_n[i, c3] = nn[c3]

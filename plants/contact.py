@@ -158,7 +158,7 @@ def _newton(a, g, V, px, py, c, delta, H, grad, step, Vn, tol, maxit):
 
 
 @njit(cache=True)
-def two_contact_body(M, I, vx_s, vy_s, w_s, px, py, c, hkv, out, fast=True):
+def two_contact_body(M, I, vx_s, vy_s, w_s, px, py, c, hkv, out, fast=True, warm=None):
     """Implicit stick-slip of a planar rigid body resting on two point contacts.
 
     The body has mass ``M`` (kg), inertia ``I`` (kg m^2) and free velocities ``(vx_s, vy_s, w_s)``
@@ -174,6 +174,11 @@ def two_contact_body(M, I, vx_s, vy_s, w_s, px, py, c, hkv, out, fast=True):
     else Newton with backtracking on the smoothed objective, the smoothing decreased to zero.
     ``fast=False`` always takes the continuation (the reference the fast path is tested and
     benchmarked against: ``benchmarks/bench_contact.py``).
+
+    ``warm`` (optional, length 3): a guess of the minimiser (the previous sub-step's velocities);
+    with ``fast`` plain Newton is tried from it first, under the same acceptance test (in
+    micro-slip, slip speeds ~1e-7 m/s, Newton from ``V*`` often fails and the continuation runs,
+    while the previous solution is within Newton's convergence region).
 
     ``out`` (length 5) receives ``vx, vy, w, stuck0, stuck1``.
     """
@@ -278,6 +283,23 @@ def two_contact_body(M, I, vx_s, vy_s, w_s, px, py, c, hkv, out, fast=True):
     # fast path: plain Newton (delta = 0) from V*. In steady sliding both slip speeds stay far from
     # zero, the objective is smooth around the minimiser and this converges in a few iterations;
     # accepted only when converged with both contacts slipping, else the continuation below runs.
+    if fast and warm is not None:
+        V[0] = warm[0]
+        V[1] = warm[1]
+        V[2] = warm[2]
+        if _slipping(V, px, py, 1e-9 * scale):
+            _newton(a, g, V, px, py, c, 0.0, H, grad, step, Vn, tol, 8)
+            if _slipping(V, px, py, 1e-9 * scale) and \
+                    _newton_step_size(a, g, V, px, py, c, H, grad, step) <= 10.0 * tol:
+                out[0] = V[0]
+                out[1] = V[1]
+                out[2] = V[2]
+                out[3] = 0.0
+                out[4] = 0.0
+                return
+        V[0] = vx_s
+        V[1] = vy_s
+        V[2] = w_s
     if fast:
         _newton(a, g, V, px, py, c, 0.0, H, grad, step, Vn, tol, 8)
         if _slipping(V, px, py, 1e-9 * scale) and \

@@ -80,16 +80,18 @@ def chevbot_1d(rate: float = 5e3, duty: float = 0.5, width: float = 20e-9, E_pea
 
 def chevbot_2d(rate: float = 5e3, duty: float = 0.5, width: float = 20e-9, E_peak: float = E_FIG_4_5,
                physics: str = "identified", preset: str = "untethered", tilt_loading: bool = True,
-               P_avg=None, tracking: bool = False, offset_px=(0.0, 0.0)):
+               P_avg=None, tracking: bool = False, offset_px=(0.0, 0.0), integrator: str = "substep"):
     """Laser → actuator → ChevBot 2D body (eqs. 4-11 … 4-16): trajectories of Fig. 4-6 / 4-9.
 
     ``tracking=True`` closes the camera/stage loop (:mod:`plants.systems.tracking`) and drives the
     actuator with the mean irradiance on the robot's outline (``laser.E_regions[0]``), so that a
-    robot drifting out of the spot loses power, as on the rig (4.4.3)."""
+    robot drifting out of the spot loses power, as on the rig (4.4.3). ``integrator`` selects the
+    body's integrator (:class:`plants.chevbot.ChevBot2D`: ``"substep"`` fixed sub-steps,
+    ``"adaptive"`` error-controlled, :mod:`plants.chevbot_adaptive`)."""
     b = DiagramBuilder("chevbot_2d" + ("_tracked" if tracking else ""))
     _laser(b, rate, duty, width, E_peak, P_avg=P_avg)
     force = _actuator(b, physics, preset, "laser.E_regions[0]" if tracking else "laser.irradiance")
-    b.add("body", ChevBot2D(tilt_loading=tilt_loading))
+    b.add("body", ChevBot2D(tilt_loading=tilt_loading, integrator=integrator))
     b.connect(force, "body.F", extrapolation="linear")
     for p in ("x", "y", "theta"):
         b.export_output(p, f"body.{p}")

@@ -1,0 +1,156 @@
+"""Adaptive integrator of the ChevBot 2D body (:class:`plants.chevbot.ChevBot2D`,
+``integrator="adaptive"``): the sub-step of :func:`plants.chevbot_kernels.substep_2d` with
+step-doubling error control, local extrapolation in smooth phases and bisection onto the
+stick/slip and lift-off transitions.
+
+Why not a fixed step: the implicit (maximum-dissipation) stick-slip sub-step is first order, and
+its error concentrates where a contact changes mode (stick <-> slip, pivot, lift-off): a
+transition is only resolved to within one sub-step. A fixed step must be small (5-20 ns)
+everywhere because it must be small at the transitions; between them the motion is smooth (the
+actuator mode is ~140 kHz, the friction laws are smooth inside a mode) and much longer steps are
+accurate.
+
+The scheme, per instance over a master step ``h``, from the step ``H`` the last step ended with:
+
+1. one sub-step ``H`` (``S_1``) and two sub-steps ``H/2`` (``S_2``) from the same state;
+2. if both end in the same contact mode (stuck flags of the three contacts and lift-off flags
+   equal) and the scaled difference ``err = max_i |S_2 - S_1|_i / atol_i`` is at most 1, the step
+   is accepted with the Richardson value ``2 S_2 - S_1`` (second order: the one-step method has a
+   smooth error expansion inside a mode) and the next ``H`` grows by ``min(2, 0.9 / sqrt(err))``;
+3. otherwise ``H`` is halved and the first half-step result becomes the new ``S_1`` (so a
+   rejection costs two sub-steps): a mode change is bisected down to ``dt_min``, where the
+   fine-step result ``S_2`` is accepted without extrapolation.
+
+Tolerances: ``atol_x`` on the frame position and the spring separation (m), ``atol_x / r`` on the
+heading, ``atol_v`` on the velocities (m/s); the feet body's angular velocity is left out of the
+norm (with the printed inertia it is a quasi-static value that the implicit friction solve sets
+within one sub-step). Friction never adds energy in any accepted sub-step; the extrapolated value
+is a combination of two such states and is accepted only when they agree to the tolerance.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from .chevbot_kernels import NS2D, load_2d, store_2d, substep_2d
+
+__all__ = ["adaptive_2d"]
+
+
+@njit(cache=True)
+def _copy(dst, src):
+    for r_ in range(NS2D):
+        dst[r_] = src[r_]
+
+
+@njit(cache=True)
+def adaptive_2d(X, V2, Q, V1, TH, OM, ST, DT, F0, dF, L0, dL, par, h, tilt, spring_torque,
+                atol_x, atol_v, dt_min, dt_max, out_n, out_lift, out_work, out_stats):
+    """Advance every instance over the master step ``h`` with error-controlled sub-steps.
+
+    States as :func:`plants.chevbot_kernels.kernel_2d` plus ``DT`` (n,), the step to start the
+    next master step with (updated in place; 0: start from ``dt_max``). ``atol_x, atol_v, dt_min,
+    dt_max`` are (n,) arrays. ``out_work`` (n,) receives the number of sub-step evaluations."""
+    n = X.shape[0]
+    px = np.empty(2)
+    py = np.empty(2)
+    cc = np.empty(2)
+    hk = np.empty(2)
+    res = np.empty(5)
+    wm = np.empty(3)
+    nn = np.zeros(3)
+    lf = np.zeros(3)          # lift-off flags of the full step
+    lh = np.zeros(3)          # of the two half steps
+    lacc = np.zeros(3)        # of the accepted steps
+    S = np.empty(NS2D)
+    S1 = np.empty(NS2D)
+    S2 = np.empty(NS2D)
+    Sm = np.empty(NS2D)
+    sc = np.empty(NS2D)
+    for i in range(n):
+        p = par[i]
+        l0 = p[6]
+        rr = max(p[10], p[11])
+        for r_ in range(NS2D):
+            sc[r_] = 0.0
+        sc[0] = sc[1] = sc[8] = sc[9] = 1.0 / atol_x[i]
+        sc[2] = sc[3] = sc[4] = sc[5] = 1.0 / atol_v[i]
+        sc[6] = rr / atol_x[i]
+        load_2d(S, i, X, V2, Q, V1, TH, OM, ST, l0)
+        for c3 in range(3):
+            lacc[c3] = 0.0
+            nn[c3] = 0.0
+        H = DT[i] if DT[i] > 0.0 else dt_max[i]
+        H = min(H, dt_max[i])
+        t = 0.0
+        work = 0
+        tend = h * (1.0 - 1e-12)
+        while t < tend:
+            Hs = min(H, h - t)
+            _copy(S1, S)
+            for c3 in range(3):
+                lf[c3] = 0.0
+            substep_2d(S1, p, F0[i] + dF[i] * (t + 0.5 * Hs), L0[i] + dL[i] * (t + 0.5 * Hs), Hs,
+                       tilt, spring_torque, nn, lf, px, py, cc, hk, res, wm)
+            work += 1
+            while True:
+                hh = 0.5 * Hs
+                _copy(S2, S)
+                for c3 in range(3):
+                    lh[c3] = 0.0
+                substep_2d(S2, p, F0[i] + dF[i] * (t + 0.5 * hh), L0[i] + dL[i] * (t + 0.5 * hh), hh,
+                           tilt, spring_torque, nn, lh, px, py, cc, hk, res, wm)
+                _copy(Sm, S2)
+                lm0, lm1, lm2 = lh[0], lh[1], lh[2]
+                substep_2d(S2, p, F0[i] + dF[i] * (t + 1.5 * hh), L0[i] + dL[i] * (t + 1.5 * hh), hh,
+                           tilt, spring_torque, nn, lh, px, py, cc, hk, res, wm)
+                work += 2
+                same = True                        # no contact changes mode within the step
+                for r_ in range(10, NS2D):
+                    if S1[r_] != S[r_] or Sm[r_] != S[r_] or S2[r_] != S[r_]:
+                        same = False
+                for c3 in range(3):
+                    if lf[c3] != lh[c3]:
+                        same = False
+                err = 0.0
+                for r_ in range(NS2D):
+                    err = max(err, abs(S2[r_] - S1[r_]) * sc[r_])
+                if same and err <= 1.0:
+                    out_stats[i, 0] += 1
+                    for r_ in range(10):
+                        S[r_] = 2.0 * S2[r_] - S1[r_]
+                    for r_ in range(10, NS2D):
+                        S[r_] = S2[r_]
+                    t += Hs
+                    fac = 2.0 if err < 0.2025 else 0.9 / math.sqrt(err)
+                    Hn = Hs * fac
+                    if Hs < H and fac >= 1.0:        # clipped at the end of the master step
+                        Hn = max(Hn, H)
+                    H = min(max(Hn, dt_min[i]), dt_max[i])
+                    break
+                if hh < dt_min[i]:
+                    out_stats[i, 1] += 1
+                    _copy(S, S2)                   # a transition resolved to within dt_min
+                    t += Hs
+                    H = max(Hs, 2.0 * dt_min[i])
+                    break
+                # reject: bisect; the first half step is the new single step
+                if same:
+                    out_stats[i, 2] += 1
+                else:
+                    out_stats[i, 3] += 1
+                Hs = hh
+                H = hh
+                _copy(S1, Sm)
+                lf[0], lf[1], lf[2] = lm0, lm1, lm2
+            for c3 in range(3):
+                lacc[c3] = max(lacc[c3], lh[c3])
+        store_2d(S, i, X, V2, Q, V1, TH, OM, ST, l0)
+        DT[i] = H
+        out_work[i] = work
+        for c3 in range(3):
+            out_n[i, c3] = nn[c3]
+            out_lift[i, c3] = lacc[c3]
