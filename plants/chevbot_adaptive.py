@@ -13,10 +13,12 @@ accurate.
 The scheme, per instance over a master step ``h``, from the step ``H`` the last step ended with:
 
 1. one sub-step ``H`` (``S_1``) and two sub-steps ``H/2`` (``S_2``) from the same state;
-2. if both end in the same contact mode (stuck flags of the three contacts and lift-off flags
-   equal) and the scaled difference ``err = max_i |S_2 - S_1|_i / atol_i`` is at most 1, the step
-   is accepted with the Richardson value ``2 S_2 - S_1`` (second order: the one-step method has a
-   smooth error expansion inside a mode) and the next ``H`` grows by ``min(2, 0.9 / sqrt(err))``;
+2. if no contact changes mode within the step (the stuck flags of the three contacts at the start,
+   the middle and both ends, and the lift-off flags, equal; no slipping contact reverses its slip
+   direction, which flips its Coulomb force without sticking) and the scaled difference
+   ``err = max_i |S_2 - S_1|_i / atol_i`` is at most 1, the step is accepted with the Richardson
+   value ``2 S_2 - S_1`` (second order: the one-step method has a smooth error expansion inside a
+   mode) and the next ``H`` grows by ``min(2, 0.9 / sqrt(err))``;
 3. otherwise ``H`` is halved and the first half-step result becomes the new ``S_1`` (so a
    rejection costs two sub-steps): a mode change is bisected down to ``dt_min``, where the
    fine-step result ``S_2`` is accepted without extrapolation.
@@ -47,6 +49,30 @@ def _copy(dst, src):
 
 
 @njit(cache=True)
+def _slip(S, p, u):
+    """Slip velocities (u_x, u_y) of [foot 11, foot 12, dimple] of state ``S`` into ``u`` (6)."""
+    for f in range(2):
+        px = p[10 + f] * math.cos(S[6] + p[12 + f])
+        py = p[10 + f] * math.sin(S[6] + p[12 + f])
+        u[2 * f] = S[4] - S[7] * py
+        u[2 * f + 1] = S[5] + S[7] * px
+    u[4] = S[2]
+    u[5] = S[3]
+
+
+@njit(cache=True)
+def _same_direction(S, X, u0, u1, p):
+    """No contact slipping in both ``S`` and ``X`` reverses its slip direction between them
+    (a reversal without sticking flips the Coulomb force: a kink that the flags do not show)."""
+    _slip(X, p, u1)
+    for j in range(3):
+        if S[10 + j] == 0.0 and X[10 + j] == 0.0:
+            if u0[2 * j] * u1[2 * j] + u0[2 * j + 1] * u1[2 * j + 1] <= 0.0:
+                return False
+    return True
+
+
+@njit(cache=True)
 def adaptive_2d(X, V2, Q, V1, TH, OM, ST, DT, F0, dF, L0, dL, par, h, tilt, spring_torque,
                 atol_x, atol_v, dt_min, dt_max, out_n, out_lift, out_work, out_stats):
     """Advance every instance over the master step ``h`` with error-controlled sub-steps.
@@ -70,6 +96,8 @@ def adaptive_2d(X, V2, Q, V1, TH, OM, ST, DT, F0, dF, L0, dL, par, h, tilt, spri
     S2 = np.empty(NS2D)
     Sm = np.empty(NS2D)
     sc = np.empty(NS2D)
+    u0 = np.empty(6)
+    u1 = np.empty(6)
     for i in range(n):
         p = par[i]
         l0 = p[6]
@@ -115,6 +143,10 @@ def adaptive_2d(X, V2, Q, V1, TH, OM, ST, DT, F0, dF, L0, dL, par, h, tilt, spri
                 for c3 in range(3):
                     if lf[c3] != lh[c3]:
                         same = False
+                if same:
+                    _slip(S, p, u0)
+                    same = (_same_direction(S, S1, u0, u1, p) and _same_direction(S, Sm, u0, u1, p)
+                            and _same_direction(S, S2, u0, u1, p))
                 err = 0.0
                 for r_ in range(NS2D):
                     err = max(err, abs(S2[r_] - S1[r_]) * sc[r_])
