@@ -1,16 +1,18 @@
-"""ChevBot 2D friction Monte Carlo of Fig. 4-9: 16 variants x 0.1 s, timed, with the sub-step
-verified against the default 5 ns solution.
+"""ChevBot 2D friction Monte Carlo of Fig. 4-9: 16 variants x 0.1 s, timed, fixed sub-steps
+(``integrator="substep"``, default 20 ns) and the adaptive integrator (``integrator="adaptive"``,
+:mod:`plants.chevbot_adaptive`) side by side, both verified against a fine fixed-step solution.
 
-The body's stick-slip sub-steps are implicit (maximum-dissipation friction, never adds energy), so
-with the actuator force ramped over each master step (identified first-order actuator, linear
-extrapolation) they converge to the 5 ns solution, with an error that grows with the run length
-(measured, largest over the 16 variants, relative to the displacement: 2 ms: 7e-4 at 20 ns, 2.5e-3
-at 50 ns, 5.5e-3 at 100 ns; 20 ms: 7.2e-3 at 20 ns, 1.7e-2 at 50 ns, 4.0e-2 at 100 ns; the whole
-0.1 s: 9.0e-3 at 20 ns; CPU time for 16 x 20 ms: 110 s at 5 ns, 21 s at 20 ns, 12 s at 50 ns,
-7 s at 100 ns). ``--verify T`` measures it
-over T seconds. The study runs as ``--workers`` processes (batches of the 16 variants).
+The fixed sub-steps are first order: measured, largest over the variants, relative to the
+displacement, against 5 ns: 2 ms: 7e-4 at 20 ns, 2.5e-3 at 50 ns, 5.5e-3 at 100 ns; 20 ms: 7.2e-3 at
+20 ns; the whole 0.1 s: 9.0e-3 at 20 ns. ``--ref-n K`` computes the fine-step reference
+(``--ref-dt``, default 5 ns) over the whole run for the first K variants in this run (5 ns costs
+~4x the 20 ns run), and its first-order Richardson extrapolation with the 4x step, and prints
+each integrator's error against both; ``--verify T`` does it for all
+variants over the first T seconds. The study runs as ``--workers`` processes (batches of the
+variants); the 1,000-variant time is projected from the wall time (same per-variant cost).
 
-Run: ``python benchmarks/bench_fig49.py [--dt 2e-8] [--workers 2] [--verify 2e-3]``.
+Run: ``python benchmarks/bench_fig49.py [--integrators substep,adaptive] [--dt 2e-8] [--workers 2]
+[--variants 16] [--ref-n 4] [--verify 2e-3]``.
 """
 
 import os
@@ -28,43 +30,86 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 
 
 def _run(args):
-    seed_idx, dt, duration = args
+    """Final frame positions (k, 2) and sub-step evaluations per variant of variants ``idx``."""
+    idx, integrator, dt, duration, nvar = args
     from cosim import simulate
     from plants.systems.chevbot import chevbot_2d
     from plants.systems.montecarlo import friction_samples
-    vals = friction_samples(16, 0)
-    vals = {k: np.asarray(v)[seed_idx] for k, v in vals.items()}
-    vals["body.dt_internal"] = dt
-    r = simulate(chevbot_2d(), duration, step=1e-5, n=len(seed_idx), values=vals,
-                 record=["body.x", "body.y", "body.theta"], interval=1e-3)
-    return np.stack([r.batched("body.x")[-1], r.batched("body.y")[-1]], axis=1)
+    vals = {k: np.asarray(v)[idx] for k, v in friction_samples(nvar, 0).items()}
+    rec = ["body.x", "body.y"]
+    if integrator == "substep":
+        vals["body.dt_internal"] = dt
+    else:
+        rec.append("body.work")
+    r = simulate(chevbot_2d(integrator=integrator), duration, step=1e-5, n=len(idx), values=vals, record=rec,
+                 interval=1e-5)
+    work = r.batched("body.work")[1:].sum(axis=0) if integrator != "substep" else np.full(len(idx), duration / dt)
+    return np.stack([r.batched("body.x")[-1], r.batched("body.y")[-1]], axis=1), work
 
 
-def study(dt, duration, workers):
-    parts = np.array_split(np.arange(16), workers)
-    with ProcessPoolExecutor(workers) as ex:
-        out = list(ex.map(_run, [(p, dt, duration) for p in parts]))
-    return np.concatenate(out)
+def study(integrator, dt, duration, workers, nvar, idx=None):
+    idx = np.arange(nvar) if idx is None else np.asarray(idx)
+    parts = [p for p in np.array_split(idx, workers) if p.size]
+    with ProcessPoolExecutor(len(parts)) as ex:
+        out = list(ex.map(_run, [(p, integrator, dt, duration, nvar) for p in parts]))
+    return np.concatenate([o[0] for o in out]), np.concatenate([o[1] for o in out])
+
+
+def _err(got, ref):
+    e = np.hypot(*(got - ref).T) / np.hypot(*ref.T)
+    return f"max {e.max():.2e}, median {np.median(e):.2e}"
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--dt", type=float, default=2e-8, help="body.dt_internal of the study")
+    ap.add_argument("--integrators", default="substep,adaptive")
+    ap.add_argument("--dt", type=float, default=2e-8, help="body.dt_internal of the fixed sub-steps")
     ap.add_argument("--duration", type=float, default=0.1)
     ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--verify", type=float, default=0.0, help="also compare with 5 ns over this window [s]")
+    ap.add_argument("--variants", type=int, default=16)
+    ap.add_argument("--ref-dt", type=float, default=5e-9, help="fixed sub-step of the reference")
+    ap.add_argument("--ref-n", type=int, default=0, help="variants with a reference over the whole run")
+    ap.add_argument("--verify", type=float, default=0.0, help="compare all variants with the reference over "
+                    "this window [s]")
     args = ap.parse_args(argv)
-    _run((np.arange(1), args.dt, 2e-5))                     # compile / load caches
-    t0 = time.perf_counter()
-    pos = study(args.dt, args.duration, args.workers)
-    wall = time.perf_counter() - t0
-    print(f"Fig. 4-9: 16 variants x {args.duration} s, dt_internal {args.dt:.0e} s, {args.workers} "
-          f"processes: {wall:.1f} s wall; median final |x2| = {np.median(np.hypot(*pos.T)) * 1e6:.3f} um")
+    integs = args.integrators.split(",")
+    for integ in integs:                                     # compile / load caches
+        _run((np.arange(1), integ, args.dt, 2e-5, args.variants))
+    print(f"load (1, 5, 15 min): {os.getloadavg()}")
+    final = {}
+    for integ in integs:
+        t0 = time.perf_counter()
+        pos, work = study(integ, args.dt, args.duration, args.workers, args.variants)
+        wall = time.perf_counter() - t0
+        final[integ] = pos
+        tag = f"dt_internal {args.dt:.0e} s" if integ == "substep" else "adaptive"
+        print(f"Fig. 4-9 {integ}: {args.variants} variants x {args.duration} s, {tag}, {args.workers} processes: "
+              f"{wall:.1f} s wall (1,000 variants: {wall * 1000 / args.variants / 60:.1f} min); sub-steps per us "
+              f"{np.median(work) / (args.duration * 1e6):.1f}; median final |x2| = "
+              f"{np.median(np.hypot(*pos.T)) * 1e6:.4f} um", flush=True)
+    if "substep" in final and "adaptive" in final:
+        print(f"adaptive vs substep {args.dt:.0e} s, final positions relative to the displacement: "
+              f"{_err(final['adaptive'], final['substep'])}")
+    if args.ref_n:
+        idx = np.arange(args.ref_n)
+        t0 = time.perf_counter()
+        ref, _ = study("substep", args.ref_dt, args.duration, args.workers, args.variants, idx)
+        print(f"reference: fixed {args.ref_dt:.0e} s, variants 0..{args.ref_n - 1}, "
+              f"{time.perf_counter() - t0:.1f} s wall")
+        # the fixed sub-steps converge at first order: x(dt) + (x(dt) - x(4 dt)) / 3 removes the
+        # leading error term (measured over 2 ms: within 8e-5 of a 1 ns solution, 5 ns: 1.2e-4)
+        ref4 = final["substep"][idx] if ("substep" in final and abs(args.dt - 4 * args.ref_dt) < 1e-6 * args.dt) else \
+            study("substep", 4 * args.ref_dt, args.duration, args.workers, args.variants, idx)[0]
+        refx = ref + (ref - ref4) / 3.0
+        print(f"  extrapolated reference vs fixed {args.ref_dt:.0e} s: {_err(ref, refx)}")
+        for integ in integs:
+            print(f"  {integ} vs fixed {args.ref_dt:.0e} s: {_err(final[integ][idx], ref)}; "
+                  f"vs extrapolated: {_err(final[integ][idx], refx)}")
     if args.verify:
-        ref = study(5e-9, args.verify, args.workers)
-        got = study(args.dt, args.verify, args.workers)
-        err = np.max(np.hypot(*(got - ref).T) / np.hypot(*ref.T))
-        print(f"verification over {args.verify} s: max |final position - 5 ns solution| / displacement = {err:.2e}")
+        ref, _ = study("substep", args.ref_dt, args.verify, args.workers, args.variants)
+        for integ in integs:
+            got, _ = study(integ, args.dt, args.verify, args.workers, args.variants)
+            print(f"verification over {args.verify} s, {integ} vs fixed {args.ref_dt:.0e} s: {_err(got, ref)}")
 
 
 if __name__ == "__main__":

@@ -323,7 +323,13 @@ class ChevBot2D(Block):
     heading change is ~1e-5 rad per 2 ms and of the opposite sign).
 
     Sub-steps: as :class:`ChevBot1D` (``dt_internal``); Algorithm 4-1's ``eps`` is not used in 2D
-    (the implicit solver sticks contacts exactly). Friction parameters have shape (3,):
+    (the implicit solver sticks contacts exactly). ``integrator="adaptive"`` (constructor; decision
+    D16) replaces the fixed sub-steps by error-controlled ones (:mod:`plants.chevbot_adaptive`:
+    step doubling with Richardson extrapolation inside a contact mode, bisection onto every
+    stick/slip, slip-reversal and lift-off transition) with the parameters ``atol_x`` (m),
+    ``atol_v`` (m/s), ``dt_min``, ``dt_max`` (s), the state ``dt_next`` (the sub-step the next
+    master step starts with) and the locals ``work`` (sub-step evaluations in the last step) and
+    ``work_stats``; ``dt_internal`` is then unused. Friction parameters have shape (3,):
     [foot 11, foot 12, dimple]. ``stuck``, ``normal``, ``liftoff`` (shape (3,), same order)
     describe the last sub-step (at ``t0``: weights only).
     """
