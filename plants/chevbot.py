@@ -398,7 +398,7 @@ class ChevBot2D(Block):
         if integrator == "adaptive":
             self.declare("atol_x", Parameter(1e-12, unit="m", min=0.0,
                                              description="adaptive: position tolerance per step"))
-            self.declare("atol_v", Parameter(3e-8, unit="m/s", min=0.0,
+            self.declare("atol_v", Parameter(2e-8, unit="m/s", min=0.0,
                                              description="adaptive: velocity tolerance per step"))
             self.declare("dt_min", Parameter(2.5e-9, unit="s", min=1e-15,
                                              description="adaptive: smallest sub-step (transitions)"))
