@@ -27,7 +27,19 @@ Tolerances: ``atol_x`` on the frame position and the spring separation (m), ``at
 heading, ``atol_v`` on the velocities (m/s); the feet body's angular velocity is left out of the
 norm (with the printed inertia it is a quasi-static value that the implicit friction solve sets
 within one sub-step). Friction never adds energy in any accepted sub-step; the extrapolated value
-is a combination of two such states and is accepted only when they agree to the tolerance.
+is a combination of two such states and is accepted only when they agree to the tolerance
+(tests/test_plants_chevbot_adaptive.py checks that the energy never increases).
+
+Measured (decision D16; Fig. 4-9 setting, first 4 of the 16 friction variants, final frame
+positions relative to the displacement): over 2 ms against a 1 ns fixed-step solution, adaptive
+(defaults) 3.5e-4 at 46 sub-step evaluations per us, fixed 20 ns 6.4e-4 at 50, fixed 10 ns 4.1e-4
+at 100, fixed 5 ns 1.2e-4 at 200; over 0.1 s against 5 ns, adaptive 7.3e-3 (median 2.7e-3),
+fixed 20 ns 8.9e-3 (median 4.0e-3); against the Richardson extrapolation of the 5 ns and 20 ns
+solutions (within 8e-5 of 1 ns over 2 ms) adaptive 4.4e-3, fixed 20 ns 1.2e-2. One evaluation
+costs ~1.25x a fixed sub-step (copies and checks), so at equal wall time the adaptive
+integrator is about twice as accurate as 20 ns fixed steps, not faster: the motion is a residual
+of many sub-nanometre stick/slip events of the feet (the actuator force exceeds every friction
+force ~4000x), so the mode changes, not the smooth flow, limit the step.
 """
 
 from __future__ import annotations
