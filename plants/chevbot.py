@@ -324,7 +324,7 @@ class ChevBot2D(Block):
 
     Sub-steps: as :class:`ChevBot1D` (``dt_internal``); Algorithm 4-1's ``eps`` is not used in 2D
     (the implicit solver sticks contacts exactly). ``integrator="adaptive"`` (constructor; decision
-    D16) replaces the fixed sub-steps by error-controlled ones (:mod:`plants.chevbot_adaptive`:
+    D23) replaces the fixed sub-steps by error-controlled ones (:mod:`plants.chevbot_adaptive`:
     step doubling with Richardson extrapolation inside a contact mode, bisection onto every
     stick/slip, slip-reversal and lift-off transition) with the parameters ``atol_x`` (m),
     ``atol_v`` (m/s), ``dt_min``, ``dt_max`` (s), the state ``dt_next`` (the sub-step the next

@@ -30,7 +30,7 @@ within one sub-step). Friction never adds energy in any accepted sub-step; the e
 is a combination of two such states and is accepted only when they agree to the tolerance
 (tests/test_plants_chevbot_adaptive.py checks that the energy never increases).
 
-Measured (decision D16; Fig. 4-9 setting, first 4 of the 16 friction variants, final frame
+Measured (decision D23; Fig. 4-9 setting, first 4 of the 16 friction variants, final frame
 positions relative to the displacement): over 2 ms against a 1 ns fixed-step solution, adaptive
 (defaults) 3.5e-4 at 46 sub-step evaluations per us, fixed 20 ns 6.4e-4 at 50, fixed 10 ns 4.1e-4
 at 100, fixed 5 ns 1.2e-4 at 200; over 0.1 s against 5 ns, adaptive 7.3e-3 (median 2.7e-3),
