@@ -344,6 +344,14 @@ class ChevBot2D(Block):
                 m11=s.m11, m12=s.m12, m2=s.m2, I=s.I)
         require(s, np.all(s.mu_d <= s.mu_s, axis=-1), "mu_d <= mu_s (each contact)",
                 mu_d=s.mu_d, mu_s=s.mu_s)
+        if self.integrator == "substep":
+            # the fixed sub-step must resolve the CTA spring mode (feet m11 + m12 against the frame
+            # m2): beyond 1/omega the contact solve is outside its range (and at 10 us it divides by 0)
+            m1 = s.m11 + s.m12
+            inv_omega = np.sqrt(m1 * s.m2 / (m1 + s.m2) / np.maximum(s.k, 1e-300))
+            require(s, s.dt_internal <= inv_omega, "dt_internal <= 1/omega of the CTA spring mode "
+                    "(sqrt(m_red / k)); use integrator='adaptive' for larger steps",
+                    dt_internal=s.dt_internal, one_over_omega=inv_omega)
 
     F = Input(None, unit="N", description="CTA force along the body axis")
     F_lat = Input(0.0, unit="N", description="lateral actuator force component (body frame)")

@@ -152,6 +152,14 @@ def test_internal_step_parameter_warned(capsys, tmp_path, monkeypatch):
     assert rc == 0 and "body.dt_internal = 5e-09 s implies about 2e+03 internal steps" in err
 
 
+def test_chevbot_2d_substep_too_coarse_for_its_spring_mode_is_refused(capsys, tmp_path):
+    # found: body.dt_internal=1e-5 divided by zero inside the compiled two-contact solve
+    rc, _, err = run_cli(["run", "chevbot_2d", "--duration", "1e-4", "--set", "body.dt_internal=1e-5",
+                          "--out", tmp_path / "o", "--no-plot", "--quiet"], capsys)
+    assert rc == 2 and "dt_internal <= 1/omega of the CTA spring mode" in err and "1.18" in err
+    assert "ZeroDivisionError" not in err
+
+
 # ------------------------------------------------------------------------------------ model errors
 def test_error_in_output_during_initialize_names_block_method_time(capsys, tmp_path):
     out = tmp_path / "o"
