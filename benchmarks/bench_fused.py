@@ -32,12 +32,12 @@ from plants.fused_kernels import first_order  # noqa: E402
 from plants.systems.chevbot import chevbot_1d  # noqa: E402
 
 
-@njit(cache=True)
-
 def median_s(fn, repeats):
     """Median wall time [s] of ``repeats`` calls of ``fn()``."""
     return median_time(fn, repeats)[0]
 
+
+@njit(cache=True)
 def plain_loop(k_end, H, T, L, gain, E_peak, K, tau, kb, par, st):
     """The hand-written floor (see the module docstring); returns the final centre of mass."""
     xa = 0.0

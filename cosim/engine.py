@@ -322,7 +322,29 @@ class Engine:
         steps = 0
         k_g = k_grid + ((k - k_grid) // H + 1) * H           # first grid point after k
         name, where, t = None, "step", k * TICK
+        runner = self._fixed_runner(plan, rec)
         try:
+            if runner is not None:
+                # a one-block diagram whose block runs many steps in one call (decision D16)
+                name = plan[0][5]
+                r = runner(k, k_end, H, k_g, rec, bool(finite))
+                if r is not None:
+                    k_r, due, reached, n_steps = r
+                    steps += n_steps
+                    if due == "output":             # the last step ended unusually: finish it here
+                        t1 = k_r * TICK
+                        if reached is not None and _early(reached, t1):
+                            raise EarlyReturn(name, float(reached))
+                        where = "output"
+                        plan[0][2](plan[0][3], t1)
+                    self.k = k = k_r
+                    if due:
+                        self.check_outputs(k * TICK)
+                        if rec is not None and k == rec.next:
+                            name = None
+                            rec.take(k)
+                    k_g = k_grid + ((k - k_grid) // H + 1) * H
+                    k_rec = rec.next if rec is not None else big
             while k < k_end:
                 k_next = k_g if k_g < k_end else k_end
                 if k_rec < k_next:
@@ -372,6 +394,17 @@ class Engine:
             raise
         self.stats["block_steps"] += steps
         return k
+
+    def _fixed_runner(self, plan, rec):
+        """The compiled fixed-step runner of a one-block diagram without connections, when its
+        block offers one (``block.fixed_step_runner(ctx, name)``, decision D16) and the run is not
+        paced record point by record point; else None."""
+        if len(plan) != 1 or plan[0][0] or plan[0][4] or (rec is not None and getattr(rec, "paced", True)):
+            return None
+        make = getattr(self._blocks[plan[0][5]], "fixed_step_runner", None)
+        if make is None or not self.diagram.gs_outputs_final:
+            return None
+        return make(plan[0][3], plan[0][5])
 
     def jacobi_step(self, k: int, k1: int):
         """One macro step from tick k to k1: every block sees its inputs at the step's start, then

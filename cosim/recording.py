@@ -428,12 +428,27 @@ class RecordPoints:
         self.k_end = origin
         self.next = math.inf
         self.on_take = on_take
+        self.paced = False       # the run is paced to the wall clock at every point (no bulk takes)
         self._grid = origin + self.every
 
     def until(self, k_end: int):
         """Record points up to (and at) ``k_end``, the end of the next advance."""
         self.k_end = k_end
         self.next = min(self._grid, k_end) if k_end > self.recorder.last_tick else math.inf
+
+    def take_rows(self, ticks, values):
+        """Record the points ``ticks`` (ascending, each a point of this grid) at once from
+        ``values``, one array (rows, n, *shape) per recorded signal: the same rows as
+        :meth:`take` at each of them (``on_take`` is called once, for the last)."""
+        if not len(ticks):
+            return
+        self.recorder.record_rows(ticks, values)
+        k = int(ticks[-1])
+        if self._grid <= k:             # the loop of take, in one step
+            self._grid += ((k - self._grid) // self.every + 1) * self.every
+        self.next = min(self._grid, self.k_end) if k < self.k_end else math.inf
+        if self.on_take is not None:
+            self.on_take(k)
 
     def take(self, k: int):
         self.recorder.record_tick(k)
@@ -452,6 +467,9 @@ class Recorder:
     def __init__(self, getters: list, specs: list[SignalSpec], n: int, stream_path=None, meta=None,
                  chunk: int | None = None, flush_seconds: float = FLUSH_SECONDS):
         self.getters = getters
+        #: per spec, the (block, variable) it reads, or None (set by the simulator; lets compiled
+        #: loops record in bulk through :meth:`record_rows`)
+        self.sources: list | None = None
         self.specs = specs
         self.n = n
         width = sum(s.width for s in specs) * n + 2
@@ -497,6 +515,26 @@ class Recorder:
             self._new_chunk()
         elif self.writer is not None and _time.monotonic() - self._last_flush >= self.flush_seconds:
             self.flush()
+
+    def record_rows(self, ticks, values):
+        """:meth:`record_tick` for many ticks at once; ``values`` holds one array
+        (rows, n, *shape) per signal, in the order of the specs."""
+        r, a = len(ticks), 0
+        while a < r:
+            i = self._i
+            m = min(r - a, self.chunk - i)
+            self._ticks[i:i + m] = ticks[a:a + m]
+            for buf, v in zip(self._bufs, values):
+                buf[i:i + m] = v[a:a + m]
+            self._i = i = i + m
+            a += m
+            self.last_tick = int(ticks[a - 1])
+            if i == self.chunk:
+                self.flush()
+                self._full.append((self._ticks, self._bufs))
+                self._new_chunk()
+            elif self.writer is not None and _time.monotonic() - self._last_flush >= self.flush_seconds:
+                self.flush()
 
     def flush(self):
         """Write the rows not yet on disk."""

@@ -247,6 +247,17 @@ class Simulator:
         dd = ctx.__dict__
         return (lambda: dd[var_name]), block.variables[var_name]
 
+    def _source(self, name: str):
+        """(block, variable) of a recorded top-level block variable, else None."""
+        d = self.diagram
+        if name in d.exported_outputs:
+            return None
+        blk, _, var = name.partition(".")
+        block = d.blocks.get(blk)
+        if block is None or isinstance(block, Diagram) or var not in block.variables:
+            return None
+        return blk, var
+
     def record_bytes(self, rows: int) -> int:
         """Memory [bytes] of ``rows`` record points of the chosen signals, in memory."""
         width = sum(max(1, int(np.prod(self._getter(nm)[1].shape, dtype=int))) for nm in self._record_names)
@@ -287,6 +298,7 @@ class Simulator:
         if self._single:
             meta["block"] = self._single    # a single block: signals carry its variables' names
         self.recorder = Recorder(getters, specs, self.n, self.stream_path, meta=meta)
+        self.recorder.sources = [self._source(name) for name in self._record_names]
         try:
             self.master.configure(self.engine)       # loop options hold during initialization too
             with _fp_guard():
@@ -368,6 +380,7 @@ class Simulator:
                     bar.refresh()
                     last[0] = now
         pts.on_take = on_take if (bar is not None or pacer is not None or stoppers) else None
+        pts.paced = pacer is not None
         pts.until(k_end)
         run.k_final = k_end
         try:

@@ -534,6 +534,12 @@ class FmuBlock(CoSimulation, ModelExchange, Block):
         """Only model-exchange FMUs announce time events (co-simulation FMUs handle them inside)."""
         return self.interface == "me"
 
+    def fixed_step_runner(self, s, name):
+        """The engine's hook for a one-block diagram on a fixed grid: many co-simulation steps in
+        one call into compiled code (:mod:`fmus._steploop`), or None where it does not apply."""
+        from ._steploop import make_runner
+        return make_runner(self, s, name)
+
     def next_event(self, s, t):
         if self.interface != "me":
             return None
