@@ -261,9 +261,10 @@ def _plan(d, eng) -> _Plan:
     hist = [None] * len(hist_index)
     for key, i in hist_index.items():
         hist[i] = key
-    # a block nobody reads from, whose outputs depend on its state only (no feed-through), needs
-    # its outputs only where they are recorded: they are pure functions of (t, state)
-    consumed = {c.src.block for c in d.connections} | {ex.src.block for ex in d.exported_outputs.values()}
+    # a block no connection reads from, whose outputs depend on its state only (no feed-through),
+    # needs its outputs only where they are recorded (exported outputs included): they are pure
+    # functions of (t, state)
+    consumed = {c.src.block for c in d.connections}
     lazy = {name for name, blk in d.blocks.items()
             if name not in consumed and all(v.depends_on == () for v in blk.outputs.values())}
     return _Plan(list(d.blocks), kernels, slots, S, pulls, hist, list(d.step_order),
@@ -294,7 +295,8 @@ def _gen_source(plan: _Plan, rec_slots_len: int) -> str:
     w("        kr_next = min(k_end, k_rec0 + ((kr - k_rec0) // k_rec + 1) * k_rec)")
     w("        k = kt_eng")
     w("        while k < kr_next:")
-    w("            k_next = min(kr_next, k_grid + (floordiv_nonneg(k - k_grid, H) + 1) * H)")
+    w("            k_on_grid = k_grid + (floordiv_nonneg(k - k_grid, H) + 1) * H")
+    w("            k_next = min(kr_next, k_on_grid)")
     # events
     ev_blocks = [name for name in plan.names if plan.kernels[name].event is not None]
     w("            at_event = False")
@@ -368,17 +370,20 @@ def _gen_source(plan: _Plan, rec_slots_len: int) -> str:
             w(f"{ind}for i in range(n):")
             w(f"{ind}    ST{b}(t, h, i, X{b}, P{b}, IP{b}, U{b}, DU{b})")
 
+    def gs_step(ind):
+        for name in plan.step_order:
+            pull(name, "t", ind)
+            step(name, ind)
+            output(name, "t1", ind)
+        if not plan.gs_final:
+            for name in plan.output_plan:
+                pull(name, "t1", ind)
+                output(name, "t1", ind)
+        w(f"{ind}pass")
+
     # Gauss-Seidel step
     w("            if not at_event:")
-    for name in plan.step_order:
-        pull(name, "t", " " * 16)
-        step(name, " " * 16)
-        output(name, "t1", " " * 16)
-    if not plan.gs_final:
-        for name in plan.output_plan:
-            pull(name, "t1", " " * 16)
-            output(name, "t1", " " * 16)
-    w("                pass")
+    gs_step(" " * 16)
     # Jacobi step (at an event)
     w("            else:")
     for name in plan.names:
@@ -393,6 +398,26 @@ def _gen_source(plan: _Plan, rec_slots_len: int) -> str:
     w("                pass")
     w("            t_eng = t1")
     w("            k = k_next")
+    # from a grid point on, plain Gauss-Seidel steps of H follow until the next record point or
+    # the step before the next event: no event check, no grid arithmetic per step (the same steps
+    # and float operations as above)
+    w("            if k == k_on_grid:")
+    w("                lim = kr_next")
+    if ev_blocks:
+        w("                ee = ev_cache[1]")
+        w("                if ee != NO_EVENT:")
+        w("                    if k >= ee:")        # the next event is not known yet
+        w("                        lim = k")
+        w("                    elif ee - 1 < lim:")
+        w("                        lim = ee - 1")
+    w("                while k + H <= lim:")
+    w("                    k_next = k + H")
+    w("                    t = k * TICK")
+    w("                    h = k_next * TICK - t")
+    w("                    t1 = t + h")
+    gs_step(" " * 20)
+    w("                    t_eng = t1")
+    w("                    k = k_next")
     # record (outputs of lazy sinks computed here, at the time of the last step's end)
     for name in plan.names:
         if name in plan.lazy:

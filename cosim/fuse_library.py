@@ -9,27 +9,27 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def const_output(t, i, X, P, IP, U, Y, yo):
     """Constant: y = value."""
     for j in range(P.shape[1]):
         Y[i, yo + j] = P[i, j]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def gain_output(t, i, X, P, IP, U, Y, yo):
     """Gain: y = k u."""
     for j in range(U.shape[1]):
         Y[i, yo + j] = P[i, 0] * U[i, j]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def state_output(t, i, X, P, IP, U, Y, yo):
     """y = x (FirstOrder)."""
     Y[i, yo] = X[i, 0]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def first_order_step(t, h, i, X, P, IP, U, DU):
     """FirstOrder: exact response to u + du r over the step (P = K, tau)."""
     K, tau = P[i, 0], P[i, 1]
@@ -60,7 +60,7 @@ def floordiv_nonneg(a, b):
 _OFF = 4
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _expm_small(M, out):
     """exp(M) of a small square matrix: scaling and squaring with an order-18 Taylor series."""
     n = M.shape[0]
@@ -87,7 +87,7 @@ def _expm_small(M, out):
         out[:, :] = out @ out
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _disc(i, P, h, Phi, G0, G1):
     nx, m = int(P[i, 0]), int(P[i, 1])
     p = int(P[i, 2])
@@ -112,7 +112,7 @@ def _disc(i, P, h, Phi, G0, G1):
             G1[c, r] = h * E[r, nx + m + c]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def ss_output(t, i, X, P, IP, U, Y, yo):
     """y = C x + D u."""
     nx, m, p = int(P[i, 0]), int(P[i, 1]), int(P[i, 2])
@@ -128,7 +128,7 @@ def ss_output(t, i, X, P, IP, U, Y, yo):
         Y[i, yo + j] = acc + dd
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def ss_step(t, h, i, X, P, IP, U, DU):
     """x+ = Phi x + G0 u + G1 du, exact for the held or ramping input."""
     nx, m = int(P[i, 0]), int(P[i, 1])
@@ -165,7 +165,7 @@ def ss_step(t, h, i, X, P, IP, U, DU):
         X[i, j] = x[j]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def sum_output(t, i, X, P, IP, U, Y, yo):
     """Sum: y = sum_r sign_r u_r (P = signs, IP[i, 0] = elements per input)."""
     size = IP[i, 0]

@@ -45,7 +45,7 @@ def _p_avg(i, P, U):
     return pa
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def laser_output(t, i, X, P, IP, U, Y, yo):
     K = IP[i, lt.T_K]
     R = int(P[i, 8])
@@ -63,7 +63,7 @@ def laser_output(t, i, X, P, IP, U, Y, yo):
     Y[i, yo + 3 + 2 * R] = X[i, 1]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def laser_step(t, h, i, X, P, IP, U, DU):
     k0 = int(math.floor(t / TICK + 0.5))
     k1 = int(math.floor((t + h) / TICK + 0.5))
@@ -73,7 +73,7 @@ def laser_step(t, h, i, X, P, IP, U, DU):
     X[i, 1] = X[i, 1] + open_ * starts
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def laser_event(k, i, X, P, IP):
     e = lt.next_edge(k, IP, i)
     return NO_EVENT if e == lt.BIG else e
@@ -129,13 +129,13 @@ def first_order(x, u, du, G, tau, h):
 
 
 # P: K, tau, k
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def fo_output(t, i, X, P, IP, U, Y, yo):
     Y[i, yo] = X[i, 0]
     Y[i, yo + 1] = P[i, 2] * X[i, 0]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def fo_step(t, h, i, X, P, IP, U, DU):
     X[i, 0] = first_order(X[i, 0], U[i, 0], DU[i, 0], P[i, 0], P[i, 1], h)
 
@@ -151,13 +151,13 @@ def first_order_kernel(block, s):
 
 
 # P: G, tau, T_inf
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def lumped_output(t, i, X, P, IP, U, Y, yo):
     Y[i, yo] = P[i, 2] + X[i, 0]
     Y[i, yo + 1] = X[i, 0]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def lumped_step(t, h, i, X, P, IP, U, DU):
     X[i, 0] = first_order(X[i, 0], U[i, 0], DU[i, 0], P[i, 0], P[i, 1], h)
 
@@ -174,7 +174,7 @@ def lumped_kernel(block, s):
 
 # ================================================================================== CTA
 # P: alpha, L, L sin(theta), L cos(theta), k
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def cta_output(t, i, X, P, IP, U, Y, yo):
     L = P[i, 1]
     dL = P[i, 0] * L * U[i, 0]
@@ -197,7 +197,7 @@ def cta_kernel(block, s):
 
 # ================================================================================== ChevBot 1D
 # X: u1, u2, v1, v2, z (2), vz (2), contact_out (8); P: packed P1D; IP: printed, flight
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def body1d_output(t, i, X, P, IP, U, Y, yo):
     m1, m2, hd, l0 = P[i, 0], P[i, 1], P[i, 4], P[i, 5]
     D0 = math.sqrt(l0 * l0 - hd * hd)
@@ -220,9 +220,35 @@ def body1d_output(t, i, X, P, IP, U, Y, yo):
         Y[i, yo + 17] = X[i, 5]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def body1d_step(t, h, i, X, P, IP, U, DU):
     body1d_advance(X, i, P, i, U[i, 0], DU[i, 0], h, IP[i, 0] != 0, IP[i, 1] != 0)
+
+
+# the same with the structural options (part of the kernel key) as constants, which the compiler
+# folds into the sub-step loop
+@njit(cache=True, inline="always")
+def body1d_step_ff(t, h, i, X, P, IP, U, DU):
+    body1d_advance(X, i, P, i, U[i, 0], DU[i, 0], h, False, False)
+
+
+@njit(cache=True, inline="always")
+def body1d_step_tf(t, h, i, X, P, IP, U, DU):
+    body1d_advance(X, i, P, i, U[i, 0], DU[i, 0], h, True, False)
+
+
+@njit(cache=True, inline="always")
+def body1d_step_ft(t, h, i, X, P, IP, U, DU):
+    body1d_advance(X, i, P, i, U[i, 0], DU[i, 0], h, False, True)
+
+
+@njit(cache=True, inline="always")
+def body1d_step_tt(t, h, i, X, P, IP, U, DU):
+    body1d_advance(X, i, P, i, U[i, 0], DU[i, 0], h, True, True)
+
+
+_BODY1D_STEPS = {(False, False): body1d_step_ff, (True, False): body1d_step_tf,
+                 (False, True): body1d_step_ft, (True, True): body1d_step_tt}
 
 
 def body1d_kernel(block, s):
@@ -244,5 +270,6 @@ def body1d_kernel(block, s):
         if block.flight:
             ctx.z, ctx.vz = xf[:, 4:6].copy(), xf[:, 6:8].copy()
         ctx.contact_out = xf[:, 8:16].copy()
+    step = _BODY1D_STEPS[(bool(block.printed_signs), bool(block.flight))]
     return FusedKernel((("F", 1),), outs, x, np.ascontiguousarray(s.par), ip, body1d_output,
-                       body1d_step, writeback=writeback, key=(block.printed_signs, block.flight))
+                       step, writeback=writeback, key=(block.printed_signs, block.flight))
