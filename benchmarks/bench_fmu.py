@@ -14,7 +14,10 @@ co-simulation step needs: set the input, doStep, get the output.
                       at every step (what the built-in systems do)
 * ``FmuBlock master`` ``Simulator`` + ``GaussSeidel`` advancing the FmuBlock (everything the engine
                       does per step: input pull, step, output, finiteness check; recording every
-                      1000 steps)
+                      1000 steps). A one-FMU diagram runs in the compiled fixed-step loop of
+                      ``fmus._steploop`` (many steps per ctypes call, same FMI calls and results)
+* ``no C loop, every`` / ``no C loop, end``  the master with that loop switched off (the engine's
+                      Python loop around one helper call per step), recorded every step / at the end
 * ``FmuBlock direct`` the block's own ``step`` + ``output`` called in a loop (no master); the block
                       drives its instances through one call into a compiled helper per step
                       (``MICROCOSIM_NO_STEPPER=1`` selects the pure-ctypes fallback)
@@ -139,6 +142,18 @@ def time_master(path, steps, h, n=1, every=1000):
     y = float(sim.result()["lag.y"].ravel()[-1])
     sim.close()
     return dt / steps / n, y
+
+
+def time_master_block_by_block(path, steps, h, every=1):
+    """The master with the compiled fixed-step loop of :mod:`fmus._steploop` switched off: the
+    engine's per-step loop around the block's one-call-per-step helper."""
+    from fmus import _steploop
+    saved = _steploop._tried, _steploop._lib
+    _steploop._tried, _steploop._lib = True, None
+    try:
+        return time_master(path, steps, h, every=every)
+    finally:
+        _steploop._tried, _steploop._lib = saved
 
 
 def time_direct(path, steps, h):
@@ -269,6 +284,8 @@ def main():
             "master rec. end": lambda: time_master(path, a.steps, h, every=a.steps),
             "master rec. every": lambda: time_master(path, a.steps, h, every=1),
             "FmuBlock master": lambda: time_master(path, a.steps, h),
+            "no C loop, every": lambda: time_master_block_by_block(path, a.steps, h, every=1),
+            "no C loop, end": lambda: time_master_block_by_block(path, a.steps, h, every=a.steps),
             "FmuBlock direct": lambda: time_direct(path, a.steps, h),
             "raw ctypes": lambda: time_raw(path, a.steps, h),
             "FmuBlock n=100": lambda: time_master(path, max(200, a.steps // 50), h, n=100),

@@ -4,12 +4,14 @@ against the block-by-block run and a plain hand-written numba loop doing the sam
 The plain loop is the floor: per master step it evaluates the laser level and energy integral
 (the same :mod:`plants.laser_timing` functions), the exact first-order actuator update and the
 body's sub-steps (:func:`plants.chevbot_kernels.body1d_advance`) with the force ramped over the
-step, and keeps the last value of the position -- no scheduling, no recording, no events. Both
+step, and keeps the last value of the position -- no scheduling, no recording, no events. It does
+less than the fused run, which also computes every laser output (power, irradiance, power and
+irradiance on the robot, pulses), keeps the force history for the linear extrapolation and records;
+``plain, same`` is a second hand-written loop that does that work too (``plain_loop_full``). All
 compiled runs are timed after a warm-up (compilation excluded; the fused loop is cached on disk).
 
 Run: ``python benchmarks/bench_fused.py [--repeats 3]``. BLAS threads are pinned to 1; times are
-process CPU time (``time.process_time``, medians), which a shared machine disturbs less than wall
-time.
+wall time (medians of the repeats).
 """
 
 import os
@@ -58,6 +60,40 @@ def plain_loop(k_end, H, T, L, gain, E_peak, K, tau, kb, par, st):
     return (par[0, 0] * st[0, 0] + par[0, 1] * st[0, 1]) / (par[0, 0] + par[0, 1]) + 0.0 * energy
 
 
+@njit(cache=True)
+def plain_loop_full(k_end, H, T, L, gain, P_avg, wx, wy, frac, area, K, tau, kb, par, st, k_rec, rec):
+    """The plain loop doing the fused run's work: every laser output (power, peak irradiance,
+    power and irradiance on the robot, energy and pulses from the level's exact integral), the
+    actuator, the body, the centre of mass recorded every ``k_rec`` ticks into ``rec``."""
+    xa = 0.0
+    F_prev = 0.0
+    energy = 0.0
+    pulses = 0.0
+    a0, b0, c0 = lt.cumulative(0, T, 0, L, 0, gain)
+    k = 0
+    nrec = 0
+    while k < k_end:
+        h = (k + H) * 1e-12 - k * 1e-12
+        a1, b1, c1 = lt.cumulative(k + H, T, 0, L, 0, gain)
+        energy += P_avg * (float(a1 - a0) + (b1 - b0)) * 1e-12
+        pulses += float(c1 - c0)
+        a0, b0, c0 = a1, b1, c1
+        pw = P_avg * lt.level(k + H, T, 0, L, 0, gain)
+        irr = 2.0 * pw / (math.pi * wx * wy)
+        p_robot = pw * frac
+        e_robot = p_robot / area
+        xa = first_order(xa, irr, 0.0, K, tau, h)
+        F = kb * xa
+        body1d_advance(st, 0, par, 0, F_prev, (F - F_prev) / h, h, False, False)
+        F_prev = F
+        k += H
+        if k % k_rec == 0:
+            rec[nrec, 0] = (par[0, 0] * st[0, 0] + par[0, 1] * st[0, 1]) / (par[0, 0] + par[0, 1])
+            rec[nrec, 1] = energy + pulses + e_robot
+            nrec += 1
+    return nrec
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=3)
@@ -65,12 +101,16 @@ def main(argv=None):
     d = chevbot_1d()
     print("ChevBot 1D chain (5 kHz square wave, Table III), one instance, median of", args.repeats)
     print(f"{'step':>7s} {'steps':>8s} {'block-by-block':>16s} {'fused':>12s} {'plain numba':>12s} "
-          f"{'fused/plain':>12s} {'block/fused':>12s}")
+          f"{'fused/plain':>12s} {'block/fused':>12s} {'plain, same':>12s} {'fused/same':>12s} "
+          f"{'fused set-up':>11s} {'per step/same':>12s}")
+    print("(fused set-up: one fused run of 4 steps -- engine, plan, packing, result; 'per step/same' leaves "
+          "it out)")
     for h, t_end, t_block in ((1e-6, 2e-3, 2e-3), (1e-7, 1e-3, 2e-4), (1e-8, 1e-3, 2e-5)):
         steps = int(round(t_end / h))
         rec = dict(record=["body.x"], interval=max(h, 1e-6))
         simulate(d, 4 * h, step=h, fuse=True, **rec)                         # warm-up / compile
         tf = median_s(lambda: simulate(d, t_end, step=h, fuse=True, **rec), args.repeats) / steps
+        t_setup = median_s(lambda: simulate(d, 4 * h, step=h, fuse=True, **rec), args.repeats)
         nb = int(round(t_block / h))
         tb = median_s(lambda: simulate(d, t_block, step=h, **rec), 1) / nb
         # plain loop on the same parameters
@@ -87,10 +127,21 @@ def main(argv=None):
             st = np.zeros((1, 16))
             return plain_loop(K_end, H, ls.timing, ls.level_tab, ls.gain[0], E_peak,
                               ac.K[0], ac.tau[0], ac.k[0], bd.par, st)
+        k_rec = int(round(max(h, 1e-6) / 1e-12))
+        rec_buf = np.zeros((K_end // k_rec + 1, 2))
+
+        def full():
+            st = np.zeros((1, 16))
+            return plain_loop_full(K_end, H, ls.timing, ls.level_tab, ls.gain[0], float(eng.contexts["power"].value[0]),
+                                   0.5 * ls.spot_dx[0], 0.5 * ls.spot_dy[0], ls.frac[0, 0],
+                                   d.blocks["laser"].areas[0], ac.K[0], ac.tau[0], ac.k[0], bd.par, st, k_rec, rec_buf)
         plain()
+        full()
         tp = median_s(plain, args.repeats) / steps
+        tq = median_s(full, args.repeats) / steps
         print(f"{h:7.0e} {steps:8d} {tb * 1e9:13.0f} ns {tf * 1e9:9.1f} ns {tp * 1e9:9.1f} ns "
-              f"{tf / tp:11.2f}x {tb / tf:11.0f}x")
+              f"{tf / tp:11.2f}x {tb / tf:11.0f}x {tq * 1e9:9.1f} ns {tf / tq:11.2f}x {t_setup * 1e3:8.2f} ms "
+              f"{(tf - t_setup / steps) / tq:11.2f}x")
 
 
 if __name__ == "__main__":
