@@ -395,6 +395,24 @@ class Engine:
         self.stats["block_steps"] += steps
         return k
 
+    def run_single_gauss_seidel(self, k: int, k_end: int, H: int, k_grid: int, rec=None) -> int:
+        """The Gauss-Seidel loop of :class:`~cosim.masters.Master` (time events included) handed to
+        the block of a one-block diagram without connections that offers it
+        (``block.gauss_seidel_runner(ctx, name)``, decision D16), unless the run is paced; the
+        runner makes the same calls into the block. Returns the tick it reached (``k`` when no
+        runner takes the run): outputs there are evaluated and checked, its record point is due."""
+        if len(self._blocks) != 1 or self.diagram.connections or (rec is not None and getattr(rec, "paced", True)):
+            return k
+        name = next(iter(self._blocks))
+        make = getattr(self._blocks[name], "gauss_seidel_runner", None)
+        if make is None or not self.diagram.gs_outputs_final:
+            return k
+        runner = make(self.contexts[name], name)
+        if runner is None:
+            return k
+        r = runner(k, k_end, H, k_grid, rec, self)
+        return k if r is None else r
+
     def _fixed_runner(self, plan, rec):
         """The compiled fixed-step runner of a one-block diagram without connections, when its
         block offers one (``block.fixed_step_runner(ctx, name)``, decision D16) and the run is not

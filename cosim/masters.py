@@ -136,6 +136,11 @@ class Master:
                 return
             except EarlyReturn as er:
                 raise _undeclared_early_return(engine, er) from None
+        if self.fast_loop and not may_return_early:
+            # a one-block diagram whose block runs this loop itself (decision D16)
+            k = engine.run_single_gauss_seidel(k, k_end, H, k_grid, None if rec is NO_RECORD else rec)
+            if k == rec.next:
+                rec.take(k)
         while k < k_end:
             k_next = min(k_end, k_grid + ((k - k_grid) // H + 1) * H)
             if rec.next < k_next:

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import ctypes
 import hashlib
+import math
 import os
 import subprocess
 import tempfile
@@ -294,3 +295,102 @@ class _Runner:
             return s._t
         s._t = t + h
         return None
+
+
+class MeRunner:
+    """The engine's hook for a one-block diagram holding one model-exchange FMU instance on the
+    block's fast path (one CVODE integrator, no discrete inputs): the generic Gauss-Seidel loop of
+    :class:`cosim.masters.Master` (grid, record points, time events, the step that ends on an event
+    taken Jacobi-style with its outputs at the tick's time) with every per-step lookup bound once
+    and records gathered for :meth:`~cosim.recording.RecordPoints.take_rows`. Same calls into the
+    block as the generic loop, so results are bit-identical (``tests/test_fmus_steploop.py``)."""
+
+    def __init__(self, block, s, name):
+        self.block, self.s, self.name = block, s, name
+        self.col = {nm: j for j, nm in enumerate(block._fout)}
+        self.cols = None
+
+    def __call__(self, k, k_end, H, k_grid, rec, engine):
+        """Run from tick ``k`` towards ``k_end``; returns the tick reached (outputs evaluated,
+        checked and recorded there), where the generic loop goes on (a termination request, the
+        end). None when the recorded signals are not all outputs of the block."""
+        from cosim.engine import _cause
+        from cosim.timebase import TICK, to_ticks
+        blk, s, name = self.block, self.s, self.name
+        cols = _Runner._columns(self, rec) if rec is not None else []
+        if cols is None:
+            return None
+        d = s.__dict__
+        step_fn, out_fn = s._fast
+        next_event = blk.next_event
+        Y = s._Y
+        check = engine.check_outputs
+        stats = engine.stats
+        recording = rec is not None
+        k_rec = rec.next if recording else math.inf
+        rows_t, rows_y = [], []
+        try:
+            while k < k_end and s._fast is not None:
+                try:
+                    te = next_event(s, k * TICK)
+                except Exception as exc:
+                    raise engine._fail(exc, name, "next_event", k * TICK) from _cause(exc)
+                k_next = min(k_end, k_grid + ((k - k_grid) // H + 1) * H)
+                if k_rec < k_next:
+                    k_next = k_rec
+                t = k * TICK
+                at_event = False
+                if te is not None:
+                    kt = to_ticks(float(te))
+                    if k < kt <= k_next:
+                        k_next, at_event = kt, True
+                h = (k_next - k) * TICK
+                try:
+                    step_fn(t, h)
+                except Exception as exc:
+                    raise engine._fail(exc, name, "step", t) from _cause(exc)
+                if s._stop_requested is not None:
+                    s._fast = None
+                stats["block_steps"] += 1
+                t1 = k_next * TICK if at_event else t + h
+                try:
+                    out_fn(t1) if s._fast is not None else blk.output(s, t1)
+                except Exception as exc:
+                    raise engine._fail(exc, name, "output", t1) from _cause(exc)
+                engine.k = k = k_next
+                check(k * TICK)
+                if k == k_rec:
+                    if s._stop_requested is not None:       # the generic loop records and stops
+                        break
+                    rows_t.append(k)
+                    rows_y.append(Y.copy())
+                    if len(rows_t) == CHUNK_ROWS:
+                        self._flush(rec, rows_t, rows_y, cols)
+                    k_rec = _next_point(rec, k)
+        finally:
+            if rows_t:
+                self._flush(rec, rows_t, rows_y, cols)
+        del d
+        return k
+
+    @staticmethod
+    def _flush(rec, rows_t, rows_y, cols):
+        Ys = np.stack(rows_y)
+        rec.take_rows(np.array(rows_t, np.int64), [Ys[:, :, c].copy() for c in cols])
+        rows_t.clear()
+        rows_y.clear()
+
+
+def _next_point(rec, k):
+    """``rec.next`` after a take at tick ``k`` (RecordPoints' rule), without taking it yet."""
+    grid = rec._grid
+    if grid <= k:
+        grid += ((k - grid) // rec.every + 1) * rec.every
+    return min(grid, rec.k_end) if k < rec.k_end else math.inf
+
+
+def make_me_runner(block, s, name):
+    """:class:`MeRunner` for ``block`` on ``s``, or None where it does not apply."""
+    if block.interface != "me" or s.n != 1 or s._fast is None or s._stop_requested is not None:
+        return None
+    return MeRunner(block, s, name)

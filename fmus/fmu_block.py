@@ -540,6 +540,12 @@ class FmuBlock(CoSimulation, ModelExchange, Block):
         from ._steploop import make_runner
         return make_runner(self, s, name)
 
+    def gauss_seidel_runner(self, s, name):
+        """The engine's hook for a one-block diagram with time events (model exchange): the
+        Gauss-Seidel loop with its lookups bound once (:mod:`fmus._steploop`), or None."""
+        from ._steploop import make_me_runner
+        return make_me_runner(self, s, name)
+
     def next_event(self, s, t):
         if self.interface != "me":
             return None

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from cosim import GaussSeidel, Simulator, simulate
-from cosim.errors import NonFiniteError
+from cosim.errors import NonFiniteError, SimulationError
 from cosim.recording import Result
 from fmus import FmuBlock, SymbolicBlock, export_native
 from fmus import _steploop
@@ -129,3 +129,64 @@ def test_not_taken_for_other_recordings(fmus_, spy):
     res, _ = _run(fmus_["lag"], 0.01, 1e-4, spy, record=["m.y", "m.u"])
     assert spy.taken == [False]
     assert res["u"].shape == (101, 1)
+
+
+@pytest.fixture
+def me_spy(monkeypatch):
+    """Counts the model-exchange runs the block's own loop took; ``off()`` switches it off."""
+    calls = []
+    orig = _steploop.MeRunner.__call__
+
+    def counted(self, *a):
+        calls.append(True)              # before: the run may end in an error
+        r = orig(self, *a)
+        calls[-1] = r is not None
+        return r
+    monkeypatch.setattr(_steploop.MeRunner, "__call__", counted)
+
+    class Spy:
+        taken = calls
+
+        @staticmethod
+        def off():
+            monkeypatch.setattr(_steploop, "make_me_runner", lambda *a: None)
+    return Spy
+
+
+@pytest.mark.parametrize("model,t_end,step,interval", [
+    ("VanDerPol", 3.0, 0.01, None),
+    ("BouncingBall", 3.0, 0.01, 0.07),            # state events inside steps, off-grid record points
+    ("lag", 0.5, 0.01, None),
+])
+def test_model_exchange_loop_is_bit_identical(fmus_, me_spy, model, t_end, step, interval):
+    def run():
+        sim = Simulator(FmuBlock(fmus_[model], name="m", interface="me", rtol=1e-9), step=step,
+                        interval=interval, progress=False)
+        try:
+            sim.initialize(0.0)
+            sim.advance_to(0.4 * t_end)
+            sim.advance_to(t_end)
+            return sim.result(), dict(sim.engine.stats)
+        finally:
+            sim.close()
+    fast, st_fast = run()
+    assert me_spy.taken and all(me_spy.taken)
+    me_spy.off()
+    ref, st_ref = run()
+    _same(fast, ref)
+    assert st_fast["block_steps"] == st_ref["block_steps"]
+
+
+def test_model_exchange_loop_reports_failure_like_the_block_run(fmus_, me_spy):
+    """Dahlquist with k = -800: CVODE gives up; the same error (block, time) and partial result."""
+    errs = []
+    for off in (False, True):
+        if off:
+            me_spy.off()
+        with pytest.raises(SimulationError) as ei:
+            simulate(FmuBlock(fmus_["Dahlquist"], name="m", interface="me"), 5.0, step=0.01,
+                     values={"k": -800.0}, interval=0.05)
+        errs.append(ei.value)
+    assert me_spy.taken
+    assert str(errs[0]) == str(errs[1]) and errs[0].time == errs[1].time
+    _same(errs[0].result, errs[1].result)
