@@ -486,12 +486,15 @@ def _load_cached(src, key, funcs, refs):
     return mod.fused_loop
 
 
-def _compile(plan: _Plan):
+def _compile(plan: _Plan, single: bool = False):
     """The compiled loop for this plan: generated source written to the cache directory (keyed by
     the source and the kernels' source files) and imported, so numba's on-disk cache applies and
-    later processes skip the compilation."""
+    later processes skip the compilation. ``single``: one instance, so every loop over the
+    instances has the constant trip count 1 (the compiler then drops it and folds the row index)."""
     import importlib.util
     src = _gen_source(plan, 0)
+    if single:
+        src = src.replace("for i in range(n):", "for i in range(1):")
     funcs = {}
     for b, name in enumerate(plan.names):
         k = plan.kernels[name]
@@ -610,7 +613,7 @@ def simulate_fused(system, t_end: float, *, step: float, t0: float = 0.0, n: int
             j += size
         arrays += [np.ascontiguousarray(k.x, dtype=np.float64), np.ascontiguousarray(k.p, dtype=np.float64),
                    np.ascontiguousarray(k.ip, dtype=np.int64), U, np.zeros_like(U)]
-    fn = _compile(plan)
+    fn = _compile(plan, single=N == 1)
     k0, k_end, H = to_ticks(t0), to_ticks(t_end), to_ticks(step)
     span = max(t_end - t0, 1e-300)
     k_rec = to_ticks(interval if interval else span / 1000.0)
