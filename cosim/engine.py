@@ -404,10 +404,12 @@ class Engine:
         if len(self._blocks) != 1 or self.diagram.connections or (rec is not None and getattr(rec, "paced", True)):
             return k
         name = next(iter(self._blocks))
-        make = getattr(self._blocks[name], "gauss_seidel_runner", None)
+        blk = self._blocks[name]
+        # looked up on the class: a block wrapped by the contract checks (cosim.checks) is not offered
+        make = getattr(type(blk), "gauss_seidel_runner", None)
         if make is None or not self.diagram.gs_outputs_final:
             return k
-        runner = make(self.contexts[name], name)
+        runner = make(blk, self.contexts[name], name)
         if runner is None:
             return k
         r = runner(k, k_end, H, k_grid, rec, self)
@@ -419,10 +421,11 @@ class Engine:
         paced record point by record point; else None."""
         if len(plan) != 1 or plan[0][0] or plan[0][4] or (rec is not None and getattr(rec, "paced", True)):
             return None
-        make = getattr(self._blocks[plan[0][5]], "fixed_step_runner", None)
+        blk = self._blocks[plan[0][5]]
+        make = getattr(type(blk), "fixed_step_runner", None)      # class: not behind cosim.checks
         if make is None or not self.diagram.gs_outputs_final:
             return None
-        return make(plan[0][3], plan[0][5])
+        return make(blk, plan[0][3], plan[0][5])
 
     def jacobi_step(self, k: int, k1: int):
         """One macro step from tick k to k1: every block sees its inputs at the step's start, then

@@ -190,3 +190,10 @@ def test_model_exchange_loop_reports_failure_like_the_block_run(fmus_, me_spy):
     assert me_spy.taken
     assert str(errs[0]) == str(errs[1]) and errs[0].time == errs[1].time
     _same(errs[0].result, errs[1].result)
+
+
+def test_not_taken_under_contract_checks(fmus_, spy, me_spy):
+    """check=True wraps every block call: the compiled loops stay out of the way."""
+    simulate(FmuBlock(fmus_["VanDerPol"], name="m"), 0.1, step=0.01, check=True)
+    simulate(FmuBlock(fmus_["VanDerPol"], name="m", interface="me"), 0.1, step=0.01, check=True)
+    assert spy.taken == [] and me_spy.taken == []
