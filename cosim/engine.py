@@ -325,7 +325,7 @@ class Engine:
         runner = self._fixed_runner(plan, rec)
         try:
             if runner is not None:
-                # a one-block diagram whose block runs many steps in one call (decision D16)
+                # a one-block diagram whose block runs many steps in one call (decision D24)
                 name = plan[0][5]
                 r = runner(k, k_end, H, k_g, rec, bool(finite))
                 if r is not None:
@@ -398,7 +398,7 @@ class Engine:
     def run_single_gauss_seidel(self, k: int, k_end: int, H: int, k_grid: int, rec=None) -> int:
         """The Gauss-Seidel loop of :class:`~cosim.masters.Master` (time events included) handed to
         the block of a one-block diagram without connections that offers it
-        (``block.gauss_seidel_runner(ctx, name)``, decision D16), unless the run is paced; the
+        (``block.gauss_seidel_runner(ctx, name)``, decision D24), unless the run is paced; the
         runner makes the same calls into the block. Returns the tick it reached (``k`` when no
         runner takes the run): outputs there are evaluated and checked, its record point is due."""
         if len(self._blocks) != 1 or self.diagram.connections or (rec is not None and getattr(rec, "paced", True)):
@@ -417,7 +417,7 @@ class Engine:
 
     def _fixed_runner(self, plan, rec):
         """The compiled fixed-step runner of a one-block diagram without connections, when its
-        block offers one (``block.fixed_step_runner(ctx, name)``, decision D16) and the run is not
+        block offers one (``block.fixed_step_runner(ctx, name)``, decision D24) and the run is not
         paced record point by record point; else None."""
         if len(plan) != 1 or plan[0][0] or plan[0][4] or (rec is not None and getattr(rec, "paced", True)):
             return None

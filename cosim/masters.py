@@ -137,7 +137,7 @@ class Master:
             except EarlyReturn as er:
                 raise _undeclared_early_return(engine, er) from None
         if self.fast_loop and not may_return_early:
-            # a one-block diagram whose block runs this loop itself (decision D16)
+            # a one-block diagram whose block runs this loop itself (decision D24)
             k = engine.run_single_gauss_seidel(k, k_end, H, k_grid, None if rec is NO_RECORD else rec)
             if k == rec.next:
                 rec.take(k)

@@ -3,7 +3,7 @@
 When a diagram is a single co-simulation :class:`~fmus.fmu_block.FmuBlock` (Float64 variables
 only, the compiled helper of :mod:`fmus._stepper` available) run by the Gauss-Seidel master on a
 fixed grid, the engine hands the whole run to :func:`make_runner`'s runner (the optional block hook
-``fixed_step_runner``, decision D16). A C loop then makes, per step and instance, exactly the FMI
+``fixed_step_runner``, decision D24). A C loop then makes, per step and instance, exactly the FMI
 calls of the block-by-block run -- ``set`` inputs, ``doStep``, (``set`` again for feed-through)
 ``get`` outputs -- on the same tick grid (steps end at grid points, record points and the end;
 ``t = k * 1e-12``, ``h = (k1 - k) * 1e-12`` as in the engine), checks the outputs for NaN/Inf and

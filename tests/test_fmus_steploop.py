@@ -1,4 +1,4 @@
-"""The compiled fixed-step loop of a one-FMU diagram (fmus._steploop, decision D16) gives results
+"""The compiled fixed-step loop of a one-FMU diagram (fmus._steploop, decision D24) gives results
 bit-identical to the block-by-block run through the per-step helper: same record points, same
 values, same step counts, same NaN report; and the engine really takes it."""
 
