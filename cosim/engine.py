@@ -325,7 +325,29 @@ class Engine:
         steps = 0
         k_g = k_grid + ((k - k_grid) // H + 1) * H           # first grid point after k
         name, where, t = None, "step", k * TICK
+        runner = self._fixed_runner(plan, rec)
         try:
+            if runner is not None:
+                # a one-block diagram whose block runs many steps in one call (decision D24)
+                name = plan[0][5]
+                r = runner(k, k_end, H, k_g, rec, bool(finite))
+                if r is not None:
+                    k_r, due, reached, n_steps = r
+                    steps += n_steps
+                    if due == "output":             # the last step ended unusually: finish it here
+                        t1 = k_r * TICK
+                        if reached is not None and _early(reached, t1):
+                            raise EarlyReturn(name, float(reached))
+                        where = "output"
+                        plan[0][2](plan[0][3], t1)
+                    self.k = k = k_r
+                    if due:
+                        self.check_outputs(k * TICK)
+                        if rec is not None and k == rec.next:
+                            name = None
+                            rec.take(k)
+                    k_g = k_grid + ((k - k_grid) // H + 1) * H
+                    k_rec = rec.next if rec is not None else big
             while k < k_end:
                 k_next = k_g if k_g < k_end else k_end
                 if k_rec < k_next:
@@ -375,6 +397,38 @@ class Engine:
             raise
         self.stats["block_steps"] += steps
         return k
+
+    def run_single_gauss_seidel(self, k: int, k_end: int, H: int, k_grid: int, rec=None) -> int:
+        """The Gauss-Seidel loop of :class:`~cosim.masters.Master` (time events included) handed to
+        the block of a one-block diagram without connections that offers it
+        (``block.gauss_seidel_runner(ctx, name)``, decision D24), unless the run is paced; the
+        runner makes the same calls into the block. Returns the tick it reached (``k`` when no
+        runner takes the run): outputs there are evaluated and checked, its record point is due."""
+        if len(self._blocks) != 1 or self.diagram.connections or (rec is not None and getattr(rec, "paced", True)):
+            return k
+        name = next(iter(self._blocks))
+        blk = self._blocks[name]
+        # looked up on the class: a block wrapped by the contract checks (cosim.checks) is not offered
+        make = getattr(type(blk), "gauss_seidel_runner", None)
+        if make is None or not self.diagram.gs_outputs_final:
+            return k
+        runner = make(blk, self.contexts[name], name)
+        if runner is None:
+            return k
+        r = runner(k, k_end, H, k_grid, rec, self)
+        return k if r is None else r
+
+    def _fixed_runner(self, plan, rec):
+        """The compiled fixed-step runner of a one-block diagram without connections, when its
+        block offers one (``block.fixed_step_runner(ctx, name)``, decision D24) and the run is not
+        paced record point by record point; else None."""
+        if len(plan) != 1 or plan[0][0] or plan[0][4] or (rec is not None and getattr(rec, "paced", True)):
+            return None
+        blk = self._blocks[plan[0][5]]
+        make = getattr(type(blk), "fixed_step_runner", None)      # class: not behind cosim.checks
+        if make is None or not self.diagram.gs_outputs_final:
+            return None
+        return make(blk, plan[0][3], plan[0][5])
 
     def jacobi_step(self, k: int, k1: int):
         """One macro step from tick k to k1: every block sees its inputs at the step's start, then
