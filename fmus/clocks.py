@@ -9,10 +9,16 @@ attribute).
 Supported, in co-simulation with Event Mode (:mod:`fmus.cs_events`):
 
 * **time-based input clocks** — the block is their scheduler: ``constant`` (ticks at
-  ``t0 + shift + k·interval``), ``fixed`` / ``tunable`` / ``changing`` (periodic; the interval
-  from ``fmi3GetIntervalDecimal`` after initialization and after every event where the FMU reports
-  ``fmi3IntervalChanged``: the next tick is then the last tick + the new interval) and
-  ``countdown`` (the FMU announces each next tick: now + the interval it reports as changed);
+  ``t0 + shift + k·interval``, interval and shift from the XML: ``intervalDecimal`` /
+  ``shiftDecimal``, or ``intervalCounter`` / ``shiftCounter`` over ``resolution``, FMI 3.0
+  §2.4.7.1), ``fixed`` / ``tunable`` / ``changing`` (periodic from ``t0 + shift``; the interval
+  is asked of the FMU after initialization and, for tunable / changing, after every event; where
+  the FMU reports ``fmi3IntervalChanged`` the next tick is the last tick + the new interval; the
+  shift, unless the XML gives it, is asked once after initialization) and ``countdown`` (the FMU
+  announces each next tick: now + the interval it reports as changed). A clock that declares a
+  ``resolution`` is asked with ``fmi3GetIntervalFraction`` / ``fmi3GetShiftFraction`` (interval
+  = counter / resolution), any other with ``fmi3GetIntervalDecimal`` / ``fmi3GetShiftDecimal``;
+  constant clocks are never asked;
   a tick inside a communication step ends a ``fmi3DoStep`` there; at the tick the clock is
   activated (``fmi3SetClock``) in Event Mode, its clocked inputs are set, its clocked outputs read;
 * **output clocks** — read with ``fmi3GetClock`` at every event; the clocked outputs of an active
@@ -23,15 +29,14 @@ clocked outputs hold their last values (clocked inputs are sampled at the tick).
 
 Not supported, each with ``UnsupportedFmuError("… unsupported: …")``: triggered input clocks
 (their ticks come from another FMU's output clock), clocks in model exchange, clocks without
-Event Mode (the FMU has no ``hasEventMode``, or ``event_mode=False``), clocks whose interval is
-given only by ``fmi3GetIntervalFraction``.
+Event Mode (the FMU has no ``hasEventMode``, or ``event_mode=False``).
 """
 
 from __future__ import annotations
 
 import math
 from collections import deque
-from ctypes import c_double, c_int, c_uint
+from ctypes import c_double, c_int, c_uint, c_uint64
 from dataclasses import dataclass, field
 
 from cosim.errors import SimulationError
@@ -54,6 +59,8 @@ class Clock:
     interval: float | None
     shift: float
     priority: int | None
+    resolution: int | None = None     # the XML's ``resolution``: asked with fmi3Get*Fraction
+    shift_given: bool = False         # shiftDecimal / shiftCounter in the XML
     clocked: list = field(default_factory=list)       # value references of the variables it clocks
     clocked_items: dict = field(default_factory=dict)  # role -> [(block name, vr)] of those declared
 
@@ -86,9 +93,19 @@ def _parse(spath, el) -> Clock:
         shift = _float(el.get("shiftCounter"), f"{what}: shiftCounter") / res
     if interval is not None and not (interval > 0 and math.isfinite(interval)):
         raise ModelDescriptionError(f"{what}: interval {interval!r} must be positive and finite")
+    if shift is not None and not (shift >= 0 and math.isfinite(shift)):
+        raise ModelDescriptionError(f"{what}: shift {shift!r} must be non-negative and finite")
+    reso = None
+    if el.get("resolution") is not None:
+        try:
+            reso = int(el.get("resolution"))
+        except ValueError:
+            raise ModelDescriptionError(f"{what}: resolution {el.get('resolution')!r} is not an integer") from None
+        if reso <= 0:
+            raise ModelDescriptionError(f"{what}: resolution {reso} must be positive")
     prio = el.get("priority")
     return Clock(name, vr, el.get("causality", "local"), iv, interval, shift or 0.0,
-                 int(prio) if prio is not None else None)
+                 int(prio) if prio is not None else None, reso, shift is not None)
 
 
 def read_clocks(spath, md, root, interface, event_mode):
@@ -199,27 +216,70 @@ class ClockState:
             setattr(self, k, copy.deepcopy(snap[k]))
 
     # ------------------------------------------------------------------ FMU queries
+    def _ask(self, s, i, cl, what):
+        """Intervals (``what="interval"``: [(seconds, qualifier)]) or shifts (``"shift"``:
+        [seconds]) of clocks ``cl`` [(j, clock)] of instance ``i``, from fmi3Get*Fraction for the
+        clocks with a resolution and fmi3Get*Decimal for the others, in the order of ``cl``."""
+        fmu = s._inst[i]
+        out = {}
+        for frac in (False, True):
+            part = [c for _, c in cl if (c.resolution is not None) == frac]
+            if not part:
+                continue
+            n = len(part)
+            vrs = (c_uint * n)(*[c.vr for c in part])
+            q = (c_int * n)()
+            name = "fmi3Get" + ("Interval" if what == "interval" else "Shift") + ("Fraction" if frac else "Decimal")
+            try:
+                if frac:
+                    cnt, res = (c_uint64 * n)(), (c_uint64 * n)()
+                    if what == "interval":
+                        fmu.getIntervalFraction(vrs, cnt, res, q)
+                    else:
+                        fmu.getShiftFraction(vrs, cnt, res)
+                    vals = []
+                    for c, k, r in zip(part, cnt, res):
+                        if r == 0:
+                            raise SimulationError(f"FMU {s._path} instance {i}: clock {c.name!r}: {name} "
+                                                  f"returned resolution 0", block=s._path, time=s._t)
+                        vals.append(k / r)
+                else:
+                    v = (c_double * n)()
+                    if what == "interval":
+                        fmu.getIntervalDecimal(vrs, v, q)
+                    else:
+                        fmu.getShiftDecimal(vrs, v)
+                    vals = list(v)
+            except SimulationError:
+                raise
+            except Exception as e:   # noqa: BLE001
+                self.block._typed_failed(s, i, e, name, [c.name for c in part])
+            for k, (c, x) in enumerate(zip(part, vals)):
+                x = float(x)
+                ok = x > 0 if what == "interval" else x >= 0
+                if not (ok and math.isfinite(x)):
+                    need = "positive" if what == "interval" else "non-negative"
+                    raise SimulationError(f"FMU {s._path} instance {i}: clock {c.name!r}: {what} {x!r} s "
+                                          f"reported by {name} is not {need}", block=s._path, time=s._t)
+                out[c.vr] = (x, q[k]) if what == "interval" else x
+        return [out[c.vr] for _, c in cl]
+
     def _query(self, s, i, t=None):
-        """``fmi3GetIntervalDecimal`` for the non-constant input clocks of instance ``i``; after an
-        event at ``t``, a changed interval reschedules the clock."""
-        cl = [(j, c) for j, c in enumerate(self.c.inputs) if c.variability != "constant"]
+        """Interval (and shift) of the non-constant input clocks of instance ``i`` after
+        initialization (``t`` None); after an event at ``t``, the interval of the tunable /
+        changing / countdown clocks, a changed one rescheduling its clock."""
+        cl = [(j, c) for j, c in enumerate(self.c.inputs) if c.variability != "constant" and
+              (t is None or c.variability != "fixed")]
         if not cl:
             return
-        nvr = len(cl)
-        vrs = (c_uint * nvr)(*[c.vr for _, c in cl])
-        iv = (c_double * nvr)()
-        q = (c_int * nvr)()
-        try:
-            s._inst[i].getIntervalDecimal(vrs, iv, q)
-        except Exception as e:   # noqa: BLE001
-            self.block._typed_failed(s, i, e, "fmi3GetIntervalDecimal", [c.name for _, c in cl])
-        for k, (j, c) in enumerate(cl):
-            if q[k] != _CHANGED and not (t is None and q[k] == _UNCHANGED):
+        if t is None:
+            sh = [(j, c) for j, c in cl if c.variability != "countdown" and not c.shift_given]
+            if sh:
+                for (j, c), x in zip(sh, self._ask(s, i, sh, "shift")):
+                    self.anchor[i][j] = s._t + x
+        for (j, c), (p, q) in zip(cl, self._ask(s, i, cl, "interval")):
+            if q != _CHANGED and not (t is None and q == _UNCHANGED):
                 continue
-            p = float(iv[k])
-            if not (p > 0 and math.isfinite(p)):
-                raise SimulationError(f"FMU {s._path} instance {i}: clock {c.name!r}: interval {p!r} s "
-                                      f"reported by fmi3GetIntervalDecimal is not positive", block=s._path, time=t)
             self.period[i][j] = p
             if t is None and c.variability == "countdown":
                 self.next[i][j] = s._t + p

@@ -14,7 +14,14 @@ communication step ``[t, t + h]`` of the master and per instance:
    again from ``lastSuccessfulTime`` to ``t + h`` (the master's grid and the other blocks are
    untouched, no rollback needed) — the sequence of calls FMPy's ``simulate_fmu`` makes with
    ``use_event_mode`` / ``early_return_allowed``;
-4. an input clock tick inside the step ends a ``fmi3DoStep`` at the tick, where step 2 follows.
+4. an input clock tick inside the step ends a ``fmi3DoStep`` at the tick, where step 2 follows;
+5. **input events**: the non-clocked discrete inputs (Int*, UInt*, Boolean, Enumeration, String,
+   Binary, Float64 of variability ``discrete``) are set only in Event Mode. When the master gives a
+   value that differs from the one the FMU has (checked in ``output`` and again before
+   ``fmi3DoStep``, at the communication point ``t``): ``fmi3EnterEventMode``, the discrete inputs
+   are set, ``fmi3UpdateDiscreteStates`` until converged, ``fmi3EnterStepMode`` -- what FMPy's
+   ``simulate_fmu(use_event_mode=True)`` does at an input event. Continuous inputs are set in Step
+   Mode.
 
 ``terminateSimulation`` (from ``fmi3DoStep`` or ``fmi3UpdateDiscreteStates``) ends the run cleanly
 at the time reached, as without Event Mode. Inputs are held over the communication step (the
@@ -56,7 +63,8 @@ class CoSimEvents:
         clocks = s.__dict__.get("_clocks")
         return copy.deepcopy({"clocks": clocks.snapshot() if clocks is not None else None,
                               "next": s.__dict__.get("_cs3_next"), "events": s.__dict__.get("_cs3_events"),
-                              "early": s.__dict__.get("_cs3_early")})
+                              "early": s.__dict__.get("_cs3_early"), "disc": s.__dict__.get("_cs3_disc"),
+                              "inev": s.__dict__.get("_cs3_input_events")})
 
     def _events_restore(self, s, snap):
         import copy
@@ -67,6 +75,7 @@ class CoSimEvents:
             s._clocks.restore(snap["clocks"])
         if snap["next"] is not None:
             s._cs3_next, s._cs3_events, s._cs3_early = snap["next"], snap["events"], snap["early"]
+            s._cs3_disc, s._cs3_input_events = snap["disc"], snap["inev"]
 
     # ------------------------------------------------------------------ event mode
     def _cs3_event_iteration(self, s, i, t):
@@ -85,8 +94,9 @@ class CoSimEvents:
         raise SimulationError(f"FMU {s._path} instance {i}: event iteration did not converge at t={t:.12g} s",
                               block=s._path, time=t)
 
-    def _cs3_event(self, s, i, t, enter=True):
-        """One event of instance ``i`` at ``t``: Event Mode, clocks, discrete states, Step Mode."""
+    def _cs3_event(self, s, i, t, enter=True, set_discrete=False):
+        """One event of instance ``i`` at ``t``: Event Mode, (discrete inputs,) clocks, discrete
+        states, Step Mode."""
         fmu = s._inst[i]
         clocks = s._clocks
         if enter:
@@ -94,6 +104,8 @@ class CoSimEvents:
                 fmu.enterEventMode()
             except Exception as e:     # noqa: BLE001
                 self._call_failed(s, i, e, "fmi3EnterEventMode", t)
+        if set_discrete:
+            self._set_typed(s, i, self._groups["input"]["other"])
         if clocks is not None:
             clocks.activate_due(s, i, t)
         self._cs3_event_iteration(s, i, t)
@@ -110,15 +122,35 @@ class CoSimEvents:
         s._cs3_next = [None] * s.n
         s._cs3_events = [0] * s.n           # events handled, per instance
         s._cs3_early = [0] * s.n            # early returns from fmi3DoStep, per instance
+        s._cs3_input_events = [0] * s.n     # input events (a discrete input changed), per instance
+        s._cs3_disc = [self._discrete_values(s, i) for i in range(s.n)]    # set in Initialization Mode
         try:
             for i in range(s.n):
                 self._cs3_event(s, i, t0, enter=False)
         except _Terminated as e:
             s._stop_requested = e.t
 
+    def _cs3_input_events(self, s, t):
+        """An input event at the communication point ``t`` for every instance whose discrete
+        inputs changed (module docstring, 5)."""
+        if not self._groups["input"]["other"] or s._stop_requested is not None or abs(t - s._t) > HALF_TICK:
+            return
+        try:
+            for i in range(s.n):
+                du = self._discrete_values(s, i)
+                if du != s._cs3_disc[i]:
+                    s._cs3_disc[i] = du
+                    self._cs3_event(s, i, s._t, set_discrete=True)
+                    s._cs3_input_events[i] += 1
+        except _Terminated as e:
+            self._request_stop(s, e.t)
+
     # ------------------------------------------------------------------ step
     def _cs3_step(self, s, t, h):
         self._push_inputs(s)
+        self._cs3_input_events(s, t)
+        if s._stop_requested is not None:
+            return None
         doStep = self._raw.doStep
         a, f3 = s._f3a, s._f3
         t_end = t + h

@@ -198,7 +198,8 @@ class FmuBlock(ScheduledExecution, CoSimEvents, CoSimulation, ModelExchange, Blo
         self.preferred_step = (md.defaultExperiment.stepSize and float(md.defaultExperiment.stepSize)) \
             if md.defaultExperiment is not None and md.defaultExperiment.stepSize else None
         lay = declare_variables(self, md, expose_locals, where=spath,
-                                discrete_inputs_typed=(interface == "me"), clocks_handled=self.clocks is not None)
+                                discrete_inputs_typed=(interface == "me" or self.event_mode),
+                                clocks_handled=self.clocks is not None)
         if self.clocks is not None:
             self.clocks.take_clocked(lay)
         self._layout = lay
@@ -493,9 +494,19 @@ class FmuBlock(ScheduledExecution, CoSimEvents, CoSimulation, ModelExchange, Blo
                 if st > 1:
                     self._status(s, st, "setting inputs", i, s._t)
         g = self._groups["input"]
-        if g["other"]:
+        if g["other"] and not self.event_mode:      # in Event Mode: input events (fmus.cs_events)
             for i in range(s.n):
                 self._set_typed(s, i, g["other"])
+
+    def _discrete_values(self, s, i):
+        """The discrete (typed) inputs of instance ``i`` as a comparable tuple (scalars, str, bytes,
+        arrays as nested lists)."""
+        d = s.__dict__
+        out = []
+        for nm, _ in self._groups["input"]["other"]:
+            x = d[nm][i]
+            out.append(x.tolist() if isinstance(x, (np.ndarray, np.generic)) else x)
+        return tuple(out)
 
     # ------------------------------------------------------------------ block contract
     def _live(self, s, t):
@@ -512,6 +523,8 @@ class FmuBlock(ScheduledExecution, CoSimEvents, CoSimulation, ModelExchange, Blo
             return None          # the FMU terminated: its outputs hold their last values
         if self.interface == "me":
             return self._me_output(s, t)
+        if self.event_mode:
+            self._cs3_input_events(s, t)
         return self._cs_output(s, t)
 
     def step(self, s, t, h):

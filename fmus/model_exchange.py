@@ -132,10 +132,6 @@ class ModelExchange:
         if m["solver"] is not None:
             m["solver"].reset(t)
 
-    def _discrete_values(self, s, i):
-        d = s.__dict__
-        return tuple(d[nm][i].item() for nm, _ in self._groups["input"]["other"])
-
     def _push_continuous_inputs(self, s):
         """Real/Float64 continuous inputs (allowed in continuous-time mode)."""
         nu = s._nu

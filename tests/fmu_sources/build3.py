@@ -262,3 +262,50 @@ def build_scheduled(out_dir: Path, slow_variability: str = "constant", swap_prio
         ("_swapped" if swap_priority else "")
     return _zip(out_dir / f"{name}.fmu", scheduled_model_description(slow_variability, swap_priority), so,
                 "Scheduled3")
+
+
+EVENTS_TOKEN = "{e7e00e00-0a1b-4c2d-9e3f-000000000011}"
+
+
+def events_model_description(clocks: bool = True) -> bytes:
+    """``Events3`` (fmi3_events.c): the clocks of every interval kind (``clocks``), the discrete
+    input ``mode`` and ``providesIntermediateUpdate``."""
+    root = _root("Events3", EVENTS_TOKEN, 0.025, 0.2)
+    ET.SubElement(root, "CoSimulation", modelIdentifier="Events3", canHandleVariableCommunicationStepSize="true",
+                  hasEventMode="true", canGetAndSetFMUState="true", providesIntermediateUpdate="true")
+    _default_experiment(root, 0.025, 0.2)
+    mv = ET.SubElement(root, "ModelVariables")
+    ET.SubElement(mv, "Float64", name="time", valueReference="0", causality="independent", variability="continuous")
+    out = [10, 11, 12]
+    if clocks:
+        specs = [("cs", 1, dict(intervalVariability="constant", intervalDecimal="0.01", shiftDecimal="0.003")),
+                 ("cc", 3, dict(intervalVariability="constant", intervalCounter="3", shiftCounter="1",
+                                resolution="1000")),
+                 ("fx", 5, dict(intervalVariability="fixed")),
+                 ("ch", 7, dict(intervalVariability="changing", resolution="100"))]
+        for nm, vr, attrs in specs:
+            ET.SubElement(mv, "Clock", name=nm, valueReference=str(vr), causality="input", **attrs)
+            ET.SubElement(mv, "Int32", name="n_" + nm, valueReference=str(vr + 1), causality="output",
+                          variability="discrete", clocks=str(vr), initial="exact", start="0")
+            out.append(vr + 1)
+    ET.SubElement(mv, "Int32", name="mode", valueReference="9", causality="input", variability="discrete", start="0")
+    ET.SubElement(mv, "Int32", name="n_input_events", valueReference="10", causality="output",
+                  variability="discrete", initial="exact", start="0")
+    ET.SubElement(mv, "Float64", name="x", valueReference="11", causality="output", initial="exact", start="0")
+    ET.SubElement(mv, "Int32", name="n_iu", valueReference="12", causality="output", variability="discrete",
+                  initial="exact", start="0")
+    ms = ET.SubElement(root, "ModelStructure")
+    for vr in sorted(out):
+        ET.SubElement(ms, "Output", valueReference=str(vr), dependencies="")
+    return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
+
+
+def build_events(out_dir: Path, clocks: bool = True) -> Path:
+    """``Events3.fmu`` (fmi3_events.c); ``clocks=False``: the binary built with ``NO_CLOCKS`` and
+    a model description without clocks (for FMPy's simulate_fmu, which schedules no clocks)."""
+    out_dir = Path(out_dir)
+    so = out_dir / ("bin3" if clocks else "bin3_noclocks") / "Events3.so"
+    if not so.is_file():
+        compile_fmi3(HERE / "fmi3_events.c", so, defines=() if clocks else ("NO_CLOCKS",))
+    name = "Events3" + ("" if clocks else "_noclocks")
+    return _zip(out_dir / f"{name}.fmu", events_model_description(clocks), so, "Events3")

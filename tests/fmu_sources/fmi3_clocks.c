@@ -172,6 +172,15 @@ fmi3Status fmi3GetIntervalDecimal(fmi3Instance instance, const fmi3ValueReferenc
     }
     return fmi3OK;
 }
+fmi3Status fmi3GetShiftDecimal(fmi3Instance instance, const fmi3ValueReference vr[], size_t n, fmi3Float64 sh[]) {
+    size_t k;      /* the periodic non-constant clocks start at the start time */
+    if (M->state != S_EVENT && M->state != S_INIT) return fail(M, "fmi3GetShiftDecimal outside Event Mode");
+    for (k = 0; k < n; k++) {
+        if (vr[k] == 1 || vr[k] == 10) sh[k] = 0.0;
+        else return fail(M, "fmi3GetShiftDecimal: not a periodic input clock");
+    }
+    return fmi3OK;
+}
 fmi3Status fmi3UpdateDiscreteStates(fmi3Instance instance, fmi3Boolean* need, fmi3Boolean* term,
         fmi3Boolean* nominalsChanged, fmi3Boolean* valuesChanged, fmi3Boolean* nextDefined, fmi3Float64* next) {
     if (M->state != S_EVENT) return fail(M, "fmi3UpdateDiscreteStates outside Event Mode");
