@@ -154,6 +154,7 @@ class ModelExchange:
     def _me_output(self, s, t):
         ny = s._ny
         d = s.__dict__
+        self._me_input_events_at_output(s, t)
         if self._feedthrough_any:
             self._push_continuous_inputs(s)
         if ny:
@@ -172,18 +173,38 @@ class ModelExchange:
             publish(d, self._fout, s._Y, s._Yflat)
         self._pull_typed(s)
 
+    def _me_input_event(self, s, i, t):
+        """An input event of instance ``i`` at ``t`` when its discrete inputs changed (set in Event
+        Mode, the event iterated); True when there was one."""
+        if not self._groups["input"]["other"]:
+            return False
+        du = self._discrete_values(s, i)
+        if du == s._u_discrete_last[i]:
+            return False
+        s._u_discrete_last[i] = du
+        self._me_handle_event(s, i, t, set_discrete=True)
+        return True
+
+    def _me_input_events_at_output(self, s, t):
+        """In ``output`` at the instances' time: a changed discrete input is an event there, so the
+        outputs at ``t`` see it (as FMPy's samples after an input event)."""
+        if not self._groups["input"]["other"] or s._stop_requested is not None:
+            return
+        try:
+            for i in range(s.n):
+                if abs(s._me_time[i] - t) <= HALF_TICK:
+                    self._me_input_event(s, i, t)
+        except _Stop:
+            s._stop_requested = t
+            s._fast = None
+
     def _me_step(self, s, t, h):
         changed = self._push_continuous_inputs(s) if s._nu else False
         t_end = t + h
-        disc = bool(self._groups["input"]["other"])
         try:
             for i in range(s.n):
                 m = s._me[i]
-                du = self._discrete_values(s, i) if disc else ()
-                if disc and du != s._u_discrete_last[i]:
-                    s._u_discrete_last[i] = du
-                    self._me_handle_event(s, i, t, set_discrete=True)
-                elif changed and m["solver"] is not None:
+                if not self._me_input_event(s, i, t) and changed and m["solver"] is not None:
                     m["solver"].reset(t)      # a jump of a continuous input: restart the multistep history
                 if m["solver"] is not None:
                     self._me_step_cvode(s, i, t, t_end)

@@ -1,7 +1,9 @@
 """Build the typed and resource test FMUs of tests/test_fmus_types.py from the C sources next to
 this file: ``Strings3`` (FMI 3.0 CS, fmi3_strings.c: String and Binary feedthrough, a String
-parameter, a resource file) and ``Resource2`` (FMI 2.0 CS, fmi2_resource.c: reads a resource file
-through the fmuResourceLocation URI). Every FMI function a source does not define is generated
+parameter, a resource file), ``Resource2`` (FMI 2.0 CS, fmi2_resource.c: reads a resource file
+through the fmuResourceLocation URI) and ``MeStrings2`` / ``MeStrings3`` (FMI 2.0 / 3.0 model
+exchange, fmi2_me_strings.c / fmi3_me_strings.c: a String parameter and a String input select the
+model, me_strings_model.h). Every FMI function a source does not define is generated
 from FMPy's headers and returns Error."""
 
 from __future__ import annotations
@@ -46,7 +48,8 @@ def _compile(src_name: str, version: int, out_dir: Path, lib: str) -> Path:
     full.write_text(src + stubs(version, _defined(src)))
     so = out_dir / f"bin_{lib}" / f"{lib}.so"
     so.parent.mkdir(parents=True, exist_ok=True)
-    subprocess.run(["gcc", "-shared", "-fPIC", "-O2", "-std=gnu11", f"-I{_headers()}", "-o", str(so), str(full)],
+    subprocess.run(["gcc", "-shared", "-fPIC", "-O2", "-std=gnu11", f"-I{_headers()}", f"-I{HERE}", "-o", str(so),
+                    str(full)],
                    check=True, capture_output=True, text=True)
     return so
 
@@ -116,3 +119,72 @@ def build_resource2(out_dir, resource_text: str = RESOURCE_TEXT) -> Path:
         ET.SubElement(o, "Unknown", index=str(idx), dependencies="")
     md = ET.tostring(root, encoding="UTF-8", xml_declaration=True)
     return _pack(out_dir, "Resource2", md, so, fmpy.platform, {"data.txt": resource_text.encode()})
+
+
+ME_STRINGS = {2: "{3e5c1a0b-77d2-4f0e-9b1c-2a6d8e4f0202}", 3: "{3e5c1a0b-77d2-4f0e-9b1c-2a6d8e4f0303}"}
+
+
+def build_me_strings(out_dir, version: int) -> Path:
+    """``MeStrings<version>.fmu``: model exchange, x' = ±k x with the String parameter ``law``
+    ("decay" / "grow") and the String input ``mode`` ("slow" k = 1 / "fast" k = 3); String output
+    ``label``, integer output ``switches`` (value references in the C sources)."""
+    import fmpy
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    name = f"MeStrings{version}"
+    so = _compile(f"fmi{version}_me_strings.c", version, out_dir, name)
+    if version == 2:
+        root = ET.Element("fmiModelDescription", fmiVersion="2.0", modelName=name, guid=ME_STRINGS[2],
+                          generationTool="microcosim tests", variableNamingConvention="structured",
+                          numberOfEventIndicators="0")
+        ET.SubElement(root, "ModelExchange", modelIdentifier=name)
+        ET.SubElement(root, "DefaultExperiment", startTime="0", stopTime="1", stepSize="0.05")
+        mv = ET.SubElement(root, "ModelVariables")
+        rows = [("x", 0, "Real", "output", "continuous", "exact", {"start": "1"}),
+                ("der(x)", 1, "Real", "local", "continuous", "calculated", {"derivative": "1"}),
+                ("law", 0, "String", "parameter", "fixed", "exact", {"start": "decay"}),
+                ("mode", 1, "String", "input", "discrete", None, {"start": "slow"}),
+                ("label", 2, "String", "output", "discrete", "calculated", {}),
+                ("switches", 0, "Integer", "output", "discrete", "calculated", {})]
+        for vname, vr, typ, caus, varia, initial, attrs in rows:
+            sv = ET.SubElement(mv, "ScalarVariable", name=vname, valueReference=str(vr), causality=caus,
+                               variability=varia, **({"initial": initial} if initial else {}))
+            ET.SubElement(sv, typ, **attrs)
+        ms = ET.SubElement(root, "ModelStructure")
+        o = ET.SubElement(ms, "Outputs")
+        ET.SubElement(o, "Unknown", index="1", dependencies="")
+        ET.SubElement(o, "Unknown", index="5", dependencies="")
+        ET.SubElement(o, "Unknown", index="6", dependencies="")
+        d = ET.SubElement(ms, "Derivatives")
+        ET.SubElement(d, "Unknown", index="2", dependencies="1")
+        iu = ET.SubElement(ms, "InitialUnknowns")
+        for idx, dep in (("2", "1"), ("5", ""), ("6", "")):
+            ET.SubElement(iu, "Unknown", index=idx, dependencies=dep)
+        plat = fmpy.platform
+    else:
+        root = ET.Element("fmiModelDescription", fmiVersion="3.0", modelName=name, instantiationToken=ME_STRINGS[3],
+                          generationTool="microcosim tests", variableNamingConvention="structured")
+        ET.SubElement(root, "ModelExchange", modelIdentifier=name)
+        ET.SubElement(root, "DefaultExperiment", startTime="0", stopTime="1", stepSize="0.05")
+        mv = ET.SubElement(root, "ModelVariables")
+        ET.SubElement(mv, "Float64", name="time", valueReference="0", causality="independent",
+                      variability="continuous")
+        ET.SubElement(mv, "Float64", name="x", valueReference="1", causality="output", variability="continuous",
+                      initial="exact", start="1")
+        ET.SubElement(mv, "Float64", name="der(x)", valueReference="2", causality="local", variability="continuous",
+                      initial="calculated", derivative="1")
+        law = ET.SubElement(mv, "String", name="law", valueReference="3", causality="parameter", variability="fixed")
+        ET.SubElement(law, "Start", value="decay")
+        mode = ET.SubElement(mv, "String", name="mode", valueReference="4", causality="input", variability="discrete")
+        ET.SubElement(mode, "Start", value="slow")
+        ET.SubElement(mv, "String", name="label", valueReference="5", causality="output", variability="discrete")
+        ET.SubElement(mv, "Int32", name="switches", valueReference="6", causality="output", variability="discrete")
+        ms = ET.SubElement(root, "ModelStructure")
+        for vr in (1, 5, 6):
+            ET.SubElement(ms, "Output", valueReference=str(vr), dependencies="")
+        ET.SubElement(ms, "ContinuousStateDerivative", valueReference="2", dependencies="1")
+        for vr, dep in ((2, "1"), (5, ""), (6, "")):
+            ET.SubElement(ms, "InitialUnknown", valueReference=str(vr), dependencies=dep)
+        plat = fmpy.platform_tuple
+    md = ET.tostring(root, encoding="UTF-8", xml_declaration=True)
+    return _pack(out_dir, name, md, so, plat, {})
