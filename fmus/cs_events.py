@@ -23,6 +23,9 @@ communication step ``[t, t + h]`` of the master and per instance:
    ``simulate_fmu(use_event_mode=True)`` does at an input event. Continuous inputs are set in Step
    Mode.
 
+No ``intermediateUpdate`` callback is passed (it is optional; an FMU that declares
+``providesIntermediateUpdate`` runs without it, decision D17).
+
 ``terminateSimulation`` (from ``fmi3DoStep`` or ``fmi3UpdateDiscreteStates``) ends the run cleanly
 at the time reached, as without Event Mode. Inputs are held over the communication step (the
 values the master gave at ``t``).

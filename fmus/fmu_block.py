@@ -218,6 +218,9 @@ class FmuBlock(ScheduledExecution, CoSimEvents, CoSimulation, ModelExchange, Blo
         self.can_return_early = self._early
         self._needs_completed = interface == "me" and (
             self.fmi3 or getattr(impl, "needsCompletedIntegratorStep", True) is not False)
+        if interface == "cs" and self.fmi3 and getattr(impl, "providesIntermediateUpdate", False):
+            log.info("FMU %s provides intermediate update; it runs without the optional intermediateUpdate "
+                     "callback (decision D17)", spath)
         self._lib = loader.open_library(spath, lib)
         self._raw = loader.bind_raw(spath, self._lib, self.fmi3, interface, self.can_save_state)
         if interface == "me":

@@ -163,13 +163,16 @@ def test_the_fmu_refuses_a_discrete_input_change_in_step_mode(ev_fmu_noclocks, t
         fmu.freeInstance()
 
 
-def test_provides_intermediate_update_runs_without_the_optional_callback(ev_fmu_noclocks, tmp_path):
+def test_provides_intermediate_update_runs_without_the_optional_callback(ev_fmu_noclocks, tmp_path, caplog):
     """providesIntermediateUpdate is a capability, the callback optional (NULL): the block passes
     none, so the FMU never calls one (n_iu = 0); FMPy with a callback gets one call per step (the
     FMU's counter works)."""
     res = _ours(ev_fmu_noclocks, tmp_path / "ours")
     assert res.single("f.n_iu").tolist() == [0] * len(res.time)
-    assert FmuBlock(ev_fmu_noclocks).impl.providesIntermediateUpdate
+    import logging
+    with caplog.at_level(logging.INFO, logger="microcosim"):
+        assert FmuBlock(ev_fmu_noclocks).impl.providesIntermediateUpdate
+    assert "without the optional intermediateUpdate callback" in caplog.text
     from fmpy.fmi3 import FMU3Slave
     md = fmpy.read_model_description(str(ev_fmu_noclocks))
     fmu = FMU3Slave(guid=md.instantiationToken, unzipDirectory=fmpy.extract(str(ev_fmu_noclocks), str(tmp_path / "r")),
