@@ -5,9 +5,11 @@ Default solver ``"cvode"``: SUNDIALS CVODE (BDF, dense Newton) as bundled with F
 root finding on the FMU's event indicators. Per communication step ``[t, t + h]``:
 
 1. continuous inputs are set in continuous-time mode; when a discrete input changed (Integer,
-   Boolean, Enumeration, or a Real/Float64 input of variability ``discrete``), the FMU enters event
-   mode, the discrete inputs are set there, the event is iterated and the integrator reset — the
-   standard allows discrete inputs only in initialization and event mode;
+   Boolean, Enumeration, String, Binary, or a Real/Float64 input of variability ``discrete``), the
+   FMU enters event mode, the discrete inputs are set there, the event is iterated and the
+   integrator reset — the standard allows discrete inputs only in initialization and event mode.
+   This happens in ``output`` at the instance's time already (the outputs at ``t`` see the new
+   input, as FMPy's sample after an input event), else at the start of the step;
 2. CVODE integrates to ``min(t + h, nextEventTime)`` (``CV_NORMAL``, interpolated output), returning
    early at a root; the FMU's ``completedIntegratorStep`` is called after every return (when
    ``needsCompletedIntegratorStep``);
