@@ -31,8 +31,14 @@ width, and its limit width -> 0 is the block's exact law):
   (static friction up to ``mu_s N`` near rest, ``mu_d`` when sliding), ``v_st = sqrt(v_eps * 1 m/s)``
   by default so that ``v_eps / v_st -> 0`` as ``v_eps -> 0``.
 
-Not here: the ChevBot bodies (Coulomb stick-slip with lift-off; the CTA's mechanical mode lives
-in them, :class:`plants.cta.CTA` itself is static, no state): :func:`cta_displacement` gives its
+* :class:`plants.chevbot.ChevBot1D` (the CTA's mechanical mode: spring ``k``, damper ``b`` between
+  the feet ``m1`` and the frame ``m2``) -- :func:`chevbot_1d_dynamics`: eqs. 4-6 .. 4-10 as the
+  block implements them (``contact="clamp"``, ``printed_signs=False``: the defaults), each
+  contact's Coulomb stick-slip regularized as in the SerpenBot form and the lift-off clamp
+  ``N = max(r, 0)`` smoothed as ``(r + sqrt(r^2 + n_eps^2)) / 2``.
+
+Not here: the ChevBot 2D body and the 1D body's ``contact="flight"`` mode. :class:`plants.cta.CTA`
+itself is static (no state): :func:`cta_displacement` gives its
 eq. 4-3/4-4 (corrected) map as an expression for composite forms. The stage's ``encoder`` output
 (``floor``) has no smooth form and is left out of the stage's.
 
@@ -52,6 +58,7 @@ import numpy as np
 
 from cosim.ident.greybox import SymbolicDynamics, element_values, register
 
+from .chevbot import ChevBot1D
 from .eta import ETA
 from .serpenbot import G as GRAVITY
 from .serpenbot import DifferentialDrive, SerpenBotDynamics
@@ -59,7 +66,10 @@ from .stage import Stage
 from .thermal import OptoThermalFirstOrder, OptoThermalLumped
 
 __all__ = [
+    "CHEVBOT_N_EPS",
+    "CHEVBOT_V_EPS",
     "FORMS",
+    "chevbot_1d_dynamics",
     "cta_displacement",
     "differential_drive",
     "eta_mechanics",
@@ -250,6 +260,90 @@ def serpenbot_dynamics(block: SerpenBotDynamics, v_eps: float = SERPENBOT_V_EPS,
                             ode=ode, output=output, x0=x0)
 
 
+#: default regularization velocity of :func:`chevbot_1d_dynamics` [m/s]
+CHEVBOT_V_EPS = 1e-5
+_CHEVBOT_V_ST_REF = 1e-3     # m/s: v_st = sqrt(v_eps * 1 mm/s) by default (decision D21)
+#: default lift-off smoothing width of :func:`chevbot_1d_dynamics` [N] (1e-3 of the feet weight m1 g)
+CHEVBOT_N_EPS = 1e-11
+
+
+def _smooth_max0(r, w):
+    """max(r, 0) smoothed: (r + sqrt(r^2 + w^2)) / 2 (an algebraic softplus, > 0, exact as w -> 0)."""
+    return 0.5 * (r + _smooth_abs(r, w))
+
+
+def chevbot_1d_dynamics(block: ChevBot1D, v_eps: float = CHEVBOT_V_EPS, n_eps: float = CHEVBOT_N_EPS,
+                        v_st: float | None = None) -> SymbolicDynamics:
+    """Smoothed form of :class:`plants.chevbot.ChevBot1D` (decision D21): the CTA's mechanical
+    mode between the feet and the frame with both contacts' stick-slip and lift-off.
+
+    As the block (eqs. 4-6 .. 4-10, decision D4, default signs): ``D = D0 + u2 - u1``,
+    ``L = sqrt(D^2 + h_d^2)``, ``P = F - k (L - l0)``,
+    ``m1 v1' = -P D / L + b (v2 - v1) + f_0``, ``m2 v2' = P D / L - b (v2 - v1) + f_1``, reactions
+    ``r_0 = m1 g - P h_d / L``, ``r_1 = m2 g + P h_d / L``. Smoothed: the lift-off clamp
+    ``N = max(r, 0)`` as ``(r + sqrt(r^2 + n_eps^2)) / 2`` (width ``n_eps`` [N]) and each contact's
+    friction as ``f = -N mu(|v|) v / sqrt(v^2 + v_eps^2) - k_v v`` with
+    ``mu(s) = mu_d + (mu_s - mu_d) exp(-(s / v_s)^2)``, ``v_s = sqrt(v_stribeck^2 + v_st^2)``:
+    at rest a contact holds up to nearly ``mu_s N`` (creeping at a speed of order ``v_eps``;
+    the peak of ``mu(v) v / sqrt(v^2 + v_eps^2)`` is ``0.378`` at ``v_st = 10 v_eps`` for Table
+    III's 0.4 / 0.33, ``0.393`` at ``v_eps = 1e-6``), sliding it has the block's ``mu_d``
+    (Coulomb, ``v_stribeck = 0``) or Stribeck curve. ``v_st`` default ``sqrt(v_eps * 1 mm/s)``
+    (``1e-4`` m/s at the default ``v_eps``; the SerpenBot's ``1 m/s`` reference would widen the
+    static peak over the ChevBot's mm/s slip speeds). The block's law is the limit
+    ``n_eps, v_eps, v_st -> 0`` with ``v_eps / v_st -> 0``; Algorithm 4-1's ``eps_v`` (default
+    0) is that limit's value and
+    not in the form. The block's force slope within a step is not in the form (input held).
+
+    Only the block's defaults: ``contact="flight"`` (vertical states) and ``printed_signs=True``
+    are refused. States ``u1, u2, v1, v2``; input ``F``; outputs ``x1, x2, x1_dot, x2_dot, x, v,
+    beta, length, normal_0, normal_1, friction_0, friction_1``."""
+    import casadi as ca
+    if getattr(block, "flight", False):
+        raise ValueError("chevbot_1d_dynamics: only ChevBot1D(contact='clamp') (the default) has a smooth form; "
+                         "contact='flight' (vertical states, landing impacts) has none")
+    if getattr(block, "printed_signs", False):
+        raise ValueError("chevbot_1d_dynamics: only ChevBot1D(printed_signs=False) (the default) has a form; "
+                         "got printed_signs=True")
+    if not v_eps > 0:
+        raise ValueError(f"chevbot_1d_dynamics: v_eps must be > 0 m/s, got {v_eps!r}")
+    if not n_eps > 0:
+        raise ValueError(f"chevbot_1d_dynamics: n_eps must be > 0 N, got {n_eps!r}")
+    v_st = float(np.sqrt(v_eps * _CHEVBOT_V_ST_REF)) if v_st is None else float(v_st)
+    if not v_st > 0:
+        raise ValueError(f"chevbot_1d_dynamics: v_st must be > 0 m/s, got {v_st!r}")
+
+    def forces(x, u, p):
+        D = ca.sqrt(p["l0"] ** 2 - p["h_d"] ** 2) + x[1] - x[0]
+        L = ca.sqrt(D * D + p["h_d"] ** 2)
+        P = u[0] - p["k"] * (L - p["l0"])
+        Fh1 = -P * D / L + p["b"] * (x[3] - x[2])
+        n1 = _smooth_max0(p["m1"] * p["g"] - P * p["h_d"] / L, n_eps)
+        n2 = _smooth_max0(p["m2"] * p["g"] + P * p["h_d"] / L, n_eps)
+        fr = []
+        for i, (vi, ni) in enumerate(((x[2], n1), (x[3], n2))):
+            vs2 = p[f"v_stribeck_{i}"] ** 2 + v_st * v_st
+            mu = p[f"mu_d_{i}"] + (p[f"mu_s_{i}"] - p[f"mu_d_{i}"]) * ca.exp(-vi * vi / vs2)
+            fr.append(-ni * mu * vi / _smooth_abs(vi, v_eps) - p[f"k_v_{i}"] * vi)
+        return D, L, Fh1, (n1, n2), fr
+
+    def ode(x, u, p):
+        _, _, Fh1, _, fr = forces(x, u, p)
+        return ca.vertcat(x[2], x[3], (Fh1 + fr[0]) / p["m1"], (-Fh1 + fr[1]) / p["m2"])
+
+    def output(x, u, p):
+        D, L, _, N, fr = forces(x, u, p)
+        mt = p["m1"] + p["m2"]
+        return {"x1": x[0], "x2": ca.sqrt(p["l0"] ** 2 - p["h_d"] ** 2) + x[1], "x1_dot": x[2], "x2_dot": x[3],
+                "x": (p["m1"] * x[0] + p["m2"] * x[1]) / mt, "v": (p["m1"] * x[2] + p["m2"] * x[3]) / mt,
+                "beta": ca.atan2(p["h_d"], D), "length": L, "normal_0": N[0], "normal_1": N[1],
+                "friction_0": fr[0], "friction_1": fr[1]}
+
+    return SymbolicDynamics(states=["u1", "u2", "v1", "v2"], inputs=["F"],
+                            outputs=["x1", "x2", "x1_dot", "x2_dot", "x", "v", "beta", "length", "normal_0",
+                                     "normal_1", "friction_0", "friction_1"],
+                            ode=ode, output=output, x0=_x0(block, ["u1", "u2", "v1", "v2"]))
+
+
 def opto_thermal_lumped(block: OptoThermalLumped) -> SymbolicDynamics:
     """Eq. 4-2 of the lumped heat balance (input ``E`` in W/m^2 or ``P`` in W)."""
     with_area = block.input == "E"
@@ -336,7 +430,7 @@ def cta_displacement(dT, alpha, L, theta):
 #: block class -> factory(block) -> SymbolicDynamics
 FORMS = {OptoThermalLumped: opto_thermal_lumped, OptoThermalFirstOrder: opto_thermal_first_order,
          ETA: eta_mechanics, DifferentialDrive: differential_drive, Stage: stage_dynamics,
-         SerpenBotDynamics: serpenbot_dynamics}
+         SerpenBotDynamics: serpenbot_dynamics, ChevBot1D: chevbot_1d_dynamics}
 
 for _cls, _factory in FORMS.items():
     register(_cls, _factory)
