@@ -9,7 +9,9 @@ The sub-steps are symplectic (semi-implicit) Euler for the spring-damper and the
 stick-slip friction of :mod:`plants.contact` (friction never adds energy); the number of sub-steps
 per master step is ``ceil(h / dt_internal)`` with equal sub-steps. The compiled sub-step kernels
 are in :mod:`plants.chevbot_kernels` (parameters packed once per run at ``init``), a numpy
-reference of the 1D kernel in :mod:`plants.chevbot_reference`.
+reference of the 1D kernel in :mod:`plants.chevbot_reference`. :func:`plants.symbolic.chevbot_1d_dynamics`
+is the 1D body's smoothed CasADi form (regularized friction, smoothed lift-off clamp; decision D21)
+for gray-box estimation with exact derivatives and native FMU export.
 
 Table III (Z. Yang, dissertation 2023, "values ... used in 1D and 2D dynamic simulation of
 ChevBots") is :data:`plants.presets.TABLE_III` (every row with its printed value and SI unit);
