@@ -13,7 +13,8 @@ Side by side in one run (medians, BLAS pinned to one thread):
   time excluded, the loop is cached on disk);
 * ``scipy.signal.lsim`` with ``interp=False`` (ZOH) on the order-3 state-space model (the floor:
   one compiled recursion);
-* ``control.forced_response`` (python-control) on the same model.
+* ``control.forced_response`` (python-control) on the same model, and at equal accuracy its exact-ZOH
+  route (``control.sample_system(..., method="zoh")`` then the discrete-time ``forced_response``).
 
 Accuracy: largest deviation from the reference, relative to the peak response. The reference is
 an exact-ZOH recursion in extended precision (``numpy.longdouble``) with the discretisation of
@@ -118,6 +119,12 @@ def main(argv=None):
         sys_c = control.ss(ss.A, ss.B, ss.C, ss.D)
         dt, out = median_time(lambda: control.forced_response(sys_c, t, u), args.repeats)
         rows.append(("python-control forced_response", dt, np.max(np.abs(out.outputs - y_ref)) / peak))
+        # python-control at equal accuracy: its exact-ZOH route (discretise, then the discrete-time
+        # forced response), discretisation included in the time
+        dt, out = median_time(lambda: control.forced_response(control.sample_system(sys_c, H, method="zoh"), t, u),
+                              args.repeats)
+        rows.append(("python-control sample_system(zoh) + forced_response", dt,
+                     np.max(np.abs(out.outputs - y_ref)) / peak))
     except ImportError:          # pragma: no cover
         pass
     floor = rows[2][1]
