@@ -40,6 +40,12 @@ def _signed(x: float, digits: int) -> str:
     """``x`` with a sign and ``digits`` decimals; a value that rounds to zero prints as +0 (no -0)."""
     return f"{round(x, digits) + 0.0:+.{digits}f}"
 
+def _sci(x: float) -> str:
+    """``x`` with one significant digit and a plain exponent (``5e-9``)."""
+    m, e = f"{x:.0e}".split("e")
+    return f"{m}e{int(e)}"
+
+
 def table(name: str, fast: bool = True):
     def deco(fn):
         TABLES[name] = Table(name, fn, fast)
@@ -233,6 +239,75 @@ def _chevbot_liftoff() -> str:
         rows.append([label, f"{v[0]:.1f} µm/s"] + [f"{x:.1f}" for x in v[1:]] + [f"{v[0] / v[3]:.2f}", f])
     return md_table(["model", "test 1", "test 2", "test 3", "test 4", "test 1 / test 4",
                      "Fig. 4-5 (printed, no lift-off)"], rows)
+
+
+@table("chevbot_fig_4_5", fast=False)
+def _chevbot_fig_4_5() -> str:
+    """Fig. 4-5: the printed 1D model's steady velocity (20-40 ms of a 40 ms run), its sensitivity to
+    the master step and the body's sub-step, and the unfiltered square-wave reading (decision D6)."""
+    from cosim import simulate
+    from plants.chevbot import TABLE_III_1D
+    from plants.systems.chevbot import chevbot_1d, mean_velocity
+
+    def run(step, n=1, values=None, physics="identified"):
+        r = simulate(chevbot_1d(physics=physics), 0.04, step=step, n=n, values=values,
+                     record=["body.x", "body.liftoff", "body.F", "body.normal"], progress=False)
+        return mean_velocity(r, settle=0.02) * 1e6, r
+
+    subs = np.array([2.5e-9, 5e-9, 10e-9, 20e-9])
+    v_sub, r = run(1e-5, n=subs.size, values={"body.dt_internal": subs})
+    v10 = float(v_sub[1])                    # 5 ns is the body's default sub-step
+    late = r.time >= 0.02
+    F = r["body.F"][late, 1]
+    ripple = float((F.max() - F.min()) / (F.max() + F.min())) * 100
+    grip = TABLE_III_1D["mu_s"] * r["body.normal"][late, 1, 0]      # static friction limit, feet
+    creep = v10 * 1e-6 / 5e3 * 1e9                                       # nm per drive cycle
+    v5 = float(run(5e-6)[0][0])
+    spread = float(np.abs(v_sub / v10 - 1).max()) * 100
+    v_raw, r_raw = run(1e-5, physics="unfiltered")
+    lift = r_raw["body.liftoff"]
+    lifted = float(lift[:, 0].max(axis=-1).mean()) * 100
+    rows = [["paper (Simulink, 1D model)", "−55.59 µm/s (backward)"],
+            ["printed model, through the identified lag (eq. 4-19, K/(τs+1), τ = 1.796 ms), 5 kHz square wave "
+             "of peak 1.74e7 W/m², h = 10 µs",
+             f"**{_minus(f'{v10:.3f}')} µm/s** ({_direction(v10)}), mean over 20–40 ms"],
+            ["same, master step h = 5 µs", _minus(f"{v5:.4f} µm/s")],
+            ["same, body sub-step " + " / ".join(f"{x * 1e9:g}" for x in subs) + " ns",
+             " / ".join(_minus(f"{x:.4f}") for x in v_sub) + f" µm/s (spread {spread:.1f} %)"],
+            ['printed model, raw square-wave force k_b·K·E (no thermal lag, `physics="unfiltered"`)',
+             f"{_minus(f'{float(v_raw[0]):.0f}')} µm/s ({_direction(float(v_raw[0]))}); a contact lifts off in "
+             f"{lifted:.1f} % of the steps"],
+            ["why (through the lag, 20–40 ms): actuator force, ripple, feet's static friction limit μ_s N",
+             f"{F.mean() * 1e6:.1f} µN ± {ripple:.1f} %; {grip.mean() * 1e6:.3f} µN; "
+             f"creep {_minus(f'{creep:.3f}')} nm per 5 kHz cycle"]]
+    return md_table(["", "value"], rows)
+
+
+@table("chevbot_fig_4_6", fast=False)
+def _chevbot_fig_4_6() -> str:
+    """Fig. 4-6 trends of the printed 2D model (2 ms, the Fig. 4-5 drive), as asserted by
+    tests/test_systems_chevbot.py::test_fig_4_6_trends_2d."""
+    from cosim import simulate
+    from plants.systems.chevbot import chevbot_2d
+    mus = np.array([[0.1, 0.1, 0.1], [0.3, 0.3, 0.3], [0.3, 0.15, 0.3], [0.3, 0.25, 0.3]])
+    r = simulate(chevbot_2d(), 2e-3, step=1e-5, n=len(mus), values={"body.mu_s": mus, "body.mu_d": 0.9 * mus},
+                 record=["body.x", "body.theta"], interval=1e-4, progress=False)
+    dx = (r["body.x"][-1] - r["body.x"][0]).ravel()
+    th = r["body.theta"][-1].ravel()
+    radius = np.abs(dx[2:] / th[2:]) * 1e6
+
+    def yes(ok):
+        return "yes" if ok else "**no**"
+
+    rows = [["higher friction → faster",
+             f"{yes(abs(dx[1]) > abs(dx[0]))}: {dx[0] * 1e6:.4f} µm (μ = 0.1) vs {dx[1] * 1e6:.4f} µm (μ = 0.3) "
+             "in 2 ms"],
+            ["larger imbalance → smaller turn radius",
+             f"{yes(radius[0] < radius[1])}: feet μ 0.3/0.15 → radius {radius[0]:.0f} µm; "
+             f"0.3/0.25 → {radius[1]:.0f} µm"],
+            ["symmetric friction → straight",
+             rf"{yes(abs(th[:2]).max() < 1e-7)} (\|θ\| ≤ {_sci(abs(th[:2]).max())} rad after 2 ms)"]]
+    return md_table(["claim in the text", "printed 2D model (ours, 2 ms, same drive as Fig. 4-5)"], rows)
 
 
 # ----------------------------------------------------------------------------------- AFAM

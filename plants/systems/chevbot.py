@@ -11,6 +11,8 @@ The thesis does not give the pulse shape of its Simulink simulation; its behavio
 the average laser power follows from the spot size: ``P_avg = duty · E_peak · π w_x w_y / 8``
 (``w`` the 1/e² diameters; the peak of an elliptical Gaussian is ``2P/(π r_x r_y)``).
 
+``physics="unfiltered"`` drives the body with the identified steady-state force ``k_b K E`` itself
+(the square wave, no thermal lag): the other reading of the printed equations (decision D6).
 ``physics="lumped"`` replaces the identified first-order model by the physical chain: lumped heat
 balance (eq. 4-2, Table II) → CTA geometry (eqs. 4-3, 4-4 corrected) → ``F = k d``.
 """
@@ -20,9 +22,10 @@ from __future__ import annotations
 import numpy as np
 
 from cosim import DiagramBuilder
-from cosim.library import Constant
+from cosim.library import Constant, Gain
 from plants import CTA, LaserSource, OptoThermalFirstOrder, OptoThermalLumped
 from plants.chevbot import ChevBot1D, ChevBot2D
+from plants.presets import FIRST_ORDER, TABLE_III_CTA
 
 SPOT = (800e-6, 600e-6)          # 1/e² diameters, ChevBot (decision D14)
 E_FIG_4_5 = 1.74e7               # W/m², peak irradiance of the Fig. 4-5 simulation (section 4.4)
@@ -56,7 +59,12 @@ def _actuator(b: DiagramBuilder, physics: str, preset: str, irradiance: str = "l
         b.connect(irradiance, "heat.E")
         b.connect("heat.dT", "actuator.dT")
         return "actuator.F"
-    raise ValueError(f"physics must be 'identified' or 'lumped', got {physics!r}")
+    if physics == "unfiltered":
+        # the identified steady-state gain without its lag: F = k_b K E (the square wave itself)
+        b.add("actuator", Gain(TABLE_III_CTA["k_b"].value * FIRST_ORDER[preset].K, unit_in="W/m^2", unit_out="N"))
+        b.connect(irradiance, "actuator.u")
+        return "actuator.y"
+    raise ValueError(f"physics must be 'identified', 'lumped' or 'unfiltered', got {physics!r}")
 
 
 def chevbot_1d(rate: float = 5e3, duty: float = 0.5, width: float = 20e-9, E_peak: float = E_FIG_4_5,
