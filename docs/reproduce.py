@@ -216,6 +216,26 @@ def _chevbot_calibration() -> str:
     return md_table([f"fit on tests {' and '.join(map(str, fit))}", "measured", head, "error"], rows)
 
 
+@table("chevbot_calibration_3", fast=False)
+def _chevbot_calibration_3() -> str:
+    """The stored three-parameter fit (plants.systems.calibration.CALIBRATED_3) on all four tests; the
+    fit itself (~5 min) is not rerun here, its stored result is evaluated."""
+    from plants.presets import TABLE_IV
+    from plants.systems.calibration import CALIBRATED_3, burst_velocities
+    c = CALIBRATED_3
+    v = burst_velocities([c["G"]], [c["mu_s"]], rate=[c["rate"]])[0]
+    fit = c["fit_tests"]
+    order = [i for i in TABLE_IV if i in fit] + [i for i in TABLE_IV if i not in fit]
+    rows = []
+    for i in order:
+        meas, model = TABLE_IV[i]["measured"].value, abs(v[i - 1])
+        err = _minus(f"{(model / meas - 1) * 100:+.1f} %")
+        rows.append([f"test {i} ({'fitted' if i in fit else 'held out'})", _um(TABLE_IV[i]["measured"]),
+                     f"{model * 1e6:.1f} µm/s ({_direction(v[i - 1])})", err if i in fit else f"**{err}**"])
+    head = f"stored fit: G = {c['G']:g}, rate = {c['rate']:g} Hz, μ_s = {c['mu_s']:g}"
+    return md_table([f"fit on tests {', '.join(map(str, fit))}", "measured", head, "error"], rows)
+
+
 @table("chevbot_liftoff", fast=False)
 def _chevbot_liftoff() -> str:
     """Clamped vs flight contacts with the calibrated parameters, and the printed Fig. 4-5 setting."""

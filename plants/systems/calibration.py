@@ -52,6 +52,14 @@ K_FEA = FIRST_ORDER["untethered"].K
 #: docs/reproduction.md discusses it; tests/test_systems_chevbot.py pins it.
 CALIBRATED = {"G": 43.08, "rate": 1238.0, "mu_s": MU_S, "fit_tests": (1, 4)}
 
+#: A FIT, not used by any system: ``calibrate(fit_tests=(1, 2, 4), free=("G", "rate", "mu_s"))`` —
+#: three parameters on three tests, test 3 held out; the fit's output rounded to 4 digits (mu_s ends
+#: near its lower bound 0.05). Kept to show that even three free parameters cannot bring the tests
+#: within 10 % (docs/reproduction.md generates its errors from these values, table
+#: chevbot_calibration_3). Regenerate with
+#: ``python examples/calibrate_chevbot.py --fit 1 2 4 --free G rate mu_s`` (~5 min).
+CALIBRATED_3 = {"G": 54.64, "rate": 1132.0, "mu_s": 0.0506, "fit_tests": (1, 2, 4)}
+
 
 def burst_velocities(G, mu_s, tests=(1, 2, 3, 4), rate=RATE, power="mid", step=1e-5, dt_internal=5e-9,
                      contact="clamp", extra=None):
