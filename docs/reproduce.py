@@ -40,10 +40,10 @@ def _signed(x: float, digits: int) -> str:
     """``x`` with a sign and ``digits`` decimals; a value that rounds to zero prints as +0 (no -0)."""
     return f"{round(x, digits) + 0.0:+.{digits}f}"
 
-def _sci(x: float) -> str:
-    """``x`` with one significant digit and a plain exponent (``5e-9``)."""
-    m, e = f"{x:.0e}".split("e")
-    return f"{m}e{int(e)}"
+def _sci(x: float, digits: int = 0) -> str:
+    """``x`` with ``digits`` decimals in the mantissa (typeset minus) and a plain exponent (``5e-9``)."""
+    m, e = f"{x:.{digits}e}".split("e")
+    return f"{_minus(m)}e{int(e)}"
 
 
 def table(name: str, fast: bool = True):
@@ -103,7 +103,7 @@ def _serpenbot_fit() -> str:
 @table("serpenbot_dynamic_fit", fast=False)
 def _serpenbot_dynamic_fit() -> str:
     """The dynamic SerpenBot's heat gain fitted to the forward speed (calibrate_dynamic, ~12 s)."""
-    from plants.systems.serpenbot import DEG, DYNAMIC_CALIBRATED, FIT_TARGETS, calibrate_dynamic
+    from plants.systems.serpenbot import DEG, DYNAMIC_CALIBRATED, ETA_SIZE, FIT_TARGETS, calibrate_dynamic
     c = calibrate_dynamic(P_avg=DYNAMIC_CALIBRATED["P_avg"], adhesion=DYNAMIC_CALIBRATED["adhesion"],
                           target=FIT_TARGETS["v_forward"])
     target = FIT_TARGETS["v_forward"] * 1e6
@@ -111,7 +111,8 @@ def _serpenbot_dynamic_fit() -> str:
     turns = f"{abs(FIT_TARGETS['omega_right']) / DEG:g}–{abs(FIT_TARGETS['omega_left']) / DEG:g} °/s"
     rows = [
         ["forward speed on the heat-gain grid (gain: µm/s)", "—", grid, "—"],
-        ["heat_gain (fit)", "—", f"{c['heat_gain']:.2f} (preset {DYNAMIC_CALIBRATED['heat_gain']:g})", "—"],
+        ["heat_gain (fit)", "—", f"{c['heat_gain']:.2f} (preset {DYNAMIC_CALIBRATED['heat_gain']:g}): a heated "
+         f"square {np.sqrt(c['heat_gain']):.1f}× wider than the {ETA_SIZE[0] * 1e6:g} µm ETA square", "—"],
         [f"v, {DYNAMIC_CALIBRATED['P_avg']:g} W, spot on the body centre (fitted)", f"{target:g} µm/s",
          f"{c['v_forward'] * 1e6:.2f} µm/s",
          _minus(f"{c['residual'] * 1e6:+.2f} µm/s ({c['rel_residual'] * 100:+.2f} %)")],
@@ -121,6 +122,170 @@ def _serpenbot_dynamic_fit() -> str:
          _minus(f"{c['omega_right_leg_spot'] / DEG:+.1f} °/s"), "scale check only"],
     ]
     return md_table(["quantity", "measured", "model", "residual"], rows)
+
+
+@table("serpenbot_setting")
+def _serpenbot_setting() -> str:
+    """Derived numbers of the SerpenBot setting (spot, ETA regions, heat block), closed forms."""
+    from plants.presets import lumped_thermal_values
+    from plants.systems.serpenbot import BODY, ETA_SIZE, LEFT_LEG, SPOT, THICKNESS, leg_powers
+    th = lumped_thermal_values()
+    tau = th["rho"] * th["c"] * THICKNESS / th["h"]
+    P = leg_powers(0.1)
+    rows = [["spot (circle with the area of the rig's 800 × 600 µm spot), 1/e² diameter", f"{SPOT[0] * 1e6:.1f} µm"],
+            ["body (6.1) / heated ETA square (our estimate)",
+             f"{BODY[0] * 1e6:g} × {BODY[1] * 1e6:g} µm / {ETA_SIZE[0] * 1e6:g} × {ETA_SIZE[1] * 1e6:g} µm"],
+            ["ETA centres in body coordinates (left = +y)",
+             f"({_minus(f'{LEFT_LEG[0] * 1e6:g}')}, ±{LEFT_LEG[1] * 1e6:g}) µm"],
+            ["power on each ETA, 0.1 W, spot on the body centre", f"{P[1] * 1e3:.3f} / {P[2] * 1e3:.3f} mW"],
+            ["heat block (6-1): τ = ρ c t / h, steady gain (1 − R)/h",
+             f"{tau * 1e3:.2f} ms, {_sci((1 - th['R']) / th['h'], 1)} K per W/m²"]]
+    return md_table(["setting", "value"], rows)
+
+
+@table("serpenbot_published", fast=False)
+def _serpenbot_published() -> str:
+    """Every published SerpenBot number next to the printed and calibrated models (one batched
+    dynamic run of 14 instances, the rest closed forms; the calibrated dynamic model's numbers are
+    those of the serpenbot_dynamic_fit table)."""
+    from cosim import simulate
+    from plants.eta import PRESET_LEFT, PRESET_RIGHT, beam_inertia, eta_poles, resonance_frequency, serpentine_ky
+    from plants.presets import FIRST_ORDER, TABLE_VI, lumped_thermal_values
+    from plants.serpenbot import G, TABLE_VIII, SerpenBotDynamics, equal_speed_frequency
+    from plants.systems.serpenbot import (CALIBRATED, DEG, DYNAMIC_CALIBRATED, ETA_SIZE, FIT_TARGETS, HELD_OUT,
+                                          LEFT_LEG, LEG_ADHESION, RIGHT_LEG, THICKNESS, calibrate_kinematic,
+                                          kinematic_rates, mean_rates, serpenbot)
+
+    def deg(w):
+        return _minus(f"{w / DEG:+.2f} °/s")
+
+    def um(v, d=1):
+        return _minus(f"{round(v * 1e6, d) + 0.0:.{d}f} µm/s")
+
+    # --- ETA (Table VI, Fig. 5-3)
+    legs = {}
+    for side, P in (("left", PRESET_LEFT), ("right", PRESET_RIGHT)):
+        inertia = beam_inertia(P["t_b"], P["h"])
+        ky = float(serpentine_ky(P["E"], inertia, inertia, P["l_o"], P["l_p"], P["N"]))
+        legs[side] = (ky, float(resonance_frequency(ky, P["m"], P["N_s"])), P, TABLE_VI[side].value)
+    th = lumped_thermal_values()
+    tau_serp = th["rho"] * th["c"] * THICKNESS / th["h"]
+    tau_419 = FIRST_ORDER["untethered"].tau
+    poles = {s: np.ravel(eta_poles(ky, P["m"], P["N_s"], 0.05, tau_th=tau_serp)) for s, (ky, _, P, _) in legs.items()}
+    f_l, f_r = legs["left"][1], legs["right"][1]
+    ratio = [f / pub for _, f, _, pub in legs.values()]
+    mass = [r * r for r in ratio]
+
+    # --- dynamic model: one batched run (printed, adhesion, calibrated, Table VIII frequencies)
+    rear = (LEFT_LEG[0], 0.0)
+    none, adh, cal = (0.0, 0.0, 0.0), LEG_ADHESION, DYNAMIC_CALIBRATED["heat_gain"]
+    cases = ([(0.1, (0, 0), none, 1.0, 1e3), (0.2, (0, 0), none, 1.0, 1e3)]
+             + [(p, (0, 0), adh, 1.0, 1e3) for p in (0.07, 0.1, 0.2)]
+             + [(0.2, rear, adh, 1.0, 1e3), (0.2, LEFT_LEG, adh, 1.0, 1e3), (0.2, RIGHT_LEG, adh, 1.0, 1e3)])
+    steer = [600.0, 1000.0, 1700.0, 1100.0, 2000.0, 700.0]
+    cases += [(0.2, rear, adh, 1.0, f) for f in steer]
+    area = ETA_SIZE[0] * ETA_SIZE[1]
+    vals = {"power.value": [c[0] for c in cases], "spot.value": [c[1] for c in cases],
+            "body.adhesion": [c[2] for c in cases], "heat_L.A_l": [c[3] * area for c in cases],
+            "heat_R.A_l": [c[3] * area for c in cases], "laser.rate": [c[4] for c in cases]}
+    res = simulate(serpenbot(), 0.03, step=1e-5, n=len(cases), values=vals,
+                   record=["body.x", "body.y", "body.phi", "eta_L.F"], interval=1e-5, progress=False)
+    v, w = mean_rates(res, "body", settle=0.015)
+    fine = simulate(serpenbot(adhesion=adh), 0.03, step=2.5e-6, record=["body.x", "body.y", "body.phi"],
+                    interval=2.5e-6, progress=False)
+    step_dev = abs(float(mean_rates(fine, "body", settle=0.015)[0][0]) / v[3] - 1) * 100
+    F_eta = float(np.abs(res["eta_L.F"][:, 0]).max())
+    body = SerpenBotDynamics
+    weight = (float(body.m1.start) + float(np.sum(body.m2.start))) * G
+    grip = float(body.mu_s.start) * weight * float(body.load_share.start[1])   # gravity-only limit, left leg
+    ws = w[-len(steer):] / DEG
+
+    # --- kinematic model: closed form of 6-8/6-9
+    d28, d29 = TABLE_VIII[28], TABLE_VIII[29]
+    K0, z0 = (1e-4, 1e-4), 0.05                                     # LegSpeeds defaults (placeholder K_l)
+    v28_0, _ = kinematic_rates(28, d28["forward"], K0, z0)
+    v29_0, _ = kinematic_rates(29, d29["backward"], K0, z0)
+    s = FIT_TARGETS["v_forward"] / v28_0                               # K_l scaled to 68 µm/s forward
+    Ks = (K0[0] * s, K0[1] * s)
+    v29_s, w29_s = kinematic_rates(29, d29["backward"], Ks, z0)
+    _, wl_s = kinematic_rates(28, d28["left"], Ks, z0)
+    _, wr_s = kinematic_rates(28, d28["right"], Ks, z0)
+    _, w28_s = kinematic_rates(28, d28["forward"], Ks, z0)
+    f_eq = [equal_speed_frequency(*d["f_n"], zeta=z0) for d in (d28, d29)]
+    c = calibrate_kinematic()
+    zc = CALIBRATED["zeta"]
+    _, w29_c = kinematic_rates(29, d29["backward"], CALIBRATED["K_l"], zc)
+    tl, tr = FIT_TARGETS["omega_left"], FIT_TARGETS["omega_right"]
+    h = c["held_out"]
+    decades = np.log10(min(f_l, f_r) / max(max(d28["left"], d28["right"]), max(d29["left"], d29["right"])))
+
+    p_dyn = (f"dynamic, gravity only: {um(v[0], 3)} (0.1 W), {um(v[1], 3)} (0.2 W) — vibrates in place. "
+             f"Dynamic with leg adhesion {_sci(adh[1])} N: " + " / ".join(f"{x * 1e6:.1f}" for x in v[2:5])
+             + f" µm/s at 0.07 / 0.1 / 0.2 W ({um(v[5])} at 0.2 W with the spot on the rear centre). "
+             f"Kinematic: {um(v28_0, 3)} with the placeholder K_l = {_sci(K0[0])} m/(s·W)")
+    rows = [
+        ["dynamic model: step", "—", f"h = 1e-5 s; h = 2.5e-6 s changes the speed (leg adhesion, 0.1 W, centre) by "
+         f"{step_dev:.1f} %", "—", "speed and turn rate over 15–30 ms of a 30 ms run (the thermal transient has "
+         "settled)"],
+        ["Table VI ETA resonance", f"{TABLE_VI['left'].printed} (left), {TABLE_VI['right'].printed} (right)",
+         f"{f_l / 1e3:.2f} / {f_r / 1e3:.2f} kHz (k_y = {legs['left'][0]:.4f} / {legs['right'][0]:.4f} N/m)",
+         "— (not fitted)",
+         f"decision D7: 5-5/5-7 with Table V give {ratio[0]:.1f}×/{ratio[1]:.1f}× the printed values and "
+         f"{(f_r - f_l) / 1e3:.1f} kHz apart instead of "
+         f"{(TABLE_VI['right'].value - TABLE_VI['left'].value) / 1e3:.1f} kHz; matching needs masses "
+         f"{mass[0]:.1f}× / {mass[1]:.1f}× Table V (no single factor), and the Table V masses are implausible "
+         "in µg (`plants/eta.py`). The printed model cannot reach Table VI."],
+        ["Fig. 5-3 poles", "figure missing (text: longer l_o moves the complex pair towards the imaginary axis)",
+         f"{_sci(poles['left'][0].real, 3)} ± {_sci(abs(poles['left'][0].imag), 3)}j rad/s (left), "
+         f"{_sci(poles['right'][0].real, 3)} ± {_sci(abs(poles['right'][0].imag), 3)}j (right), ζ = 0.05; "
+         f"thermal pole {_minus(f'{-1 / tau_serp:.1f}')} rad/s (SerpenBot heat block, τ = {tau_serp * 1e3:.2f} ms) or "
+         f"{_minus(f'{-1 / tau_419:.1f}')} rad/s (4-19)", "—",
+         "only the trend can be checked (tested in `tests/test_plants_eta.py`); ζ is not printed (0.05 from "
+         "decision D5)."],
+        ["Forward speed, design 28, 1000 Hz", f"{FIT_TARGETS['v_forward'] * 1e6:g} µm/s", p_dyn,
+         f"kinematic {um(c['model']['v_forward'], 3)}; dynamic (heat gain {cal:g}): the dynamic fit table below",
+         f"gravity-only friction (~{_sci(grip)} N per leg) is ~{_sci(F_eta / grip)}× below the ETA forces "
+         f"(up to ~{_sci(F_eta)} N): the legs slide back and forth, no net step. The text blames surface forces; "
+         f"with leg adhesion the model walks, but {FIT_TARGETS['v_forward'] * 1e6:g} µm/s at 0.1 W needs "
+         f"{cal:g}× the printed heat gain. 6-9's K_l is empirical and not printed, so the kinematic speed is "
+         "not a prediction."],
+        ["Backward speed, design 29, 1100 Hz", f"{abs(HELD_OUT['v_backward']) * 1e6:g} µm/s",
+         f"kinematic {um(v29_0, 3)} (placeholder K_l). Printed 6-9 (ζ = {z0:g}) with only K_l scaled to "
+         f"{FIT_TARGETS['v_forward'] * 1e6:g} µm/s forward: {um(v29_s)}. Dynamic: no design-29 legs (the "
+         "dynamic model has the Table V legs only)",
+         f"**held out**: {um(h['v_backward'])} ({abs(h['rel_error']) * 100:.0f} % too "
+         f"{'fast' if abs(h['v_backward']) > abs(HELD_OUT['v_backward']) else 'slow'})",
+         "the fit uses design 28 only; the same \\|K_l\\| and ζ for design 29 is an assumption (same body, "
+         "different legs, 5.4)."],
+        ["Turn rates", "2.3 and 3.8 °/s (assignment not printed; we read 3.8 = design 28's small-radius left "
+         "turn at 600 Hz, 2.3 = its large-radius right turn at 1700 Hz)",
+         f"printed 6-9 (ζ = {z0:g}) with K_l scaled to {FIT_TARGETS['v_forward'] * 1e6:g} µm/s: {deg(wl_s)} at "
+         f"600 Hz, {deg(wr_s)} at 1700 Hz ({wl_s / tl:.0f}× / {wr_s / tr:.0f}× too fast). Dynamic, frequency "
+         f"steering (0.2 W, rear centre): \\|ω\\| ≤ {np.abs(ws).max():.2f} °/s at all six Table VIII "
+         f"frequencies (" + ", ".join(f"{f:g} Hz: {_minus(f'{x:+.2f}')}" for f, x in zip(steer, ws)) + " °/s). "
+         f"Dynamic, selective irradiation (leg adhesion, 0.2 W): {deg(w[6])} (spot on the left leg), "
+         f"{deg(w[7])} (right leg)",
+         f"kinematic: {deg(c['model']['omega_left'])} (600 Hz, fit), {deg(c['model']['omega_right'])} (1700 Hz, "
+         f"fit); design 29 (not fitted): {deg(c['design29']['omega_left'])} at 2000 Hz, "
+         f"{deg(c['design29']['omega_right'])} at 700 Hz. Dynamic calibrated, **held out**: "
+         "the dynamic fit table below (spot on one leg; the measured rates are from frequency steering)",
+         f"with ζ = {z0:g} the resonant leg is {1 / (2 * z0):.0f}× faster than the other at its resonance, so "
+         f"turns are far too fast relative to straight speed; the fit moves ζ to {zc:g} (no resonance peak "
+         f"left). The dynamic model's legs resonate at {f_l / 1e3:.0f}/{f_r / 1e3:.0f} kHz, {decades:.1f} "
+         "decades above the highest Table VIII frequency, so the repetition rate cannot steer it."],
+        ["Table VIII steering", "28: fwd 1000, left 600, right 1700 Hz; 29: back 1100, left 2000, right 700 Hz",
+         f"kinematic, by our reading of Table VIII: left/right signs at the printed frequencies reproduced (by "
+         f"construction of the reading); straight only at {f_eq[0]:.0f} Hz (28) / {f_eq[1]:.0f} Hz (29) — at "
+         f"1000 Hz design 28 turns {'right' if w28_s < 0 else 'left'} ({deg(w28_s)} when scaled to "
+         f"{FIT_TARGETS['v_forward'] * 1e6:g} µm/s), at 1100 Hz design 29 turns "
+         f"{'left' if w29_s > 0 else 'right'} ({deg(w29_s)}). Dynamic: none (see above)",
+         f"kinematic: {deg(h['omega_forward'])} at 1000 Hz (held out; radius "
+         f"{abs(c['model']['v_forward'] / h['omega_forward']) * 1e3:.1f} mm), {deg(w29_c)} for design 29 at "
+         "1100 Hz",
+         "6-9 with equal gains makes the legs equally fast between the resonances at "
+         "√(2(1 − 2ζ²)/(f_nL⁻² + f_nR⁻²)), not at the printed forward frequencies."],
+    ]
+    return md_table(["published", "paper", "printed model", "calibrated (fit)", "why they differ"], rows)
 
 
 @table("solarpede_fig_3_10")
