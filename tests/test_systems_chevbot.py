@@ -126,3 +126,17 @@ def test_calibrated_variant_within_10_percent_of_fitted_tests():
 
 
 CALIBRATED_HELD_OUT_ERRORS = (-0.417, -0.190)   # tests 2 and 3, see docs/reproduction.md
+
+
+def test_unfiltered_drive_is_the_identified_gain_times_the_irradiance():
+    """physics="unfiltered": F = k_b K E at every step (eq. 4-19 without its lag), and the body sees a
+    force far above the lagged one's mean (the other reading of Fig. 4-5, docs/reproduction.md)."""
+    from plants.presets import FIRST_ORDER, TABLE_III_CTA
+    r = simulate(chevbot_1d(physics="unfiltered"), 1e-3, step=1e-5, record=["laser.irradiance", "actuator.y"],
+                 progress=False)
+    E, F = r.single("laser.irradiance"), r.single("actuator.y")
+    kK = TABLE_III_CTA["k_b"].value * FIRST_ORDER["untethered"].K
+    assert E.max() > 0 and E.min() == 0                     # the square wave switches
+    np.testing.assert_allclose(F, kK * E, rtol=1e-12, atol=0)
+    with pytest.raises(ValueError, match="unfiltered"):
+        chevbot_1d(physics="filtered")
