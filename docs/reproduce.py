@@ -146,7 +146,7 @@ def _serpenbot_setting() -> str:
 @table("serpenbot_published", fast=False)
 def _serpenbot_published() -> str:
     """Every published SerpenBot number next to the printed and calibrated models (one batched
-    dynamic run of 14 instances, the rest closed forms; the calibrated dynamic model's numbers are
+    dynamic runs, the rest closed forms; the calibrated dynamic model's numbers are
     those of the serpenbot_dynamic_fit table)."""
     from cosim import simulate
     from plants.eta import PRESET_LEFT, PRESET_RIGHT, beam_inertia, eta_poles, resonance_frequency, serpentine_ky
@@ -183,14 +183,20 @@ def _serpenbot_published() -> str:
              + [(p, (0, 0), adh, 1.0, 1e3) for p in (0.07, 0.1, 0.2)]
              + [(0.2, rear, adh, 1.0, 1e3), (0.2, LEFT_LEG, adh, 1.0, 1e3), (0.2, RIGHT_LEG, adh, 1.0, 1e3)])
     steer = [600.0, 1000.0, 1700.0, 1100.0, 2000.0, 700.0]
-    cases += [(0.2, rear, adh, 1.0, f) for f in steer]
     area = ETA_SIZE[0] * ETA_SIZE[1]
-    vals = {"power.value": [c[0] for c in cases], "spot.value": [c[1] for c in cases],
-            "body.adhesion": [c[2] for c in cases], "heat_L.A_l": [c[3] * area for c in cases],
-            "heat_R.A_l": [c[3] * area for c in cases], "laser.rate": [c[4] for c in cases]}
-    res = simulate(serpenbot(), 0.03, step=1e-5, n=len(cases), values=vals,
-                   record=["body.x", "body.y", "body.phi", "eta_L.F"], interval=1e-5, progress=False)
-    v, w = mean_rates(res, "body", settle=0.015)
+
+    def batch(cases):
+        # one batch per repetition rate set: pulse edges of every instance split the shared master
+        # step, so instances with other rates would perturb the 1 kHz ones (as examples/repro_serpenbot.py)
+        vals = {"power.value": [c[0] for c in cases], "spot.value": [c[1] for c in cases],
+                "body.adhesion": [c[2] for c in cases], "heat_L.A_l": [c[3] * area for c in cases],
+                "heat_R.A_l": [c[3] * area for c in cases], "laser.rate": [c[4] for c in cases]}
+        res = simulate(serpenbot(), 0.03, step=1e-5, n=len(cases), values=vals,
+                       record=["body.x", "body.y", "body.phi", "eta_L.F"], interval=1e-5, progress=False)
+        return res, *mean_rates(res, "body", settle=0.015)
+
+    res, v, w = batch(cases)
+    _, _, w_steer = batch([(0.2, rear, adh, 1.0, f) for f in steer])
     fine = simulate(serpenbot(adhesion=adh), 0.03, step=2.5e-6, record=["body.x", "body.y", "body.phi"],
                     interval=2.5e-6, progress=False)
     step_dev = abs(float(mean_rates(fine, "body", settle=0.015)[0][0]) / v[3] - 1) * 100
@@ -198,7 +204,7 @@ def _serpenbot_published() -> str:
     body = SerpenBotDynamics
     weight = (float(body.m1.start) + float(np.sum(body.m2.start))) * G
     grip = float(body.mu_s.start) * weight * float(body.load_share.start[1])   # gravity-only limit, left leg
-    ws = w[-len(steer):] / DEG
+    ws = w_steer / DEG
 
     # --- kinematic model: closed form of 6-8/6-9
     d28, d29 = TABLE_VIII[28], TABLE_VIII[29]
