@@ -196,6 +196,8 @@ def _serpenbot_published() -> str:
         return res, *mean_rates(res, "body", settle=0.015)
 
     res, v, w = batch(cases)
+    adh_sweep = [1e-9, 3e-9, 1e-8, 3e-8]
+    _, v_adh, _ = batch([(0.1, (0, 0), (0.0, a, a), g, 1e3) for g in (1.0, cal) for a in adh_sweep])
     _, _, w_steer = batch([(0.2, rear, adh, 1.0, f) for f in steer])
     fine = simulate(serpenbot(adhesion=adh), 0.03, step=2.5e-6, record=["body.x", "body.y", "body.phi"],
                     interval=2.5e-6, progress=False)
@@ -233,6 +235,12 @@ def _serpenbot_published() -> str:
         ["dynamic model: step", "—", f"h = 1e-5 s; h = 2.5e-6 s changes the speed (leg adhesion, 0.1 W, centre) by "
          f"{step_dev:.1f} %", "—", "speed and turn rate over 15–30 ms of a 30 ms run (the thermal transient has "
          "settled)"],
+        ["dynamic model: forward speed vs leg adhesion (0.1 W, centre)", "—",
+         "printed heat gain: " + ", ".join(f"{_sci(a)} N: {_minus(f'{x * 1e6:.1f}')}"
+                                           for a, x in zip(adh_sweep, v_adh[:4])) + " µm/s",
+         f"heat gain {cal:g}: " + ", ".join(f"{_sci(a)} N: {_minus(f'{x * 1e6:.1f}')}"
+                                            for a, x in zip(adh_sweep, v_adh[4:])) + f" µm/s (fit at {_sci(adh[1])} N)",
+         "the text blames surface forces but gives no value; the adhesion is our choice, not a fit"],
         ["Table VI ETA resonance", f"{TABLE_VI['left'].printed} (left), {TABLE_VI['right'].printed} (right)",
          f"{f_l / 1e3:.2f} / {f_r / 1e3:.2f} kHz (k_y = {legs['left'][0]:.4f} / {legs['right'][0]:.4f} N/m)",
          "— (not fitted)",
@@ -490,6 +498,8 @@ def _chevbot_fig_4_6() -> str:
     def yes(ok):
         return "yes" if ok else "**no**"
 
+    from plants.chevbot import TABLE_III_2D as T2
+    point = T2["m11"] * T2["r11"] ** 2 + T2["m12"] * T2["r12"] ** 2
     rows = [["higher friction → faster",
              f"{yes(abs(dx[1]) > abs(dx[0]))}: {dx[0] * 1e6:.4f} µm (μ = 0.1) vs {dx[1] * 1e6:.4f} µm (μ = 0.3) "
              "in 2 ms"],
@@ -497,7 +507,9 @@ def _chevbot_fig_4_6() -> str:
              f"{yes(radius[0] < radius[1])}: feet μ 0.3/0.15 → radius {radius[0]:.0f} µm; "
              f"0.3/0.25 → {radius[1]:.0f} µm"],
             ["symmetric friction → straight",
-             rf"{yes(abs(th[:2]).max() < 1e-7)} (\|θ\| ≤ {_sci(abs(th[:2]).max())} rad after 2 ms)"]]
+             rf"{yes(abs(th[:2]).max() < 1e-7)} (\|θ\| ≤ {_sci(abs(th[:2]).max())} rad after 2 ms)"],
+            ["(Table III) printed inertia I vs the feet as point masses m₁₁r₁₁² + m₁₂r₁₂²",
+             f"{_sci(T2['I'], 1)} vs {_sci(point, 1)} kg m² ({np.log10(point / T2['I']):.1f} decades below)"]]
     return md_table(["claim in the text", "printed 2D model (ours, 2 ms, same drive as Fig. 4-5)"], rows)
 
 
