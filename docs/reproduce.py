@@ -513,6 +513,31 @@ def _chevbot_fig_4_6() -> str:
     return md_table(["claim in the text", "printed 2D model (ours, 2 ms, same drive as Fig. 4-5)"], rows)
 
 
+@table("chevbot_fig_4_9", fast=False)
+def _chevbot_fig_4_9() -> str:
+    """Fig. 4-9: the friction Monte Carlo of ``microcosim run chevbot_2d --n 16`` (μ uniform in 0.1-0.3 per
+    contact, seed 0, 2 ms): how far and in which direction the printed 2D model's instances travel."""
+    from cosim import simulate
+    from plants.systems.chevbot import chevbot_2d
+    from plants.systems.montecarlo import friction_samples
+    n = 16
+    r = simulate(chevbot_2d(), 2e-3, step=1e-5, n=n, values=friction_samples(n, seed=0),
+                 record=["body.x", "body.y", "body.theta"], interval=1e-4, progress=False)
+    dx = (r.batched("body.x")[-1] - r.batched("body.x")[0]).ravel()
+    dy = (r.batched("body.y")[-1] - r.batched("body.y")[0]).ravel()
+    ang = np.degrees(np.arctan2(dy, dx))
+    dist = np.hypot(dx, dy) * 1e9
+    th = np.degrees(r.batched("body.theta")[-1].ravel())
+
+    def span(a, d=1):
+        return f"{_minus(f'{a.min():+.{d}f}')} … {_minus(f'{a.max():+.{d}f}')}"
+
+    rows = [[f"{n} instances, 2 ms, seed 0", f"{span(ang)}°", f"{dist.min():.1f} … {dist.max():.1f} nm",
+             f"{span(th, 4)}°"]]
+    return md_table(["Monte Carlo", "travel direction atan2(Δy, Δx)", "distance travelled", "heading θ at 2 ms"],
+                    rows)
+
+
 # ----------------------------------------------------------------------------------- AFAM
 # The AFAM model is SI (decision D20); these tables show µm / nm.
 _UM, _NM = 1e6, 1e9
