@@ -376,6 +376,23 @@ def _chevbot_table_iv() -> str:
                      "measured / ours", "measured × burst period"], rows)
 
 
+@table("chevbot_lumped_vs_fea")
+def _chevbot_lumped_vs_fea() -> str:
+    """Steady actuator displacement at the FEA irradiance: the lumped Table II chain (4-2, 4-3, 4-4
+    corrected; plants.thermal / plants.cta defaults) against the FEA gain of eq. 4-19 (closed forms)."""
+    from plants.cta import CTA, displacement, elongation
+    from plants.presets import FEA_IRRADIANCE, FIRST_ORDER, lumped_thermal_values
+    th = lumped_thermal_values()
+    E = FEA_IRRADIANCE.value
+    dT = (1 - th["R"]) * th["A_l"] / (th["h"] * th["A_r"]) * E
+    d_lumped = float(displacement(elongation(dT, float(CTA.alpha.start), float(CTA.L.start)), float(CTA.L.start),
+                                  float(CTA.theta.start)))
+    d_fea = FIRST_ORDER["untethered"].K * E
+    rows = [[f"{_sci(E)} W/m² ({FEA_IRRADIANCE.source})", f"{dT:.0f} K → {d_lumped * 1e6:.2f} µm",
+             f"{d_fea * 1e6:.3f} µm", f"{d_lumped / d_fea:.0f}×"]]
+    return md_table(["steady state at", "lumped Table II chain (ΔT → d)", "FEA gain (4-19)", "lumped / FEA"], rows)
+
+
 @table("chevbot_calibration", fast=False)
 def _chevbot_calibration() -> str:
     """The calibrated variant (plants.systems.calibration.CALIBRATED, a fit) on all four tests."""
