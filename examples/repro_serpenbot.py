@@ -1,6 +1,6 @@
 """Reproduction of the published SerpenBot numbers (Table VI, Fig. 5-3, Table VIII, 5.4 speeds)
 with the models as printed and the calibrated variants. Run: ``python examples/repro_serpenbot.py``
-(about 30 s). The numbers are quoted in docs/reproduction_serpenbot_solarpede.md."""
+(about 30 s). The numbers are quoted in docs/reproduction.md."""
 
 import numpy as np
 

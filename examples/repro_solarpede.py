@@ -1,7 +1,7 @@
 """Fig. 3-10 trends of the SolarPede model (speed vs voltage, frequency, friction; conveyor), 0.2 s
 runs, trot gait unless stated. Run: ``python examples/repro_solarpede.py`` (about 10 s). Fig. 3-10 is
 missing from the seed, so only the trends can be compared; numbers are quoted in
-docs/reproduction_serpenbot_solarpede.md."""
+docs/reproduction.md."""
 
 import numpy as np
 

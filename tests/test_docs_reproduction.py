@@ -1,7 +1,7 @@
 """docs/reproduction.md's generated tables are what the models give today (they cannot go stale).
 
-The fast tables are recomputed here; the slow ones in the slow test below (``pytest -m slow``) and by
-the CI step ``python docs/reproduce.py --check``.
+The fast tables are recomputed here; the slow ones in the slow test below (``pytest -m slow``, which
+CI runs after the default suite).
 """
 
 import importlib.util

@@ -63,9 +63,10 @@ agree within 2 % in speed and turn rate; the previous engine's cycle entry (body
 calibrated numbers by < 1 % (speed) and < 6 % (turn rates).
 
 **Surface forces.** As printed (gravity-only normal loads, ``adhesion=0``) the robot vibrates in
-place (< 0.05 um/s at 0.1-0.2 W). With extra normal load on the *legs* of 1e-9 … 3e-8 N
-(:data:`LEG_ADHESION` = 1e-8 N) it walks forward at a speed that hardly depends on that load and
-grows with the laser power; with more load on the dimple than on the legs it stays put.
+place (< 0.05 um/s at 0.1-0.2 W). With extra normal load on the *legs* (:data:`LEG_ADHESION` =
+1e-8 N, our choice) it walks forward at a speed that grows with the laser power; the speed does depend
+on that load (too much stalls it, too little with the calibrated heat gain reverses it: the adhesion
+sweep in docs/reproduction.md); with more load on the dimple than on the legs it stays put.
 
 **Leg input of 6-9.** ``I`` ("laser current") is read as the laser power on that leg's region,
 ``laser.P_regions`` [W]; the inputs of :class:`plants.serpenbot.LegSpeeds` are declared in W, so the
