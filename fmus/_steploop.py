@@ -18,15 +18,12 @@ step through the block's ordinary code (so errors, termination and NaN reports r
 from __future__ import annotations
 
 import ctypes
-import hashlib
 import math
 import os
-import subprocess
-import tempfile
-from pathlib import Path
 
 import numpy as np
 
+from ._ccache import compiled_library
 from .cosimulation import early_stop, publish
 
 _SRC = r"""
@@ -152,26 +149,8 @@ def load():
     _tried = True
     if os.environ.get("MICROCOSIM_NO_STEPPER") or os.environ.get("MICROCOSIM_NO_STEPLOOP"):
         return None
-    from .native import find_compiler
-    key = hashlib.sha256(_SRC.encode()).hexdigest()[:16]
-    cache = Path(tempfile.gettempdir()) / f"microcosim-{os.getuid() if hasattr(os, 'getuid') else 0}"
-    so = cache / f"fmu_steploop_{key}.so"
-    try:
-        if cache.exists():
-            st = cache.stat()
-            if hasattr(os, "getuid") and (st.st_uid != os.getuid() or st.st_mode & 0o022):
-                return None          # not our private cache folder: do not load code from it
-        if not so.is_file():
-            cache.mkdir(mode=0o700, parents=True, exist_ok=True)
-            src = cache / f"fmu_steploop_{key}.c"
-            src.write_text(_SRC)
-            tmp = so.with_suffix(f".{os.getpid()}.tmp")
-            # no -ffast-math: the loop must compute t and h exactly as the engine does
-            subprocess.run([find_compiler(), "-shared", "-fPIC", "-O2", "-o", str(tmp), str(src), "-lm"],
-                           check=True, capture_output=True)
-            os.replace(tmp, so)
-        lib = ctypes.CDLL(str(so))
-    except Exception:      # noqa: BLE001 - no compiler, no writable temp folder: block by block
+    lib = compiled_library("fmu_steploop", _SRC, ("-lm",))
+    if lib is None:
         return None
     lib.mc_loop.argtypes = [ctypes.c_void_p]
     lib.mc_loop.restype = ctypes.c_int

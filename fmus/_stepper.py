@@ -6,11 +6,9 @@ functions through ctypes one by one when no compiler is available."""
 from __future__ import annotations
 
 import ctypes
-import hashlib
 import os
-import subprocess
-import tempfile
-from pathlib import Path
+
+from ._ccache import compiled_library
 
 _SRC = r"""
 #include <stddef.h>
@@ -102,25 +100,8 @@ def load():
     _tried = True
     if os.environ.get("MICROCOSIM_NO_STEPPER"):
         return None
-    from .native import find_compiler
-    key = hashlib.sha256(_SRC.encode()).hexdigest()[:16]
-    cache = Path(tempfile.gettempdir()) / f"microcosim-{os.getuid() if hasattr(os, 'getuid') else 0}"
-    so = cache / f"fmu_stepper_{key}.so"
-    try:
-        if cache.exists():
-            st = cache.stat()
-            if hasattr(os, "getuid") and (st.st_uid != os.getuid() or st.st_mode & 0o022):
-                return None          # not our private cache folder: do not load code from it
-        if not so.is_file():
-            cache.mkdir(mode=0o700, parents=True, exist_ok=True)
-            src = cache / f"fmu_stepper_{key}.c"
-            src.write_text(_SRC)
-            tmp = so.with_suffix(f".{os.getpid()}.tmp")
-            subprocess.run([find_compiler(), "-shared", "-fPIC", "-O2", "-o", str(tmp), str(src)],
-                           check=True, capture_output=True)
-            os.replace(tmp, so)
-        lib = ctypes.CDLL(str(so))
-    except Exception:
+    lib = compiled_library("fmu_stepper", _SRC, ())
+    if lib is None:
         return None
     P, S, D = ctypes.c_void_p, ctypes.c_size_t, ctypes.c_double
     lib.mc_step2.argtypes = [P, P, P, S, P, S, P, D, D, P]
