@@ -555,6 +555,103 @@ def _chevbot_fig_4_9() -> str:
                     rows)
 
 
+# ----------------------------------------------------------------------------------- SerpenBot goal control
+# The trained default network comes from train_default() (cached on disk; a cold cache trains it once,
+# ~7 s, and every generator below reuses it in the same process).
+_GOAL_DURATION = 300.0          # s, the three goals of 6.5.3 (serpenbot_goal's default run)
+
+
+def _goal_net():
+    from plants.systems.serpenbot_control import train_default
+    return train_default()
+
+
+def _span(a, d: int, unit: str = "") -> str:
+    """'lo–hi' of ``a`` with ``d`` decimals (one value if they print alike)."""
+    lo, hi = f"{float(np.min(a)):.{d}f}", f"{float(np.max(a)):.{d}f}"
+    return _minus(lo if lo == hi else f"{lo}–{hi}") + unit
+
+
+def _experiment_label(key: str) -> str:
+    from plants.systems.serpenbot_control import EXPERIMENTS
+    e = EXPERIMENTS[key]
+    fig = "Fig. " + key.removeprefix("fig_").replace("_", "-", 1).replace("_", "")
+    gx, gy = (_minus(f"{g * 1e3:g}") for g in e["goal"][:2])
+    return f"{fig} start [0, 0, {e['start'][2]:.3f}] → goal [{gx}, {gy}] mm"
+
+
+@functools.lru_cache(maxsize=None)
+def _goal_runs():
+    """The three goals of 6.5.3 (ideal pose), printed law and stopping rule 0.1 / 0.5 mm, one batch of 9."""
+    from cosim import simulate
+    from plants.systems.serpenbot_control import RECORD, batch_values, goal_summary, serpenbot_goal
+    from plants.systems.serpenbot_eval import goal_metrics
+    tols = (0.0, 0.1e-3, 0.5e-3)
+    per = [batch_values(tolerance=t) for t in tols]
+    vals = {k: [x for p in per for x in p[k]] for k in per[0]}
+    res = simulate(serpenbot_goal(_goal_net()[0]), _GOAL_DURATION, step=1.0 / 30.0, n=3 * len(tols),
+                   values=vals, record=RECORD, progress=False)
+    return tols, goal_summary(res), goal_metrics(res)
+
+
+@table("serpenbot_goal_control", fast=False)
+def _serpenbot_goal_control() -> str:
+    """PID-N-RFL on the calibrated kinematic SerpenBot (6.2.4, 6.3.3, 6.5.3): the default network and
+    its held-out scores, the plant's speeds, the three goals under the printed law and the stopping
+    rule (one batched run of 300 s, ~6 s; the network: train_default, ~7 s when not cached)."""
+    from cosim import simulate
+    from plants.controllers.cache import train_inverse_cached
+    from plants.controllers.pid_rfl import MAX_OFFSET
+    from plants.systems.serpenbot import DEG
+    from plants.systems.serpenbot import serpenbot_kinematic
+    from plants.systems.serpenbot_control import EXPERIMENTS, training_data
+    net, losses = _goal_net()
+    test = training_data(n=3000, seed=99)
+    act, gain = net.control(test["v"], test["omega"])
+    turning = test["gain"] > 0.05                  # a 0-5 % offset is indistinguishable from forward
+    fwd = test["action"] == 0
+    acc_turn = float(np.mean(act[turning] == test["action"][turning])) * 100
+    acc_fwd = float(np.mean(act[fwd] == 0)) * 100
+    rmse = float(np.sqrt(np.mean((gain - test["gain"])[turning] ** 2)))
+    saturated = (np.array([1e-2, 1e-2]), np.array([30.0, -30.0]))     # PID commands far outside the data
+    g_sat = net.control(*saturated)[1]
+    d = training_data()                                                # the 20,000 training actions
+    raw = train_inverse_cached(d, epochs=len(losses), seed=0, decouple=False)[0]   # cached like the default
+    g_raw = raw.control(*saturated)[1]
+    r = simulate(serpenbot_kinematic(28, calibrated=True), 1.0, step=1.0, n=2,
+                 values={"spot.value": [[0.0, -MAX_OFFSET], [0.0, MAX_OFFSET]]},
+                 record=["drive.theta"], progress=False)
+    w = (r.batched("drive.theta")[-1] - r.batched("drive.theta")[0]).ravel()
+    radius = float(d["v"].max() / np.abs(w).max())
+    tols, summ, m = _goal_runs()
+    n = len(EXPERIMENTS)
+    reach = summ["time_within_0.5mm_s"]
+    steady = np.array(summ["steady_distance_mm_min_mean_max"][:n])
+    fin = m["final_error"] / 1e-3
+    stop = " / ".join(f"{t * 1e3:g}" for t in tols[1:])
+    stop_err = " / ".join(_span(fin[n * i:n * (i + 1)], 3) for i in range(1, len(tols)))
+    rows = [
+        ["inverse network", "loss converges (Figs. 6-11, 6-19)",
+         f"loss {losses[0]:.2f} → {losses[-1]:.3f} in {len(losses)} epochs; {len(test['v']):,} held-out random "
+         f"actions: {acc_turn:.1f} % of the turns (offsets > 5 %) and {acc_fwd:.0f} % of the forwards classified "
+         f"right, gain RMSE {rmse:.3f}; a saturated turn command gives gain {g_sat[0]:.2f} / {g_sat[1]:.2f} "
+         f"(trained on the raw (v, ω) pairs, `decouple=False`: {g_raw[0]:.2f} / {g_raw[1]:.2f})"],
+        ["speed", "≈ 100 µm/s",
+         f"{_span(d['v'] * 1e6, 0)} µm/s (the 6-9 fit to 68 µm/s); turn rate {_minus(f'{w[0] / DEG:+.1f}')} / "
+         f"{_minus(f'{w[1] / DEG:+.1f}')} °/s at the {MAX_OFFSET * 1e6:g} µm offset; smallest turn radius "
+         f"v/ω_max ≈ {radius * 1e3:.2f} mm"],
+        *[[_experiment_label(k), "reached",
+           f"within 0.5 mm after {reach[i]:.1f} s" if reach[i] is not None else "**not** within 0.5 mm"]
+          for i, k in enumerate(EXPERIMENTS)],
+        ["steady-state error", "0.1–0.5 mm",
+         f"**printed law** (no stopping rule): the robot loops through the goal, distance "
+         f"{steady[:, 0].min():.2f}–{steady[:, 2].max():.2f} mm (mean {_span(steady[:, 1], 2)} mm over the "
+         f"last 60 s); **stopping rule** `ctrl.tolerance` = {stop} mm: the shutter closes and the error is "
+         f"{stop_err} mm"],
+    ]
+    return md_table(["", "paper", f"model ({_GOAL_DURATION:g} s, ideal pose)"], rows)
+
+
 # ----------------------------------------------------------------------------------- AFAM
 # The AFAM model is SI (decision D20); these tables show µm / nm.
 _UM, _NM = 1e6, 1e9
