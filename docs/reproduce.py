@@ -652,6 +652,42 @@ def _serpenbot_goal_control() -> str:
     return md_table(["", "paper", f"model ({_GOAL_DURATION:g} s, ideal pose)"], rows)
 
 
+@functools.lru_cache(maxsize=None)
+def _camera_runs():
+    """The three goals of 6.5.3 through camera, pose estimate, servo and stage, printed law (300 s, ~30 s)."""
+    from cosim import simulate
+    from plants.systems.serpenbot_camera import CAMERA_RECORD, camera_start_values, serpenbot_goal_camera
+    from plants.systems.serpenbot_control import EXPERIMENTS
+    start = np.array([e["start"] for e in EXPERIMENTS.values()])
+    goal = np.array([e["goal"][:2] for e in EXPERIMENTS.values()])
+    vals = camera_start_values(start, goal)
+    vals["ctrl.tolerance"] = np.zeros(len(start))
+    return simulate(serpenbot_goal_camera(_goal_net()[0]), _GOAL_DURATION, step=1.0 / 30.0, n=len(start),
+                    interval=1.0 / 30.0, values=vals, record=CAMERA_RECORD, progress=False)
+
+
+@table("serpenbot_goal_camera", fast=False)
+def _serpenbot_goal_camera() -> str:
+    """The three goals of 6.5.3 through the camera (printed law) next to the ideal-pose loop of the
+    serpenbot_goal_control table; the pose error the controller sees."""
+    from plants.systems.serpenbot_control import EXPERIMENTS
+    from plants.systems.serpenbot_eval import goal_metrics
+    res = _camera_runs()
+    n = len(res.time)
+    err = np.hypot(res.batched("est.x").reshape(n, -1) - res.batched("drive.x").reshape(n, -1),
+                   res.batched("est.y").reshape(n, -1) - res.batched("drive.y").reshape(n, -1))
+    seen = res.batched("ctrl.samples").reshape(n, -1) > 0         # from the first frame the controller used
+    cam = goal_metrics(res)["t_reach"]
+    ideal = _goal_runs()[1]["time_within_0.5mm_s"]
+
+    def at(t):
+        return "**not** within 0.5 mm" if t is None or not np.isfinite(t) else f"within 0.5 mm after {t:.1f} s"
+
+    rows = [["pose error \\|estimate − truth\\|, all three runs", f"≤ {err[seen].max() * 1e6:.1f} µm", "0 (true pose)"]]
+    rows += [[_experiment_label(k), at(cam[i]), at(ideal[i])] for i, k in enumerate(EXPERIMENTS)]
+    return md_table([f"printed law, {_GOAL_DURATION:g} s", "through the camera", "ideal pose"], rows)
+
+
 # ----------------------------------------------------------------------------------- AFAM
 # The AFAM model is SI (decision D20); these tables show µm / nm.
 _UM, _NM = 1e6, 1e9
