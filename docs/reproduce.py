@@ -688,6 +688,64 @@ def _serpenbot_goal_camera() -> str:
     return md_table([f"printed law, {_GOAL_DURATION:g} s", "through the camera", "ideal pose"], rows)
 
 
+_EVAL_TOLERANCES = (0.25e-3, 0.0, 0.1e-3, 0.4e-3)    # m: the evaluated rule, the printed law, two more
+
+
+@functools.lru_cache(maxsize=None)
+def _ideal_eval():
+    """100 random pairs (seed 0), ideal pose, 400 s, under each of _EVAL_TOLERANCES: one batch of 400
+    (~50 s CPU). Returns the goal_metrics of each tolerance."""
+    from cosim import simulate
+    from plants.systems.serpenbot_control import serpenbot_goal
+    from plants.systems.serpenbot_eval import EVAL_RECORD, eval_values, goal_metrics, random_pairs
+    start, goal = random_pairs(100, 0)
+    k = len(_EVAL_TOLERANCES)
+    vals = eval_values(np.tile(start, (k, 1)), np.tile(goal, (k, 1)), camera=False)
+    vals["ctrl.tolerance"] = np.repeat(_EVAL_TOLERANCES, len(start))
+    res = simulate(serpenbot_goal(_goal_net()[0]), 400.0, step=1.0 / 30.0, n=k * len(start), interval=1.0 / 30.0,
+                   record=EVAL_RECORD, values=vals, progress=False)
+    m = goal_metrics(res)
+    n = len(start)
+    return {tol: {key: (v[i * n:(i + 1) * n] if isinstance(v, np.ndarray) and v.shape[:1] == (k * n,) else v)
+                  for key, v in m.items()} for i, tol in enumerate(_EVAL_TOLERANCES)}
+
+
+def _p(a, scale: float, d: int) -> str:
+    """median / 90th percentile / max of the finite values of ``a`` (— if none)."""
+    a = np.asarray(a, float)[np.isfinite(a)] / scale
+    return " / ".join(f"{np.percentile(a, q):.{d}f}" for q in (50, 90, 100)) if a.size else "—"
+
+
+@table("serpenbot_goal_eval", fast=False)
+def _serpenbot_goal_eval() -> str:
+    """The 100-goal evaluation of the ideal-pose loop (serpenbot_eval.goal_metrics), stopping rule
+    0.25 mm and printed law."""
+    rows = []
+    for tol, label in ((0.25e-3, "ideal pose, stopping rule 0.25 mm"), (0.0, "ideal pose, printed law")):
+        m = _ideal_eval()[tol]
+        succ = f"{np.mean(m['success']) * 100:.0f} %" + (f" (at t = {m['duration']:.0f} s)" if tol == 0 else "")
+        rows.append([label, succ, f"{np.mean(m['reached']) * 100:.0f} %", _p(m["final_error"], 1e-3, 3 if tol else 2),
+                     _p(m["t_reach"], 1.0, 1), _p(m["t_stop"], 1.0, 1), _p(m["path_ratio"], 1.0, 2)])
+    printed = _ideal_eval()[0.0]
+    table_md = md_table(["loop, law", "success ≤ 0.5 mm", "reached", "final error [mm]", "t_reach [s]",
+                         "t_stop [s]", "path ratio"], rows)
+    return (table_md + f"\n\nPrinted law, ideal pose: closest approach ≤ {printed['min_error'].max() * 1e3:.2f} mm "
+            f"for all {len(printed['min_error'])} pairs, final distance up to {printed['final_error'].max() * 1e3:.2f} "
+            "mm.")
+
+
+@table("serpenbot_stopping_rule", fast=False)
+def _serpenbot_stopping_rule() -> str:
+    """The stopping rule's tolerance on the 100 pairs (ideal pose; the batch of serpenbot_goal_eval)."""
+    rows = []
+    for tol in sorted(t for t in _EVAL_TOLERANCES if t > 0):
+        m = _ideal_eval()[tol]
+        rows.append([f"{tol * 1e3:g} mm", f"{np.mean(m['stopped']) * 100:.0f} %",
+                     f"{m['final_error'].max() * 1e3:.3f} mm", f"{np.mean(m['success']) * 100:.0f} %"])
+    return md_table(["ctrl.tolerance (ideal pose, 100 pairs, 400 s)", "stopped", "final error ≤",
+                     "success ≤ 0.5 mm"], rows)
+
+
 # ----------------------------------------------------------------------------------- AFAM
 # The AFAM model is SI (decision D20); these tables show µm / nm.
 _UM, _NM = 1e6, 1e9
