@@ -555,6 +555,197 @@ def _chevbot_fig_4_9() -> str:
                     rows)
 
 
+# ----------------------------------------------------------------------------------- SerpenBot goal control
+# The trained default network comes from train_default() (cached on disk; a cold cache trains it once,
+# ~7 s, and every generator below reuses it in the same process).
+_GOAL_DURATION = 300.0          # s, the three goals of 6.5.3 (serpenbot_goal's default run)
+
+
+def _goal_net():
+    from plants.systems.serpenbot_control import train_default
+    return train_default()
+
+
+def _span(a, d: int, unit: str = "") -> str:
+    """'lo–hi' of ``a`` with ``d`` decimals (one value if they print alike)."""
+    lo, hi = f"{float(np.min(a)):.{d}f}", f"{float(np.max(a)):.{d}f}"
+    return _minus(lo if lo == hi else f"{lo}–{hi}") + unit
+
+
+def _experiment_label(key: str) -> str:
+    from plants.systems.serpenbot_control import EXPERIMENTS
+    e = EXPERIMENTS[key]
+    fig = "Fig. " + key.removeprefix("fig_").replace("_", "-", 1).replace("_", "")
+    gx, gy = (_minus(f"{g * 1e3:g}") for g in e["goal"][:2])
+    return f"{fig} start [0, 0, {e['start'][2]:.3f}] → goal [{gx}, {gy}] mm"
+
+
+@functools.lru_cache(maxsize=None)
+def _goal_runs():
+    """The three goals of 6.5.3 (ideal pose), printed law and stopping rule 0.1 / 0.5 mm, one batch of 9."""
+    from cosim import simulate
+    from plants.systems.serpenbot_control import RECORD, batch_values, goal_summary, serpenbot_goal
+    from plants.systems.serpenbot_eval import goal_metrics
+    tols = (0.0, 0.1e-3, 0.5e-3)
+    per = [batch_values(tolerance=t) for t in tols]
+    vals = {k: [x for p in per for x in p[k]] for k in per[0]}
+    res = simulate(serpenbot_goal(_goal_net()[0]), _GOAL_DURATION, step=1.0 / 30.0, n=3 * len(tols),
+                   values=vals, record=RECORD, progress=False)
+    return tols, goal_summary(res), goal_metrics(res)
+
+
+@table("serpenbot_goal_control", fast=False)
+def _serpenbot_goal_control() -> str:
+    """PID-N-RFL on the calibrated kinematic SerpenBot (6.2.4, 6.3.3, 6.5.3): the default network and
+    its held-out scores, the plant's speeds, the three goals under the printed law and the stopping
+    rule (one batched run of 300 s, ~6 s; the network: train_default, ~7 s when not cached)."""
+    from cosim import simulate
+    from plants.controllers.cache import train_inverse_cached
+    from plants.controllers.pid_rfl import MAX_OFFSET
+    from plants.systems.serpenbot import DEG
+    from plants.systems.serpenbot import serpenbot_kinematic
+    from plants.systems.serpenbot_control import EXPERIMENTS, training_data
+    net, losses = _goal_net()
+    test = training_data(n=3000, seed=99)
+    act, gain = net.control(test["v"], test["omega"])
+    turning = test["gain"] > 0.05                  # a 0-5 % offset is indistinguishable from forward
+    fwd = test["action"] == 0
+    acc_turn = float(np.mean(act[turning] == test["action"][turning])) * 100
+    acc_fwd = float(np.mean(act[fwd] == 0)) * 100
+    rmse = float(np.sqrt(np.mean((gain - test["gain"])[turning] ** 2)))
+    saturated = (np.array([1e-2, 1e-2]), np.array([30.0, -30.0]))     # PID commands far outside the data
+    g_sat = net.control(*saturated)[1]
+    d = training_data()                                                # the 20,000 training actions
+    raw = train_inverse_cached(d, epochs=len(losses), seed=0, decouple=False)[0]   # cached like the default
+    g_raw = raw.control(*saturated)[1]
+    r = simulate(serpenbot_kinematic(28, calibrated=True), 1.0, step=1.0, n=2,
+                 values={"spot.value": [[0.0, -MAX_OFFSET], [0.0, MAX_OFFSET]]},
+                 record=["drive.theta"], progress=False)
+    w = (r.batched("drive.theta")[-1] - r.batched("drive.theta")[0]).ravel()
+    radius = float(d["v"].max() / np.abs(w).max())
+    tols, summ, m = _goal_runs()
+    n = len(EXPERIMENTS)
+    reach = summ["time_within_0.5mm_s"]
+    steady = np.array(summ["steady_distance_mm_min_mean_max"][:n])
+    fin = m["final_error"] / 1e-3
+    stop = " / ".join(f"{t * 1e3:g}" for t in tols[1:])
+    stop_err = " / ".join(_span(fin[n * i:n * (i + 1)], 3) for i in range(1, len(tols)))
+    rows = [
+        ["inverse network", "loss converges (Figs. 6-11, 6-19)",
+         f"loss {losses[0]:.2f} → {losses[-1]:.3f} in {len(losses)} epochs; {len(test['v']):,} held-out random "
+         f"actions: {acc_turn:.1f} % of the turns (offsets > 5 %) and {acc_fwd:.0f} % of the forwards classified "
+         f"right, gain RMSE {rmse:.3f}; a saturated turn command gives gain {g_sat[0]:.2f} / {g_sat[1]:.2f} "
+         f"(trained on the raw (v, ω) pairs, `decouple=False`: {g_raw[0]:.2f} / {g_raw[1]:.2f})"],
+        ["speed", "≈ 100 µm/s",
+         f"{_span(d['v'] * 1e6, 0)} µm/s (the 6-9 fit to 68 µm/s); turn rate {_minus(f'{w[0] / DEG:+.1f}')} / "
+         f"{_minus(f'{w[1] / DEG:+.1f}')} °/s at the {MAX_OFFSET * 1e6:g} µm offset; smallest turn radius "
+         f"v/ω_max ≈ {radius * 1e3:.2f} mm"],
+        *[[_experiment_label(k), "reached",
+           f"within 0.5 mm after {reach[i]:.1f} s" if reach[i] is not None else "**not** within 0.5 mm"]
+          for i, k in enumerate(EXPERIMENTS)],
+        ["steady-state error", "0.1–0.5 mm",
+         f"**printed law** (no stopping rule): the robot loops through the goal, distance "
+         f"{steady[:, 0].min():.2f}–{steady[:, 2].max():.2f} mm (mean {_span(steady[:, 1], 2)} mm over the "
+         f"last 60 s); **stopping rule** `ctrl.tolerance` = {stop} mm: the shutter closes and the error is "
+         f"{stop_err} mm"],
+    ]
+    return md_table(["", "paper", f"model ({_GOAL_DURATION:g} s, ideal pose)"], rows)
+
+
+@functools.lru_cache(maxsize=None)
+def _camera_runs():
+    """The three goals of 6.5.3 through camera, pose estimate, servo and stage, printed law (300 s, ~30 s)."""
+    from cosim import simulate
+    from plants.systems.serpenbot_camera import CAMERA_RECORD, camera_start_values, serpenbot_goal_camera
+    from plants.systems.serpenbot_control import EXPERIMENTS
+    start = np.array([e["start"] for e in EXPERIMENTS.values()])
+    goal = np.array([e["goal"][:2] for e in EXPERIMENTS.values()])
+    vals = camera_start_values(start, goal)
+    vals["ctrl.tolerance"] = np.zeros(len(start))
+    return simulate(serpenbot_goal_camera(_goal_net()[0]), _GOAL_DURATION, step=1.0 / 30.0, n=len(start),
+                    interval=1.0 / 30.0, values=vals, record=CAMERA_RECORD, progress=False)
+
+
+@table("serpenbot_goal_camera", fast=False)
+def _serpenbot_goal_camera() -> str:
+    """The three goals of 6.5.3 through the camera (printed law) next to the ideal-pose loop of the
+    serpenbot_goal_control table; the pose error the controller sees."""
+    from plants.systems.serpenbot_control import EXPERIMENTS
+    from plants.systems.serpenbot_eval import goal_metrics
+    res = _camera_runs()
+    n = len(res.time)
+    err = np.hypot(res.batched("est.x").reshape(n, -1) - res.batched("drive.x").reshape(n, -1),
+                   res.batched("est.y").reshape(n, -1) - res.batched("drive.y").reshape(n, -1))
+    seen = res.batched("ctrl.samples").reshape(n, -1) > 0         # from the first frame the controller used
+    cam = goal_metrics(res)["t_reach"]
+    ideal = _goal_runs()[1]["time_within_0.5mm_s"]
+
+    def at(t):
+        return "**not** within 0.5 mm" if t is None or not np.isfinite(t) else f"within 0.5 mm after {t:.1f} s"
+
+    rows = [["pose error \\|estimate − truth\\|, all three runs", f"≤ {err[seen].max() * 1e6:.1f} µm", "0 (true pose)"]]
+    rows += [[_experiment_label(k), at(cam[i]), at(ideal[i])] for i, k in enumerate(EXPERIMENTS)]
+    return md_table([f"printed law, {_GOAL_DURATION:g} s", "through the camera", "ideal pose"], rows)
+
+
+_EVAL_TOLERANCES = (0.25e-3, 0.0, 0.1e-3, 0.4e-3)    # m: the evaluated rule, the printed law, two more
+
+
+@functools.lru_cache(maxsize=None)
+def _ideal_eval():
+    """100 random pairs (seed 0), ideal pose, 400 s, under each of _EVAL_TOLERANCES: one batch of 400
+    (~50 s CPU). Returns the goal_metrics of each tolerance."""
+    from cosim import simulate
+    from plants.systems.serpenbot_control import serpenbot_goal
+    from plants.systems.serpenbot_eval import EVAL_RECORD, eval_values, goal_metrics, random_pairs
+    start, goal = random_pairs(100, 0)
+    k = len(_EVAL_TOLERANCES)
+    vals = eval_values(np.tile(start, (k, 1)), np.tile(goal, (k, 1)), camera=False)
+    vals["ctrl.tolerance"] = np.repeat(_EVAL_TOLERANCES, len(start))
+    res = simulate(serpenbot_goal(_goal_net()[0]), 400.0, step=1.0 / 30.0, n=k * len(start), interval=1.0 / 30.0,
+                   record=EVAL_RECORD, values=vals, progress=False)
+    m = goal_metrics(res)
+    n = len(start)
+    return {tol: {key: (v[i * n:(i + 1) * n] if isinstance(v, np.ndarray) and v.shape[:1] == (k * n,) else v)
+                  for key, v in m.items()} for i, tol in enumerate(_EVAL_TOLERANCES)}
+
+
+def _p(a, scale: float, d: int) -> str:
+    """median / 90th percentile / max of the finite values of ``a`` (— if none)."""
+    a = np.asarray(a, float)[np.isfinite(a)] / scale
+    return " / ".join(f"{np.percentile(a, q):.{d}f}" for q in (50, 90, 100)) if a.size else "—"
+
+
+@table("serpenbot_goal_eval", fast=False)
+def _serpenbot_goal_eval() -> str:
+    """The 100-goal evaluation of the ideal-pose loop (serpenbot_eval.goal_metrics), stopping rule
+    0.25 mm and printed law."""
+    rows = []
+    for tol, label in ((0.25e-3, "ideal pose, stopping rule 0.25 mm"), (0.0, "ideal pose, printed law")):
+        m = _ideal_eval()[tol]
+        succ = f"{np.mean(m['success']) * 100:.0f} %" + (f" (at t = {m['duration']:.0f} s)" if tol == 0 else "")
+        rows.append([label, succ, f"{np.mean(m['reached']) * 100:.0f} %", _p(m["final_error"], 1e-3, 3 if tol else 2),
+                     _p(m["t_reach"], 1.0, 1), _p(m["t_stop"], 1.0, 1), _p(m["path_ratio"], 1.0, 2)])
+    printed = _ideal_eval()[0.0]
+    table_md = md_table(["loop, law", "success ≤ 0.5 mm", "reached", "final error [mm]", "t_reach [s]",
+                         "t_stop [s]", "path ratio"], rows)
+    return (table_md + f"\n\nPrinted law, ideal pose: closest approach ≤ {printed['min_error'].max() * 1e3:.2f} mm "
+            f"for all {len(printed['min_error'])} pairs, final distance up to {printed['final_error'].max() * 1e3:.2f} "
+            "mm.")
+
+
+@table("serpenbot_stopping_rule", fast=False)
+def _serpenbot_stopping_rule() -> str:
+    """The stopping rule's tolerance on the 100 pairs (ideal pose; the batch of serpenbot_goal_eval)."""
+    rows = []
+    for tol in sorted(t for t in _EVAL_TOLERANCES if t > 0):
+        m = _ideal_eval()[tol]
+        rows.append([f"{tol * 1e3:g} mm", f"{np.mean(m['stopped']) * 100:.0f} %",
+                     f"{m['final_error'].max() * 1e3:.3f} mm", f"{np.mean(m['success']) * 100:.0f} %"])
+    return md_table(["ctrl.tolerance (ideal pose, 100 pairs, 400 s)", "stopped", "final error ≤",
+                     "success ≤ 0.5 mm"], rows)
+
+
 # ----------------------------------------------------------------------------------- AFAM
 # The AFAM model is SI (decision D20); these tables show µm / nm.
 _UM, _NM = 1e6, 1e9
