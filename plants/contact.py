@@ -158,6 +158,91 @@ def _newton(a, g, V, px, py, c, delta, H, grad, step, Vn, tol, maxit):
 
 
 @njit(cache=True)
+def _sym_solve3(h00, h01, h02, h11, h12, h22, r0, r1, r2):
+    """x = H^-1 r for a symmetric positive definite 3x3 ``H`` (upper triangle given), Cramer's rule
+    on the diagonally scaled matrix (unit diagonal: the ChevBot's M and I differ by ~1e14)."""
+    s0 = 1.0 / math.sqrt(h00)
+    s1 = 1.0 / math.sqrt(h11)
+    s2 = 1.0 / math.sqrt(h22)
+    b01 = h01 * s0 * s1
+    b02 = h02 * s0 * s2
+    b12 = h12 * s1 * s2
+    q0 = r0 * s0
+    q1 = r1 * s1
+    q2 = r2 * s2
+    c00 = 1.0 - b12 * b12
+    c01 = b02 * b12 - b01
+    c02 = b01 * b12 - b02
+    c11 = 1.0 - b02 * b02
+    c12 = b01 * b02 - b12
+    c22 = 1.0 - b01 * b01
+    d = c00 + b01 * c01 + b02 * c02
+    return ((c00 * q0 + c01 * q1 + c02 * q2) * s0 / d, (c01 * q0 + c11 * q1 + c12 * q2) * s1 / d,
+            (c02 * q0 + c12 * q1 + c22 * q2) * s2 / d)
+
+
+@njit(cache=True)
+def _slip_newton(a00, a02, a11, a12, a22, v0x, v0y, v0w, dx, dy, dw, px0, py0, px1, py1, c0, c1, vmin, tol,
+                 maxit):
+    """Both contacts slipping: Newton on the optimality conditions, written for the correction
+    ``d = V - V0`` from the friction-free velocity ``V0 = A^-1 g``:
+    ``R(d) = A d + sum_j c_j G_j' e_j = 0`` with ``e_j = u_j / |u_j|`` the slip directions at
+    ``V0 + d``. ``R`` carries no term of the size of the momentum ``g`` (only friction-sized
+    ones), so it is evaluated without cancellation and Newton converges to round-off of the
+    friction impulse, not of the momentum. Its Jacobian is the objective's Hessian
+    ``A + sum_j c_j / |u_j| G_j' (1 - e_j e_j') G_j`` (analytic). Starts from ``d``; returns
+    ``(ok, vx, vy, w)``, ok when a full step's scaled size is at most ``tol`` with both slip speeds
+    above ``vmin`` (then V is the stationary point of the strictly convex objective: its
+    minimiser); no line search (a failure goes to the continuation)."""
+    for it in range(maxit):
+        vx = v0x + dx
+        vy = v0y + dy
+        w = v0w + dw
+        u0x = vx - w * py0
+        u0y = vy + w * px0
+        u1x = vx - w * py1
+        u1y = vy + w * px1
+        n0 = math.sqrt(u0x * u0x + u0y * u0y)
+        n1 = math.sqrt(u1x * u1x + u1y * u1y)
+        if n0 <= vmin or n1 <= vmin:
+            return False, vx, vy, w
+        e0x = u0x / n0
+        e0y = u0y / n0
+        e1x = u1x / n1
+        e1y = u1y / n1
+        r0 = a00 * dx + a02 * dw + c0 * e0x + c1 * e1x
+        r1 = a11 * dy + a12 * dw + c0 * e0y + c1 * e1y
+        r2 = a02 * dx + a12 * dy + a22 * dw + c0 * (px0 * e0y - py0 * e0x) + c1 * (px1 * e1y - py1 * e1x)
+        k0 = c0 / n0
+        k1 = c1 / n1
+        m00 = k0 * e0y * e0y          # k (1 - e e'): [[ey^2, -ex ey], [-ex ey, ex^2]]
+        m01 = -k0 * e0x * e0y
+        m11 = k0 * e0x * e0x
+        l00 = k1 * e1y * e1y
+        l01 = -k1 * e1x * e1y
+        l11 = k1 * e1x * e1x
+        h00 = a00 + m00 + l00
+        h01 = m01 + l01
+        h11 = a11 + m11 + l11
+        h02 = a02 - py0 * m00 + px0 * m01 - py1 * l00 + px1 * l01
+        h12 = a12 - py0 * m01 + px0 * m11 - py1 * l01 + px1 * l11
+        h22 = (a22 + py0 * py0 * m00 - 2.0 * px0 * py0 * m01 + px0 * px0 * m11
+               + py1 * py1 * l00 - 2.0 * px1 * py1 * l01 + px1 * px1 * l11)
+        s0, s1, s2 = _sym_solve3(h00, h01, h02, h11, h12, h22, r0, r1, r2)
+        dx -= s0
+        dy -= s1
+        dw -= s2
+        if max(abs(s0) * math.sqrt(a00), abs(s1) * math.sqrt(a11), abs(s2) * math.sqrt(a22)) <= tol:
+            vx = v0x + dx
+            vy = v0y + dy
+            w = v0w + dw
+            ok = (vx - w * py0) ** 2 + (vy + w * px0) ** 2 > vmin * vmin and \
+                (vx - w * py1) ** 2 + (vy + w * px1) ** 2 > vmin * vmin
+            return ok, vx, vy, w
+    return False, v0x + dx, v0y + dy, v0w + dw
+
+
+@njit(cache=True)
 def two_contact_body(M, I, vx_s, vy_s, w_s, px, py, c, hkv, out, fast=True, warm=None):
     """Implicit stick-slip of a planar rigid body resting on two point contacts.
 
@@ -169,37 +254,29 @@ def two_contact_body(M, I, vx_s, vy_s, w_s, px, py, c, hkv, out, fast=True, warm
     The new velocity minimises ``1/2 |V - V*|_M^2 + sum_j (c_j |u_j| + 1/2 hkv_j |u_j|^2)``
     (strictly convex; its optimality conditions are Coulomb's law at both contacts). The minimiser
     is found by checking, in order, both contacts stuck (V = 0), a pivot on contact 0 or 1 (closed
-    form), and otherwise both slipping: first plain Newton from V* (``fast``; accepted only when
-    it ends at a stationary point with both contacts slipping, the usual case in steady sliding),
-    else Newton with backtracking on the smoothed objective, the smoothing decreased to zero.
-    ``fast=False`` always takes the continuation (the reference the fast path is tested and
-    benchmarked against: ``benchmarks/bench_contact.py``).
+    form), and otherwise both slipping: first (``fast``) undamped Newton on the optimality
+    conditions in the friction correction from the friction-free velocity (:func:`_slip_newton`:
+    analytic Jacobian, scalars only, no allocation), started from ``warm`` and then from the
+    friction-free velocity, accepted only when it ends at a stationary point with both contacts
+    slipping (the usual case in steady sliding); else Newton with backtracking on the smoothed
+    objective, the smoothing decreased to zero. ``fast=False`` always takes the continuation (the
+    reference the fast path is tested and benchmarked against: ``benchmarks/bench_contact.py``).
 
     ``warm`` (optional, length 3): a guess of the minimiser (the previous sub-step's velocities);
-    with ``fast`` plain Newton is tried from it first, under the same acceptance test (in
-    micro-slip, slip speeds ~1e-7 m/s, Newton from ``V*`` often fails and the continuation runs,
-    while the previous solution is within Newton's convergence region).
+    with ``fast`` Newton is tried from it first (in micro-slip, slip speeds ~1e-7 m/s, Newton from
+    the free velocity may fail while the previous solution is within its convergence region).
 
     ``out`` (length 5) receives ``vx, vy, w, stuck0, stuck1``.
     """
-    # A = diag(M, M, I) + sum_j hkv_j G_j' G_j, G_j = [[1, 0, -py], [0, 1, px]]
-    a = np.zeros((3, 3))
-    a[0, 0] = M
-    a[1, 1] = M
-    a[2, 2] = I
-    for j in range(2):
-        k = hkv[j]
-        a[0, 0] += k
-        a[1, 1] += k
-        a[0, 2] += -k * py[j]
-        a[2, 0] += -k * py[j]
-        a[1, 2] += k * px[j]
-        a[2, 1] += k * px[j]
-        a[2, 2] += k * (px[j] * px[j] + py[j] * py[j])
-    g = np.empty(3)
-    g[0] = M * vx_s
-    g[1] = M * vy_s
-    g[2] = I * w_s
+    # A = diag(M, M, I) + sum_j hkv_j G_j' G_j, G_j = [[1, 0, -py], [0, 1, px]]  (A[0, 1] = 0)
+    a00 = M + hkv[0] + hkv[1]
+    a11 = a00
+    a02 = -hkv[0] * py[0] - hkv[1] * py[1]
+    a12 = hkv[0] * px[0] + hkv[1] * px[1]
+    a22 = I + hkv[0] * (px[0] * px[0] + py[0] * py[0]) + hkv[1] * (px[1] * px[1] + py[1] * py[1])
+    g0 = M * vx_s
+    g1 = M * vy_s
+    g2 = I * w_s
     # ---- case 1: both stuck: exists lambda_j, |lambda_j| <= c_j, sum G_j' lambda_j = g
     dx = px[0] - px[1]
     dy = py[0] - py[1]
@@ -208,11 +285,11 @@ def two_contact_body(M, I, vx_s, vy_s, w_s, px, py, c, hkv, out, fast=True, warm
     wy = dy / D
     ex = -wy
     ey = wx
-    Jw = g[0] * wx + g[1] * wy
-    Je = g[0] * ex + g[1] * ey
+    Jw = g0 * wx + g1 * wy
+    Je = g0 * ex + g1 * ey
     cc = px[0] * wy - py[0] * wx          # p_j x w_hat, equal for both contacts
     p2w = px[1] * wx + py[1] * wy
-    b1 = (g[2] - cc * Jw - Je * p2w) / D
+    b1 = (g2 - cc * Jw - Je * p2w) / D
     b2 = Je - b1
     r1 = c[0] * c[0] - b1 * b1
     r2 = c[1] * c[1] - b2 * b2
@@ -233,11 +310,11 @@ def two_contact_body(M, I, vx_s, vy_s, w_s, px, py, c, hkv, out, fast=True, warm
         k = 1 - j
         q0 = py[j]
         q1 = -px[j]
-        aq0 = a[0, 0] * q0 + a[0, 1] * q1 + a[0, 2]
-        aq1 = a[1, 0] * q0 + a[1, 1] * q1 + a[1, 2]
-        aq2 = a[2, 0] * q0 + a[2, 1] * q1 + a[2, 2]
+        aq0 = a00 * q0 + a02
+        aq1 = a11 * q1 + a12
+        aq2 = a02 * q0 + a12 * q1 + a22
         aa = q0 * aq0 + q1 * aq1 + aq2
-        beta = g[0] * q0 + g[1] * q1 + g[2]
+        beta = g0 * q0 + g1 * q1 + g2
         dk = math.sqrt((px[k] - px[j]) ** 2 + (py[k] - py[j]) ** 2)
         mag = abs(beta) - c[k] * dk
         if mag <= 0.0:
@@ -251,8 +328,8 @@ def two_contact_body(M, I, vx_s, vy_s, w_s, px, py, c, hkv, out, fast=True, warm
         if un == 0.0:
             continue
         # lambda_j from the residual r = g - A V - c_k G_k' u_hat_k (first two components)
-        lx = g[0] - (a[0, 0] * V0 + a[0, 1] * V1 + a[0, 2] * w) - c[k] * ux / un
-        ly = g[1] - (a[1, 0] * V0 + a[1, 1] * V1 + a[1, 2] * w) - c[k] * uy / un
+        lx = g0 - (a00 * V0 + a02 * w) - c[k] * ux / un
+        ly = g1 - (a11 * V1 + a12 * w) - c[k] * uy / un
         if lx * lx + ly * ly <= c[j] * c[j] * (1.0 + 1e-9):
             out[0] = V0
             out[1] = V1
@@ -260,10 +337,56 @@ def two_contact_body(M, I, vx_s, vy_s, w_s, px, py, c, hkv, out, fast=True, warm
             out[3] = 1.0 if j == 0 else 0.0
             out[4] = 1.0 if j == 1 else 0.0
             return
-    # ---- case 3: both slip. The minimiser has u_0, u_1 != 0. Plain Newton can stall at the
-    # kinks |u_j| = 0 on the way, so: Newton on the smoothed objective (|u| -> sqrt(|u|^2 +
-    # delta^2), smooth and strictly convex) with delta decreased from the slip-speed scale to 0,
-    # warm-started from V*.
+    # ---- case 3: both slip.
+    scale = 0.0
+    for j in range(2):
+        ux = vx_s - w_s * py[j]
+        uy = vy_s + w_s * px[j]
+        scale = max(scale, math.sqrt(ux * ux + uy * uy))
+    if scale == 0.0:
+        scale = 1e-30 + abs(vx_s) + abs(vy_s)
+    tol = 1e-14 * math.sqrt(a00) * scale
+    vmin = 1e-9 * scale
+    if fast:
+        # friction-free velocity V0 = A^-1 g (V* itself when there is no viscous friction)
+        if hkv[0] == 0.0 and hkv[1] == 0.0:
+            f0, f1, f2 = vx_s, vy_s, w_s
+        else:
+            f0, f1, f2 = _sym_solve3(a00, 0.0, a02, a11, a12, a22, g0, g1, g2)
+        if warm is not None:
+            ok, v0, v1, v2 = _slip_newton(a00, a02, a11, a12, a22, f0, f1, f2, warm[0] - f0, warm[1] - f1,
+                                          warm[2] - f2, px[0], py[0], px[1], py[1], c[0], c[1], vmin, tol, 12)
+            if ok:
+                out[0] = v0
+                out[1] = v1
+                out[2] = v2
+                out[3] = 0.0
+                out[4] = 0.0
+                return
+        ok, v0, v1, v2 = _slip_newton(a00, a02, a11, a12, a22, f0, f1, f2, 0.0, 0.0, 0.0, px[0], py[0], px[1],
+                                      py[1], c[0], c[1], vmin, tol, 12)
+        if ok:
+            out[0] = v0
+            out[1] = v1
+            out[2] = v2
+            out[3] = 0.0
+            out[4] = 0.0
+            return
+    # Continuation (the reference): plain Newton can stall at the kinks |u_j| = 0 on the way, so:
+    # Newton on the smoothed objective (|u| -> sqrt(|u|^2 + delta^2), smooth and strictly convex)
+    # with delta decreased from the slip-speed scale to 0, started from V*.
+    a = np.zeros((3, 3))
+    a[0, 0] = a00
+    a[1, 1] = a11
+    a[0, 2] = a02
+    a[2, 0] = a02
+    a[1, 2] = a12
+    a[2, 1] = a12
+    a[2, 2] = a22
+    g = np.empty(3)
+    g[0] = g0
+    g[1] = g1
+    g[2] = g2
     V = np.empty(3)
     H = np.empty((3, 3))
     grad = np.empty(3)
@@ -272,47 +395,6 @@ def two_contact_body(M, I, vx_s, vy_s, w_s, px, py, c, hkv, out, fast=True, warm
     V[0] = vx_s
     V[1] = vy_s
     V[2] = w_s
-    scale = 0.0
-    for j in range(2):
-        ux = V[0] - V[2] * py[j]
-        uy = V[1] + V[2] * px[j]
-        scale = max(scale, math.sqrt(ux * ux + uy * uy))
-    if scale == 0.0:
-        scale = 1e-30 + abs(vx_s) + abs(vy_s)
-    tol = 1e-14 * math.sqrt(a[0, 0]) * scale
-    # fast path: plain Newton (delta = 0) from V*. In steady sliding both slip speeds stay far from
-    # zero, the objective is smooth around the minimiser and this converges in a few iterations;
-    # accepted only when converged with both contacts slipping, else the continuation below runs.
-    if fast and warm is not None:
-        V[0] = warm[0]
-        V[1] = warm[1]
-        V[2] = warm[2]
-        if _slipping(V, px, py, 1e-9 * scale):
-            _newton(a, g, V, px, py, c, 0.0, H, grad, step, Vn, tol, 8)
-            if _slipping(V, px, py, 1e-9 * scale) and \
-                    _newton_step_size(a, g, V, px, py, c, H, grad, step) <= 10.0 * tol:
-                out[0] = V[0]
-                out[1] = V[1]
-                out[2] = V[2]
-                out[3] = 0.0
-                out[4] = 0.0
-                return
-        V[0] = vx_s
-        V[1] = vy_s
-        V[2] = w_s
-    if fast:
-        _newton(a, g, V, px, py, c, 0.0, H, grad, step, Vn, tol, 8)
-        if _slipping(V, px, py, 1e-9 * scale) and \
-                _newton_step_size(a, g, V, px, py, c, H, grad, step) <= 10.0 * tol:
-            out[0] = V[0]
-            out[1] = V[1]
-            out[2] = V[2]
-            out[3] = 0.0
-            out[4] = 0.0
-            return
-        V[0] = vx_s
-        V[1] = vy_s
-        V[2] = w_s
     delta = scale
     for stage in range(40):
         _newton(a, g, V, px, py, c, delta, H, grad, step, Vn, tol, 30)
