@@ -259,8 +259,9 @@ def two_contact_body(M, I, vx_s, vy_s, w_s, px, py, c, hkv, out, fast=True, warm
     analytic Jacobian, scalars only, no allocation), started from ``warm`` and then from the
     friction-free velocity, accepted only when it ends at a stationary point with both contacts
     slipping (the usual case in steady sliding); else Newton with backtracking on the smoothed
-    objective, the smoothing decreased to zero. ``fast=False`` always takes the continuation (the
-    reference the fast path is tested and benchmarked against: ``benchmarks/bench_contact.py``).
+    objective, the smoothing decreased to zero, and (``fast``) its result polished by the same Newton.
+    ``fast=False`` always takes the continuation alone (the reference the fast path is tested and
+    benchmarked against: ``benchmarks/bench_contact.py``).
 
     ``warm`` (optional, length 3): a guess of the minimiser (the previous sub-step's velocities);
     with ``fast`` Newton is tried from it first (in micro-slip, slip speeds ~1e-7 m/s, Newton from
@@ -347,12 +348,12 @@ def two_contact_body(M, I, vx_s, vy_s, w_s, px, py, c, hkv, out, fast=True, warm
         scale = 1e-30 + abs(vx_s) + abs(vy_s)
     tol = 1e-14 * math.sqrt(a00) * scale
     vmin = 1e-9 * scale
+    # friction-free velocity V0 = A^-1 g (V* itself when there is no viscous friction)
+    if hkv[0] == 0.0 and hkv[1] == 0.0:
+        f0, f1, f2 = vx_s, vy_s, w_s
+    else:
+        f0, f1, f2 = _sym_solve3(a00, 0.0, a02, a11, a12, a22, g0, g1, g2)
     if fast:
-        # friction-free velocity V0 = A^-1 g (V* itself when there is no viscous friction)
-        if hkv[0] == 0.0 and hkv[1] == 0.0:
-            f0, f1, f2 = vx_s, vy_s, w_s
-        else:
-            f0, f1, f2 = _sym_solve3(a00, 0.0, a02, a11, a12, a22, g0, g1, g2)
         if warm is not None:
             ok, v0, v1, v2 = _slip_newton(a00, a02, a11, a12, a22, f0, f1, f2, warm[0] - f0, warm[1] - f1,
                                           warm[2] - f2, px[0], py[0], px[1], py[1], c[0], c[1], vmin, tol, 12)
@@ -403,6 +404,15 @@ def two_contact_body(M, I, vx_s, vy_s, w_s, px, py, c, hkv, out, fast=True, warm
         delta *= 0.1
         if delta < 1e-12 * scale:
             delta = 0.0
+    if fast:
+        # the continuation stops up to ~1e-8 short of the minimiser (its last damped step): polish,
+        # kept only when Newton converges from there
+        ok, v0, v1, v2 = _slip_newton(a00, a02, a11, a12, a22, f0, f1, f2, V[0] - f0, V[1] - f1, V[2] - f2,
+                                      px[0], py[0], px[1], py[1], c[0], c[1], vmin, tol, 12)
+        if ok:
+            V[0] = v0
+            V[1] = v1
+            V[2] = v2
     out[0] = V[0]
     out[1] = V[1]
     out[2] = V[2]
