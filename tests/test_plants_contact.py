@@ -127,3 +127,43 @@ def test_two_contact_body_fast_path_equals_continuation(inertia_ratio):
         pf, pr = (_phi(v[:3], M, I, Vs, px, py, c, hk) for v in (fast, ref))
         assert pf <= pr + 1e-14 * (1 + abs(pr))
     assert worst < 1e-7
+
+
+def _stationarity_residual(V, M, I, Vs, px, py, c, hk):
+    """Optimality conditions of the both-slipping minimiser, A V - g + sum_j c_j G_j' u_j/|u_j|, in
+    extended precision, scaled by diag(M, M, I)^-1/2 (0 at the exact minimiser)."""
+    L = np.longdouble
+    V = np.asarray(V, L)
+    R = np.array([M * (V[0] - L(Vs[0])), M * (V[1] - L(Vs[1])), I * (V[2] - L(Vs[2]))], L)
+    for j in range(2):
+        u = np.array([V[0] - V[2] * L(py[j]), V[1] + V[2] * L(px[j])], L)
+        f = L(c[j]) * u / np.sqrt(u @ u) + L(hk[j]) * u
+        R += np.array([f[0], f[1], L(px[j]) * f[1] - L(py[j]) * f[0]], L)
+    return np.abs(R / np.sqrt(np.array([M, M, I], L))).max()
+
+
+def test_two_contact_body_both_slipping_at_roundoff_chevbot_regime():
+    """ChevBot feet (Table III: M = 2.26e-9 kg, I = 5.1e-23 kg m^2, feet +-50 um, friction impulse
+    ~1e-7 of the momentum per sub-step): the fast path meets the optimality conditions to round-off
+    (the continuation alone stops ~1e-8 short), from the warm start or without one."""
+    rng = np.random.default_rng(3)
+    M, I = 2.2648e-9, 5.0957e-23
+    worst = 0.0
+    for trial in range(200):
+        th = rng.uniform(0, 2 * np.pi)
+        p = 5e-5 * np.array([np.cos(th), np.sin(th)])
+        px, py = np.array([p[1], -p[1]]), np.array([-p[0], p[0]]) + rng.normal(0, 1e-8, 2)
+        Vs = np.array([*rng.normal(0, 5e-3, 2), rng.normal(0, 60.0)])
+        c = rng.uniform(1e-16, 1e-14, 2)
+        hk = np.full(2, 4.25e-15) * (trial % 2)
+        out, ref, cold = np.zeros(5), np.zeros(5), np.zeros(5)
+        warm = Vs * (1 + rng.normal(0, 1e-3, 3))
+        two_contact_body(M, I, Vs[0], Vs[1], Vs[2], px, py, c, hk, out, True, warm)
+        two_contact_body(M, I, Vs[0], Vs[1], Vs[2], px, py, c, hk, cold)
+        two_contact_body(M, I, Vs[0], Vs[1], Vs[2], px, py, c, hk, ref, False)
+        assert out[3] == out[4] == cold[3] == ref[3] == 0.0
+        vs = np.max(np.abs(Vs) * np.sqrt([M, M, I]))
+        worst = max(worst, _stationarity_residual(out[:3], M, I, Vs, px, py, c, hk) / vs,
+                    _stationarity_residual(cold[:3], M, I, Vs, px, py, c, hk) / vs)
+        assert np.max(np.abs(out[:3] - ref[:3]) * np.sqrt([M, M, I])) / vs < 1e-7
+    assert worst < 1e-13
