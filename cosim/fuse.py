@@ -284,6 +284,9 @@ def _gen_source(plan: _Plan, rec_slots_len: int) -> str:
         b = idx[name]
         args += [f"X{b}", f"P{b}", f"IP{b}", f"U{b}", f"DU{b}"]
     w(f"def fused_loop({', '.join(args)}):")
+    # every array argument borrowed (no reference counting inside the loop; see borrow)
+    for a in args[7:]:
+        w(f"    {a} = borrow({a})")
     w("    n = sig.shape[0]")
     w("    nrec = 0")
     w("    TICK = 1e-12")
@@ -466,7 +469,7 @@ def _load_cached(src, key, funcs, refs):
     code next to it); returns the compiled function."""
     import importlib.util
     digest = _sources_digest(funcs)[:12]
-    header = ["import math", "from numba import njit", "from cosim.fuse_library import floordiv_nonneg",
+    header = ["import math", "from numba import njit", "from cosim.fuse_library import borrow, floordiv_nonneg",
               f"NO_EVENT = {int(NO_EVENT)}"]
     header += [f"from {m} import {n} as {k}" for k, (m, n) in sorted(refs.items())]
     text = "\n".join(header) + "\n\n\n" + src.replace("def fused_loop(", "@njit(cache=True)\ndef fused_loop(", 1)
@@ -519,8 +522,8 @@ def _compile(plan: _Plan, single: bool = False):
             log.info("fused loop not cached on disk (%s)", e)
     if fn is None:                 # kernels not importable by name, or no cache: compile in memory
         from numba import njit
-        from .fuse_library import floordiv_nonneg
-        ns = {"math": math, "NO_EVENT": NO_EVENT, "floordiv_nonneg": floordiv_nonneg, **funcs}
+        from .fuse_library import borrow, floordiv_nonneg
+        ns = {"math": math, "NO_EVENT": NO_EVENT, "floordiv_nonneg": floordiv_nonneg, "borrow": borrow, **funcs}
         exec(compile(src, f"<fused {key}>", "exec"), ns)
         fn = njit(ns["fused_loop"])
     _COMPILED[key] = fn

@@ -7,6 +7,27 @@ import math
 
 import numpy as np
 from numba import njit
+from numba.core import cgutils
+from numba.extending import intrinsic
+
+
+@intrinsic
+def borrow(typingctx, arr):
+    """The array ``arr`` without its reference count (null meminfo and parent): the same data,
+    shape and strides, for use while the caller keeps ``arr`` alive (the fused loop's arguments,
+    owned by the Python caller for the whole call). numba's inlining of ``inline="always"``
+    kernels binds every array argument to a new variable, and the increments / decrements of the
+    reference count that its reference-count pruning cannot remove are calls with an atomic
+    operation each (about 120 ns of a ChevBot 1D step at 10 ns, 215 -> 95 ns); on a borrowed
+    array they are a null test."""
+    sig = arr(arr)
+
+    def codegen(context, builder, signature, args):
+        a = context.make_array(arr)(context, builder, value=args[0])
+        a.meminfo = cgutils.get_null_value(a.meminfo.type)
+        a.parent = cgutils.get_null_value(a.parent.type)
+        return a._getvalue()
+    return sig, codegen
 
 
 @njit(cache=True, inline="always")
