@@ -128,7 +128,7 @@ def first_order(x, u, du, G, tau, h):
     return math.exp(-r) * x + e1 * G * u + G * du * tau * e2
 
 
-# P: K, tau, k
+# P: K, tau, k; X: x, then the cached step (h, exp(-r), e1, e2) of fo_step
 @njit(cache=True, inline="always")
 def fo_output(t, i, X, P, IP, U, Y, yo):
     Y[i, yo] = X[i, 0]
@@ -137,7 +137,18 @@ def fo_output(t, i, X, P, IP, U, Y, yo):
 
 @njit(cache=True, inline="always")
 def fo_step(t, h, i, X, P, IP, U, DU):
-    X[i, 0] = first_order(X[i, 0], U[i, 0], DU[i, 0], P[i, 0], P[i, 1], h)
+    # X[i, 1:5] caches (h, exp(-h/tau), -expm1(-h/tau), e2) of the last step: the same step
+    # size (the usual case) reuses them, so the update is first_order's with the same floats and
+    # no exp / expm1 per step
+    if X[i, 1] != h:
+        r = h / P[i, 1]
+        e1 = -math.expm1(-r)
+        X[i, 1] = h
+        X[i, 2] = math.exp(-r)
+        X[i, 3] = e1
+        X[i, 4] = r * r * (0.5 - r * (1.0 / 6.0 - r / 24.0)) if r < 1e-4 else r - e1
+    G, tau = P[i, 0], P[i, 1]
+    X[i, 0] = X[i, 2] * X[i, 0] + X[i, 3] * G * U[i, 0] + G * DU[i, 0] * tau * X[i, 4]
 
 
 def first_order_kernel(block, s):
@@ -146,7 +157,10 @@ def first_order_kernel(block, s):
 
     def writeback(ctx, xf):
         ctx.x = xf[:, 0].copy()
-    return FusedKernel((("E", 1),), (("d", 1), ("F", 1)), np.array(s.x, float).reshape(n, 1),
+    x = np.zeros((n, 5))
+    x[:, 0] = np.asarray(s.x, float).reshape(n)
+    x[:, 1] = np.nan                       # no step cached yet
+    return FusedKernel((("E", 1),), (("d", 1), ("F", 1)), x,
                        np.ascontiguousarray(p), _ints(n), fo_output, fo_step, writeback=writeback)
 
 
