@@ -14,13 +14,16 @@ Side by side in one run (medians, BLAS pinned to one thread):
 * ``scipy.signal.lsim`` with ``interp=False`` (ZOH) on the order-3 state-space model (the floor:
   one compiled recursion);
 * ``control.forced_response`` (python-control) on the same model, and at equal accuracy its exact-ZOH
-  route (``control.sample_system(..., method="zoh")`` then the discrete-time ``forced_response``).
+  route (``control.sample_system(..., method="zoh")`` then the discrete-time ``forced_response``);
+* with ``--bdsim`` (``pip install bdsim``, or the ``bench`` extra; about 30 s): bdsim's block diagram
+  (``WAVEFORM`` square -> two ``LTI_SISO`` -> ``SUM``), solve_ivp with ``max_step`` = 2 us and
+  rtol 1e-10, its output interpolated onto the grid (one run, not a median).
 
 Accuracy: largest deviation from the reference, relative to the peak response. The reference is
 an exact-ZOH recursion in extended precision (``numpy.longdouble``) with the discretisation of
 ``scipy.linalg.expm``.
 
-Run: ``python benchmarks/bench_pulse.py [--repeats 3]``.
+Run: ``python benchmarks/bench_pulse.py [--repeats 3] [--bdsim]``.
 """
 
 import os
@@ -29,6 +32,7 @@ from _bench import median_time  # noqa: E402
 
 import argparse  # noqa: E402
 import sys  # noqa: E402
+import time  # noqa: E402
 
 import numpy as np  # noqa: E402
 from scipy import signal  # noqa: E402
@@ -93,9 +97,33 @@ def ours(lag, mode):
     return run
 
 
+def bdsim_row(lag, mode, t, y_ref, peak):
+    """bdsim's own block diagram of the same system: a square-wave source, two transfer functions
+    and a sum, integrated by its solve_ivp with a 2 us maximum step (its fastest setting that
+    resolves the 10 kHz mode and the input edges)."""
+    import bdsim
+    sim = bdsim.BDSim(animation=False, progress=False, graphics=False)
+    bd = sim.blockdiagram()
+    sq = bd.WAVEFORM(wave="square", freq=RATE, amplitude=0.5, offset=0.5, duty=0.5, phase=0.0)
+    g1 = bd.LTI_SISO(list(lag.num), list(lag.den))
+    g2 = bd.LTI_SISO(list(mode.num), list(mode.den))
+    s = bd.SUM("++")
+    bd.connect(sq, g1)
+    bd.connect(sq, g2)
+    bd.connect(g1, s[0])
+    bd.connect(g2, s[1])
+    bd.compile()
+    t0 = time.perf_counter()
+    out = sim.run(bd, T=T_END, dt=H, watch=[s], solver_args=dict(max_step=H, rtol=1e-10, atol=1e-12))
+    dt = time.perf_counter() - t0
+    y = np.interp(t, out.t, np.asarray(out.y)[:, 0] if np.ndim(out.y) == 2 else np.ravel(out.y))
+    return "bdsim (solve_ivp, max_step 2 us, rtol 1e-10)", dt, np.max(np.abs(y - y_ref)) / peak
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--bdsim", action="store_true", help="also run bdsim (about 30 s)")
     args = ap.parse_args(argv)
     ss, lag, mode = model()
     t = np.arange(int(round(T_END / H)) + 1) * H
@@ -127,6 +155,8 @@ def main(argv=None):
                      np.max(np.abs(out.outputs - y_ref)) / peak))
     except ImportError:          # pragma: no cover
         pass
+    if args.bdsim:
+        rows.append(bdsim_row(lag, mode, t, y_ref, peak))
     floor = rows[2][1]
     print(f"pulse benchmark: 5 kHz square wave, 1/(2 ms s + 1) + 10 kHz zeta 0.05 mode, 0.1 s, "
           f"output every 2 us ({t.size} samples), median of {args.repeats}, BLAS 1 thread")
