@@ -36,8 +36,9 @@ positions relative to the displacement): over 2 ms against a 1 ns fixed-step sol
 at 100, fixed 5 ns 1.2e-4 at 200; over 0.1 s against 5 ns, adaptive 7.3e-3 (median 2.7e-3),
 fixed 20 ns 8.9e-3 (median 4.0e-3); against the Richardson extrapolation of the 5 ns and 20 ns
 solutions (within 8e-5 of 1 ns over 2 ms) adaptive 4.4e-3, fixed 20 ns 1.2e-2. One evaluation
-costs ~1.25x a fixed sub-step (copies and checks), so at equal wall time the adaptive
-integrator is about twice as accurate as 20 ns fixed steps, not faster: the motion is a residual
+costs ~1.25x a fixed sub-step (copies and checks; ~1.5x since the cheaper contact solve of decision
+D25), so the adaptive integrator is the accurate choice for studies (inside 1 % where 20 ns is not),
+not the faster one: the motion is a residual
 of many sub-nanometre stick/slip events of the feet (the actuator force exceeds every friction
 force ~4000x), so the mode changes, not the smooth flow, limit the step.
 """
