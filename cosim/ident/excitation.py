@@ -24,6 +24,7 @@ controller swapped in for the simulated laser, the same wiring drives it over CA
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 import math
 
 import numpy as np
@@ -83,7 +84,7 @@ def schroeder_phases(K: int) -> np.ndarray:
     return -np.pi * k * (k - 1) / K
 
 
-class _ExcitationBase(Block):
+class _ExcitationBase(Block, ABC):
     """Base of the excitation sources: ``y(t) = offset`` before ``start``, ``signal(t)`` after,
     held over sample intervals with ``sample``. Subclasses define ``_shape(tau)`` (``tau = t -
     start`` >= 0, vectorized) and optionally ``_switches()`` (the period and the switching offsets
@@ -99,8 +100,9 @@ class _ExcitationBase(Block):
         self.declare("y", Output(unit=unit, depends_on=(), description="excitation signal"))
 
     # ---- subclass hooks
+    @abstractmethod
     def _shape(self, tau):
-        raise NotImplementedError
+        """Defined by each subclass."""
 
     def _switches(self):
         """(period, offsets within the period) of a piecewise-constant signal, or None."""

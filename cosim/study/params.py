@@ -25,6 +25,7 @@ advance together, zipped, instead of spanning a product — e.g. the rows of a t
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 import math
 
 import numpy as np
@@ -35,7 +36,7 @@ from ..errors import ParameterError
 U_EPS = 1e-9
 
 
-class Param:
+class Param(ABC):
     """Base class of the parameter kinds (use the subclasses)."""
 
     kind = "param"
@@ -59,11 +60,13 @@ class Param:
         raise ParameterError(f"{type(self).__name__} is continuous: a grid needs Values, Linspace or "
                              f"Logspace levels (or a sampled method: random, lhs, sobol, saltelli, morris)")
 
+    @abstractmethod
     def ppf(self, u: np.ndarray) -> np.ndarray:
-        raise NotImplementedError
+        """Defined by each subclass."""
 
+    @abstractmethod
     def args(self) -> list:
-        raise NotImplementedError
+        """Defined by each subclass."""
 
     def to_dict(self) -> dict:
         d = {self.kind: self.args()}
