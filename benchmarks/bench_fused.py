@@ -7,11 +7,15 @@ body's sub-steps (:func:`plants.chevbot_kernels.body1d_advance`) with the force 
 step, and keeps the last value of the position -- no scheduling, no recording, no events. It does
 less than the fused run, which also computes every laser output (power, irradiance, power and
 irradiance on the robot, pulses), keeps the force history for the linear extrapolation and records;
-``plain, same`` is a second hand-written loop that does that work too (``plain_loop_full``). All
-compiled runs are timed after a warm-up (compilation excluded; the fused loop is cached on disk).
+``plain, same`` is a second hand-written loop that does that work too (``plain_loop_full``). Both
+hand-written loops hoist what a careful hand-written loop hoists: the step is constant, so the
+actuator's ``exp(-h/tau)`` / ``expm1`` factors are computed once before the loop (the fused run caches
+them per step size). All compiled runs are timed after a warm-up (compilation excluded; the fused
+loop is cached on disk).
 
-Run: ``python benchmarks/bench_fused.py [--repeats 3]``. BLAS threads are pinned to 1; times are
-wall time (medians of the repeats).
+Run: ``python benchmarks/bench_fused.py [--repeats 7]``. BLAS threads are pinned to 1; times are
+wall time, medians of the repeats, which run as interleaved rounds (one fused run, one set-up run,
+one plain and one same-work loop per round); each ratio is the median of the per-round ratios.
 """
 
 import os
@@ -30,7 +34,6 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 from cosim import simulate  # noqa: E402
 from plants import laser_timing as lt  # noqa: E402
 from plants.chevbot_kernels import body1d_advance  # noqa: E402
-from plants.fused_kernels import first_order  # noqa: E402
 from plants.systems.chevbot import chevbot_1d  # noqa: E402
 
 
@@ -40,11 +43,18 @@ def median_s(fn, repeats):
 
 
 @njit(cache=True)
+def _lag_factors(h, tau):
+    """exp(-h/tau) and -expm1(-h/tau) of the exact first-order (zero-order-hold) update."""
+    return math.exp(-h / tau), -math.expm1(-h / tau)
+
+
+@njit(cache=True)
 def plain_loop(k_end, H, T, L, gain, E_peak, K, tau, kb, par, st):
     """The hand-written floor (see the module docstring); returns the final centre of mass."""
     xa = 0.0
     energy = 0.0
     F_prev = 0.0
+    ea, e1 = _lag_factors(H * 1e-12, tau)
     k = 0
     while k < k_end:
         t = k * 1e-12
@@ -52,7 +62,7 @@ def plain_loop(k_end, H, T, L, gain, E_peak, K, tau, kb, par, st):
         lev = lt.level(k + H, T, 0, L, 0, gain)        # laser at t + h (Gauss-Seidel)
         gi, gf, c = lt.cumulative(k + H, T, 0, L, 0, gain)
         energy += gi + gf
-        xa = first_order(xa, E_peak * lev, 0.0, K, tau, h)
+        xa = ea * xa + e1 * K * E_peak * lev
         F = kb * xa
         body1d_advance(st, 0, par, 0, F_prev, (F - F_prev) / h, h, False, False)
         F_prev = F
@@ -70,6 +80,7 @@ def plain_loop_full(k_end, H, T, L, gain, P_avg, wx, wy, frac, area, K, tau, kb,
     energy = 0.0
     pulses = 0.0
     a0, b0, c0 = lt.cumulative(0, T, 0, L, 0, gain)
+    ea, e1 = _lag_factors(H * 1e-12, tau)
     k = 0
     nrec = 0
     while k < k_end:
@@ -82,7 +93,7 @@ def plain_loop_full(k_end, H, T, L, gain, P_avg, wx, wy, frac, area, K, tau, kb,
         irr = 2.0 * pw / (math.pi * wx * wy)
         p_robot = pw * frac
         e_robot = p_robot / area
-        xa = first_order(xa, irr, 0.0, K, tau, h)
+        xa = ea * xa + e1 * K * irr
         F = kb * xa
         body1d_advance(st, 0, par, 0, F_prev, (F - F_prev) / h, h, False, False)
         F_prev = F
@@ -96,7 +107,7 @@ def plain_loop_full(k_end, H, T, L, gain, P_avg, wx, wy, frac, area, K, tau, kb,
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=7)
     args = ap.parse_args(argv)
     d = chevbot_1d()
     print("ChevBot 1D chain (5 kHz square wave, Table III), one instance, median of", args.repeats)
@@ -109,8 +120,6 @@ def main(argv=None):
         steps = int(round(t_end / h))
         rec = dict(record=["body.x"], interval=max(h, 1e-6))
         simulate(d, 4 * h, step=h, fuse=True, **rec)                         # warm-up / compile
-        tf = median_s(lambda: simulate(d, t_end, step=h, fuse=True, **rec), args.repeats) / steps
-        t_setup = median_s(lambda: simulate(d, 4 * h, step=h, fuse=True, **rec), args.repeats)
         nb = int(round(t_block / h))
         tb = median_s(lambda: simulate(d, t_block, step=h, **rec), 1) / nb
         # plain loop on the same parameters
@@ -137,11 +146,24 @@ def main(argv=None):
                                    d.blocks["laser"].areas[0], ac.K[0], ac.tau[0], ac.k[0], bd.par, st, k_rec, rec_buf)
         plain()
         full()
-        tp = median_s(plain, args.repeats) / steps
-        tq = median_s(full, args.repeats) / steps
+        # interleaved rounds (fused, set-up, plain, same work), so that a change of the machine's load
+        # hits every contender of a round alike; the ratios are medians of the per-round ratios
+        rounds = {"fused": [], "setup": [], "plain": [], "full": []}
+        for _ in range(args.repeats):
+            rounds["fused"].append(median_s(lambda: simulate(d, t_end, step=h, fuse=True, **rec), 1) / steps)
+            rounds["setup"].append(median_s(lambda: simulate(d, 4 * h, step=h, fuse=True, **rec), 1))
+            rounds["plain"].append(median_s(plain, 1) / steps)
+            rounds["full"].append(median_s(full, 1) / steps)
+        med = {k: float(np.median(v)) for k, v in rounds.items()}
+        tf, t_setup, tp, tq = med["fused"], med["setup"], med["plain"], med["full"]
+        r_plain = float(np.median(np.divide(rounds["fused"], rounds["plain"])))
+        r_same = float(np.median(np.divide(rounds["fused"], rounds["full"])))
+        r_nosetup = float(np.median((np.array(rounds["fused"]) - np.array(rounds["setup"]) / steps)
+                                    / np.array(rounds["full"])))
         print(f"{h:7.0e} {steps:8d} {tb * 1e9:13.0f} ns {tf * 1e9:9.1f} ns {tp * 1e9:9.1f} ns "
-              f"{tf / tp:11.2f}x {tb / tf:11.0f}x {tq * 1e9:9.1f} ns {tf / tq:11.2f}x {t_setup * 1e3:8.2f} ms "
-              f"{(tf - t_setup / steps) / tq:11.2f}x")
+              f"{r_plain:11.2f}x {tb / tf:11.0f}x {tq * 1e9:9.1f} ns {r_same:11.2f}x {t_setup * 1e3:8.2f} ms "
+              f"{r_nosetup:11.2f}x", flush=True)
+    print(f"load (1, 5, 15 min) after the runs: {os.getloadavg()}")
 
 
 if __name__ == "__main__":

@@ -493,8 +493,27 @@ class Block:
         return f"<{self.type_name} block {getattr(self, 'name', '')!s}>".replace(" >", ">")
 
 
+_SCALAR_STARTS = (float, int, bool)
+
+
 def _checked_initial(path: str, block, var: Variable, n: int, value, given: bool) -> np.ndarray:
-    """``var.initial(n, value)`` with every failure a :class:`ParameterError` naming the block."""
+    """``var.initial(n, value)`` with every failure a :class:`ParameterError` naming the block.
+
+    A variable left at its scalar start value reuses that value's checked conversion (type and
+    range checked once per declaration, keyed by everything the check reads): building the
+    contexts of a diagram is then a fill per variable, not a conversion and a range check."""
+    if value is None:
+        start = var.start
+        if type(start) in _SCALAR_STARTS:
+            key = (type(start), start, var.type, var.shape, var.min, var.max, var.causality)
+            cached = var.__dict__.get("_checked_start")
+            if cached is not None and cached[0] == key:
+                out = np.empty((n,) + var.shape, cached[1].dtype)
+                out.fill(cached[1])
+                return out
+            arr = _checked_initial(path, block, var, 1, start, False)    # the full check, once
+            var.__dict__["_checked_start"] = (key, arr.reshape(-1)[0])
+            return np.broadcast_to(arr.reshape((1,) + var.shape), (n,) + var.shape).copy() if n != 1 else arr
     try:
         arr = var.initial(n, value)
         if given or var.causality == "parameter":

@@ -11,7 +11,13 @@ tables (rows are indexed, never sliced: an array view per call costs more than t
 * ``step(t, h, i, X, P, IP, U, DU)`` -- advance the state row ``X[i]`` from ``t`` over ``h`` with
   the flattened inputs ``U[i]`` (held) and their slopes ``DU[i]`` (linear extrapolation);
 * ``event(k, i, X, P, IP)`` (optional) -- the first time event strictly after tick ``k`` (int64),
-  or :data:`NO_EVENT`.
+  or :data:`NO_EVENT`;
+* ``output_some(t, i, X, P, IP, U, Y, yo, need)`` (optional) -- ``output`` restricted to the
+  output ports whose bit is set in the integer ``need`` (bit j: ``outputs[j]``). The loop calls it
+  with a constant ``need`` naming the ports some connection reads, so the compiler drops the rest;
+  the full ``output`` runs at the record points, before recording (an output is a function of
+  ``t``, the state and the held inputs, which do not change between a block's step and the next
+  record point, so the recorded values are those of the block-by-block run).
 
 ``X`` (float states), ``P`` (float parameters) and ``IP`` (int64 parameters) are the (n, ...)
 tables the block packs; ``U``/``DU``/``Y`` follow the order of the kernel's ``inputs``/``outputs``
@@ -68,6 +74,8 @@ class FusedKernel:
     event: Callable | None = None
     #: optional ``writeback(ctx, x)``: put the final state back into the context
     writeback: Callable | None = None
+    #: optional ``output_some(t, i, X, P, IP, U, Y, yo, need)``: only the ports set in ``need``
+    output_some: Callable | None = None
     key: tuple = field(default=())           #: structural options that change the compiled code
 
 
@@ -172,6 +180,9 @@ class _Plan:
     output_plan: list
     gs_final: bool
     lazy: set = field(default_factory=set)   # sinks whose outputs are computed only when recorded
+    #: block -> bit mask of its output ports read by connections, for kernels with ``output_some``
+    #: whose connections read only some ports (the rest is computed at the record points)
+    need: dict = field(default_factory=dict)
 
 
 def fusable(system, n: int = 1, values: dict | None = None) -> tuple[bool, str]:
@@ -267,8 +278,16 @@ def _plan(d, eng) -> _Plan:
     consumed = {c.src.block for c in d.connections}
     lazy = {name for name, blk in d.blocks.items()
             if name not in consumed and all(v.depends_on == () for v in blk.outputs.values())}
+    read = {(c.src.block, c.src.port) for c in d.connections}
+    need = {}
+    for name, k in kernels.items():
+        if k.output_some is None or name in lazy:
+            continue
+        mask = sum(1 << j for j, (port, _) in enumerate(k.outputs) if (name, port) in read)
+        if mask != (1 << len(k.outputs)) - 1:
+            need[name] = mask
     return _Plan(list(d.blocks), kernels, slots, S, pulls, hist, list(d.step_order),
-                 [e[1] for e in d.output_plan], bool(d.gs_outputs_final), lazy)
+                 [e[1] for e in d.output_plan], bool(d.gs_outputs_final), lazy, need)
 
 
 # ----------------------------------------------------------------------------- code generation
@@ -342,17 +361,21 @@ def _gen_source(plan: _Plan, rec_slots_len: int) -> str:
                 w(f"{ind}        U{b}[i, {j}] = {scale!r} * sig[i, {s}] + {off!r}")
                 w(f"{ind}        DU{b}[i, {j}] = 0.0")
 
-    def output(name, tv, ind, force=False):
+    def output(name, tv, ind, force=False, hist=True):
         b = idx[name]
         if name in plan.lazy and not force:
             return
         s0 = min([plan.slots[(name, p)][0] for p, _ in plan.kernels[name].outputs], default=0)
         width = sum(sz for _, sz in plan.kernels[name].outputs)
-        if width:
+        if width and name in plan.need and not force:
+            if plan.need[name]:
+                w(f"{ind}for i in range(n):")
+                w(f"{ind}    OUTS{b}({tv}, i, X{b}, P{b}, IP{b}, U{b}, sig, {s0}, {plan.need[name]})")
+        elif width:
             w(f"{ind}for i in range(n):")
             w(f"{ind}    OUT{b}({tv}, i, X{b}, P{b}, IP{b}, U{b}, sig, {s0})")
         for hi, (hb, hp) in enumerate(plan.hist):
-            if hb != name:
+            if hb != name or not hist:
                 continue
             o, sz = plan.slots[(hb, hp)]
             w(f"{ind}if not HV[{hi}, 1] or HT[{hi}, 1] != {tv}:")
@@ -421,10 +444,11 @@ def _gen_source(plan: _Plan, rec_slots_len: int) -> str:
     gs_step(" " * 20)
     w("                    t_eng = t1")
     w("                    k = k_next")
-    # record (outputs of lazy sinks computed here, at the time of the last step's end)
+    # record (outputs of lazy sinks and the ports the steps left out computed here, at the time of
+    # the last step's end)
     for name in plan.names:
-        if name in plan.lazy:
-            output(name, "t_eng", " " * 8, force=True)
+        if name in plan.lazy or name in plan.need:
+            output(name, "t_eng", " " * 8, force=True, hist=False)
     w("        rec_t[nrec] = t_eng")
     w("        for i in range(n):")
     w("            for r in range(rec_slots.shape[0]):")
@@ -469,10 +493,12 @@ def _load_cached(src, key, funcs, refs):
     code next to it); returns the compiled function."""
     import importlib.util
     digest = _sources_digest(funcs)[:12]
-    header = ["import math", "from numba import njit", "from cosim.fuse_library import borrow, floordiv_nonneg",
+    header = ["import math", "from numba import njit",
+              "from cosim.fuse_library import NoAliasCompiler, borrow, floordiv_nonneg",
               f"NO_EVENT = {int(NO_EVENT)}"]
     header += [f"from {m} import {n} as {k}" for k, (m, n) in sorted(refs.items())]
-    text = "\n".join(header) + "\n\n\n" + src.replace("def fused_loop(", "@njit(cache=True)\ndef fused_loop(", 1)
+    deco = "@njit(cache=True, pipeline_class=NoAliasCompiler)\n"
+    text = "\n".join(header) + "\n\n\n" + src.replace("def fused_loop(", deco + "def fused_loop(", 1)
     path = _cache_dir() / f"fused_{key}_{digest}.py"
     if not path.exists() or path.read_text() != text:
         tmp = path.with_suffix(f".tmp{os.getpid()}")
@@ -495,6 +521,18 @@ def _compile(plan: _Plan, single: bool = False):
     later processes skip the compilation. ``single``: one instance, so every loop over the
     instances has the constant trip count 1 (the compiler then drops it and folds the row index)."""
     import importlib.util
+    # everything _gen_source reads, as a hashable key: a repeated run of the same structure skips
+    # the source generation and hashing (the kernel functions are held by the key, so their ids
+    # stay unique)
+    sig = (single, tuple(plan.names), plan.S, tuple(plan.step_order), tuple(plan.output_plan), plan.gs_final,
+           tuple(sorted(plan.lazy)), tuple(sorted(plan.need.items())), tuple(plan.hist),
+           tuple(sorted(plan.slots.items())),
+           tuple((nm, tuple(plan.pulls[nm])) for nm in plan.names),
+           tuple((nm, k.output, k.output_some, k.step, k.event, k.inputs, k.outputs, k.key)
+                 for nm, k in plan.kernels.items()))
+    fn = _COMPILED.get(sig)
+    if fn is not None:
+        return fn
     src = _gen_source(plan, 0)
     if single:
         src = src.replace("for i in range(n):", "for i in range(1):")
@@ -502,6 +540,8 @@ def _compile(plan: _Plan, single: bool = False):
     for b, name in enumerate(plan.names):
         k = plan.kernels[name]
         funcs[f"OUT{b}"] = k.output
+        if name in plan.need and plan.need[name]:
+            funcs[f"OUTS{b}"] = k.output_some
         if k.step is not None:
             funcs[f"ST{b}"] = k.step
         if k.event is not None:
@@ -511,6 +551,7 @@ def _compile(plan: _Plan, single: bool = False):
     key = hashlib.sha1((src + repr(sorted(refs.items()))).encode()).hexdigest()[:16]
     fn = _COMPILED.get(key)
     if fn is not None:
+        _COMPILED[sig] = fn
         return fn
     importable = all(m and n and getattr(importlib.import_module(m), n, None) is funcs[k]
                      for k, (m, n) in refs.items())
@@ -522,11 +563,11 @@ def _compile(plan: _Plan, single: bool = False):
             log.info("fused loop not cached on disk (%s)", e)
     if fn is None:                 # kernels not importable by name, or no cache: compile in memory
         from numba import njit
-        from .fuse_library import borrow, floordiv_nonneg
+        from .fuse_library import NoAliasCompiler, borrow, floordiv_nonneg
         ns = {"math": math, "NO_EVENT": NO_EVENT, "floordiv_nonneg": floordiv_nonneg, "borrow": borrow, **funcs}
         exec(compile(src, f"<fused {key}>", "exec"), ns)
-        fn = njit(ns["fused_loop"])
-    _COMPILED[key] = fn
+        fn = njit(ns["fused_loop"], pipeline_class=NoAliasCompiler)
+    _COMPILED[key] = _COMPILED[sig] = fn
     return fn
 
 
@@ -614,8 +655,10 @@ def simulate_fused(system, t_end: float, *, step: float, t0: float = 0.0, n: int
         for port, size in k.inputs:
             U[:, j:j + size] = np.asarray(ctx[port], float).reshape(N, size)
             j += size
-        arrays += [np.ascontiguousarray(k.x, dtype=np.float64), np.ascontiguousarray(k.p, dtype=np.float64),
-                   np.ascontiguousarray(k.ip, dtype=np.int64), U, np.zeros_like(U)]
+        # copies: the loop is compiled with every array argument marked as not overlapping any other
+        # (NoAliasCompiler), so no two arguments may share memory, whatever a kernel packed
+        arrays += [np.array(k.x, dtype=np.float64, order="C"), np.array(k.p, dtype=np.float64, order="C"),
+                   np.array(k.ip, dtype=np.int64, order="C"), U, np.zeros_like(U)]
     fn = _compile(plan, single=N == 1)
     k0, k_end, H = to_ticks(t0), to_ticks(t_end), to_ticks(step)
     span = max(t_end - t0, 1e-300)

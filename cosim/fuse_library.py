@@ -8,7 +8,21 @@ import math
 import numpy as np
 from numba import njit
 from numba.core import cgutils
+from numba.core.compiler import CompilerBase, DefaultPassBuilder
 from numba.extending import intrinsic
+
+
+class NoAliasCompiler(CompilerBase):
+    """numba's nopython pipeline with every pointer argument marked ``noalias`` (numba's flag for
+    arguments known not to overlap, which it otherwise sets only for its own parallel loops).
+    Used for the fused loop, whose array arguments are distinct buffers (:func:`cosim.fuse.simulate_fused`
+    allocates or copies every one of them): the compiler may then keep parameters and states in
+    registers across the stores of other blocks, instead of reloading them after each one (about 9
+    ns of a 10 ns ChevBot 1D step; the float operations, and so the results, are unchanged)."""
+
+    def define_pipelines(self):
+        self.state.flags.noalias = True
+        return [DefaultPassBuilder.define_nopython_pipeline(self.state)]
 
 
 @intrinsic

@@ -221,8 +221,9 @@ class Variable:
         return f"{self._kind}({self.start!r}, unit={self.unit!r}{extra}, name={self.name!r})"
 
     def __eq__(self, other):
-        return type(self) is type(other) and {k: v for k, v in vars(self).items() if k != "_owner"} == \
-            {k: v for k, v in vars(other).items() if k != "_owner"}
+        skip = ("_owner", "_checked_start")
+        return type(self) is type(other) and {k: v for k, v in vars(self).items() if k not in skip} == \
+            {k: v for k, v in vars(other).items() if k not in skip}
 
     __hash__ = object.__hash__
 

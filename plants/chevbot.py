@@ -192,7 +192,8 @@ class ChevBot1D(Block):
             raise ParameterError(f"block {s._path!r}: ChevBot1D needs l0 > h_d (got l0 = "
                                  f"{float(np.min(s.l0))!r} m, h_d = {float(np.max(s.h_d))!r} m)")
         n = s.n
-        shapes = {k: int(np.prod(self.variables[k].shape, dtype=int)) for k in P1D if k in self.variables}
+        variables = self.variables
+        shapes = {k: math.prod(variables[k].shape) for k in P1D if k in variables}
         s.par = pack(s, P1D, NP1D, shapes, n)          # packed once per run (fixed parameters)
         D = np.sqrt(s.l0 ** 2 - s.h_d ** 2) + s.u2 - s.u1
         L = np.sqrt(D ** 2 + s.h_d ** 2)

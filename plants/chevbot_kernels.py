@@ -20,7 +20,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .contact import clamp_normal, point_contact, slip_update, stribeck_mu, two_contact_body
+from .contact import clamp_normal, point_contact, slip_update_inv, stribeck_mu, two_contact_body
 
 #: column of each 1D parameter in the packed matrix (friction pairs: [feet, dimple])
 P1D = dict(m1=0, m2=1, k=2, b=3, h_d=4, l0=5, g=6, dt_internal=7, restitution=8, mu_s=9, mu_d=11,
@@ -67,7 +67,7 @@ def _fly(r, m, z, vz, ds, e):
 
 
 # ================================================================================== 1D
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def body1d_advance(X, ix, Pm, i, F0, dF, h, printed, flight):
     """Advance one 1D instance over a master step ``h`` with the force ``F0 + dF r``.
 
@@ -84,6 +84,17 @@ def body1d_advance(X, ix, Pm, i, F0, dF, h, printed, flight):
     kv0, kv1, vst0, vst1, eps0, eps1 = Pm[i, 13], Pm[i, 14], Pm[i, 15], Pm[i, 16], Pm[i, 17], Pm[i, 18]
     ns = max(1, int(math.ceil(h / Pm[i, 7] - 1e-9)))
     ds = h / ns
+    # the divisions a sub-step needs, once per call (a division costs several multiplications)
+    inv_ds = 1.0 / ds
+    ds_m1 = ds / m1
+    ds_m2 = ds / m2
+    # implicit friction update v = sign(v*) max(m|v*| - mu N ds, 0) / (m + ds k_v) (slip_update)
+    # with the reciprocal of m + ds k_v (k_v enters the explicit force instead when printed)
+    inv_mk0 = 1.0 / m1 if printed else 1.0 / (m1 + ds * kv0)
+    inv_mk1 = 1.0 / m2 if printed else 1.0 / (m2 + ds * kv1)
+    # Stribeck curve mu_d + (mu_s - mu_d) exp(-(v / v_s)^2) with 1 / v_s (v_s <= 0: Coulomb mu_d)
+    ivst0 = 1.0 / vst0 if vst0 > 0.0 else 0.0
+    ivst1 = 1.0 / vst1 if vst1 > 0.0 else 0.0
     D0 = math.sqrt(l0 * l0 - hd * hd)
     lift0 = 0.0
     lift1 = 0.0
@@ -97,8 +108,9 @@ def body1d_advance(X, ix, Pm, i, F0, dF, h, printed, flight):
         # h_d above the dimple end, so lifting the feet lengthens the line (restoring)
         hh = hd + z1 - z2 if flight else hd
         L = math.sqrt(D * D + hh * hh)
-        cb = D / L
-        sb = hh / L
+        inv_L = 1.0 / L
+        cb = D * inv_L
+        sb = hh * inv_L
         Fa = F0 + dF * (j + 0.5) * ds
         P = Fa - k * (L - l0)                 # axial push of the CTA line (eqs. 4-6, 4-7)
         Fh1 = -P * cb + b * (w2 - w1)
@@ -119,27 +131,37 @@ def body1d_advance(X, ix, Pm, i, F0, dF, h, printed, flight):
         lift0 = max(lift0, l_a)
         lift1 = max(lift1, l_b)
         # contact 0: feet (mass m1)
-        mu = mus0 if w1 == 0.0 else stribeck_mu(abs(w1), mus0, mud0, vst0)
-        if printed:
-            vs1 = w1 + ds * (Fh1 + kv0 * abs(w1)) / m1      # -sign(v)(-k_v v) = +k_v|v|
-            nw1 = slip_update(m1, vs1, mu * n1 * ds, 0.0)
+        if w1 == 0.0:
+            mu = mus0
+        elif vst0 > 0.0:
+            r_ = w1 * ivst0
+            mu = mud0 + (mus0 - mud0) * math.exp(-r_ * r_)
         else:
-            vs1 = w1 + ds * Fh1 / m1
-            nw1 = slip_update(m1, vs1, mu * n1 * ds, ds * kv0)
+            mu = mud0
+        if printed:
+            vs1 = w1 + ds_m1 * (Fh1 + kv0 * abs(w1))        # -sign(v)(-k_v v) = +k_v|v|
+        else:
+            vs1 = w1 + ds_m1 * Fh1
+        nw1 = slip_update_inv(m1, vs1, mu * n1 * ds, inv_mk0)
         if nw1 != 0.0 and abs(nw1) < eps0 and abs(Fh1) <= mus0 * n1:
             nw1 = 0.0
         # contact 1: dimple / frame (mass m2)
-        mu = mus1 if w2 == 0.0 else stribeck_mu(abs(w2), mus1, mud1, vst1)
-        if printed:
-            vs2 = w2 + ds * (Fh2 - kv1 * abs(w2)) / m2      # -sign(v)(+k_v v) = -k_v|v|
-            nw2 = slip_update(m2, vs2, mu * n2 * ds, 0.0)
+        if w2 == 0.0:
+            mu = mus1
+        elif vst1 > 0.0:
+            r_ = w2 * ivst1
+            mu = mud1 + (mus1 - mud1) * math.exp(-r_ * r_)
         else:
-            vs2 = w2 + ds * Fh2 / m2
-            nw2 = slip_update(m2, vs2, mu * n2 * ds, ds * kv1)
+            mu = mud1
+        if printed:
+            vs2 = w2 + ds_m2 * (Fh2 - kv1 * abs(w2))        # -sign(v)(+k_v v) = -k_v|v|
+        else:
+            vs2 = w2 + ds_m2 * Fh2
+        nw2 = slip_update_inv(m2, vs2, mu * n2 * ds, inv_mk1)
         if nw2 != 0.0 and abs(nw2) < eps1 and abs(Fh2) <= mus1 * n2:
             nw2 = 0.0
-        f1 = m1 * (nw1 - w1) / ds - Fh1
-        f2 = m2 * (nw2 - w2) / ds - Fh2
+        f1 = m1 * (nw1 - w1) * inv_ds - Fh1
+        f2 = m2 * (nw2 - w2) * inv_ds - Fh2
         w1 = nw1
         w2 = nw2
         a1 += ds * w1

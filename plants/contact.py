@@ -93,6 +93,18 @@ def slip_update(m, v_star, c, hkv):
     return -p / (m + hkv)
 
 
+@njit(cache=True, inline="always")
+def slip_update_inv(m, v_star, c, inv_mk):
+    """:func:`slip_update` with the reciprocal ``inv_mk = 1 / (m + hkv)`` precomputed (a kernel that
+    repeats the update with one sub-step size multiplies instead of dividing every time)."""
+    p = m * abs(v_star) - c
+    if p <= 0.0:
+        return 0.0
+    if v_star > 0.0:
+        return p * inv_mk
+    return -p * inv_mk
+
+
 def slip_update_np(m, v_star, c, hkv):
     """Vectorized :func:`slip_update`."""
     p = np.maximum(m * np.abs(v_star) - c, 0.0)

@@ -19,6 +19,9 @@ from . import laser_timing as lt
 from .chevbot_kernels import body1d_advance
 
 TICK = 1e-12
+#: ticks per second: times reach the kernels as ``k * TICK``; ``floor(t * INV_TICK + 0.5)`` recovers k
+#: (a multiplication, not a division: the laser kernels convert three times per step)
+INV_TICK = 1e12
 
 
 def _col(a, n):
@@ -31,7 +34,8 @@ def _ints(n, width=1):
 
 # ================================================================================== laser
 # P: gain, P_max, wx, wy, I_th, slope_eff, from_current, K, R, levels[K], frac[R], areas[R]
-# X: energy_acc, pulse_acc, cum (k, gi, gf, starts); IP: timing row with edges (laser_timing)
+# X: energy_acc, pulse_acc, cum (k, gi, gf, starts), (level, tick) at the last step end; IP: timing
+# row with edges (laser_timing)
 @njit(cache=True, inline="always")
 def _p_avg(i, P, U):
     if P[i, 6] != 0.0:
@@ -46,28 +50,43 @@ def _p_avg(i, P, U):
 
 
 @njit(cache=True, inline="always")
-def laser_output(t, i, X, P, IP, U, Y, yo):
+def laser_output_some(t, i, X, P, IP, U, Y, yo, need):
+    # need: bit 0 power, 1 irradiance, 2 P_regions, 3 E_regions, 4 energy, 5 pulses (the kernel's
+    # output order); the fused loop passes a constant, so the ports nobody reads compile away
     K = IP[i, lt.T_K]
     R = int(P[i, 8])
-    k = int(math.floor(t / TICK + 0.5))
-    lev = lt.level(k, IP, i, P, 9, P[i, 0])
-    open_ = 1.0 if U[i, 1] > 0.5 else 0.0
-    pw = _p_avg(i, P, U) * lev * open_
-    Y[i, yo] = pw
-    Y[i, yo + 1] = 2.0 * pw / (math.pi * P[i, 2] * P[i, 3])
-    for r in range(R):
-        pr = pw * P[i, 9 + K + r]
-        Y[i, yo + 2 + r] = pr
-        Y[i, yo + 2 + R + r] = pr / P[i, 9 + K + R + r]
-    Y[i, yo + 2 + 2 * R] = X[i, 0]
-    Y[i, yo + 3 + 2 * R] = X[i, 1]
+    if need & 15:
+        k = int(math.floor(t * INV_TICK + 0.5))
+        # the step that ended at t computed the level there (X[i, 6] on [k, k + 1), k = X[i, 7])
+        lev = X[i, 6] if X[i, 7] == k else lt.level(k, IP, i, P, 9, P[i, 0])
+        open_ = 1.0 if U[i, 1] > 0.5 else 0.0
+        pw = _p_avg(i, P, U) * lev * open_
+        if need & 1:
+            Y[i, yo] = pw
+        if need & 2:
+            Y[i, yo + 1] = 2.0 * pw / (math.pi * P[i, 2] * P[i, 3])
+        if need & 12:
+            for r in range(R):
+                pr = pw * P[i, 9 + K + r]
+                Y[i, yo + 2 + r] = pr
+                Y[i, yo + 2 + R + r] = pr / P[i, 9 + K + R + r]
+    if need & 16:
+        Y[i, yo + 2 + 2 * R] = X[i, 0]
+    if need & 32:
+        Y[i, yo + 3 + 2 * R] = X[i, 1]
+
+
+@njit(cache=True, inline="always")
+def laser_output(t, i, X, P, IP, U, Y, yo):
+    laser_output_some(t, i, X, P, IP, U, Y, yo, 63)
 
 
 @njit(cache=True, inline="always")
 def laser_step(t, h, i, X, P, IP, U, DU):
-    k0 = int(math.floor(t / TICK + 0.5))
-    k1 = int(math.floor((t + h) / TICK + 0.5))
-    on, starts = lt.advance(k0, k1, IP, i, P, 9, P[i, 0], X, 2)
+    k0 = int(math.floor(t * INV_TICK + 0.5))
+    k1 = int(math.floor((t + h) * INV_TICK + 0.5))
+    on, starts, X[i, 6] = lt.advance_level(k0, k1, IP, i, P, 9, P[i, 0], X, 2)
+    X[i, 7] = k1
     open_ = 1.0 if U[i, 1] > 0.5 else 0.0
     X[i, 0] = X[i, 0] + _p_avg(i, P, U) * open_ * on * TICK
     X[i, 1] = X[i, 1] + open_ * starts
@@ -99,9 +118,10 @@ def laser_kernel(block, s):
         raise FusionError(f"block {s._path!r}: LaserSource kernel needs the context after init and output")
     p[:, 9 + K:9 + K + R] = s.frac
     p[:, 9 + K + R:] = block.areas
-    x = np.zeros((n, 6))
+    x = np.zeros((n, 8))
     x[:, 0], x[:, 1] = s.energy_acc, s.pulse_acc
-    x[:, 2:6] = s.cum
+    x[:, 2:6] = s.cum                      # (k, gi, gf, starts) of the last step end
+    x[:, 6:8] = np.nan                     # (level, its tick) at the last step end (laser_step)
 
     def writeback(ctx, xf):
         ctx.energy_acc, ctx.pulse_acc = xf[:, 0].copy(), xf[:, 1].copy()
@@ -112,7 +132,7 @@ def laser_kernel(block, s):
                        (("power", 1), ("irradiance", 1), ("P_regions", R), ("E_regions", R),
                         ("energy", 1), ("pulses", 1)),
                        x, p, np.ascontiguousarray(s.timing, dtype=np.int64), laser_output, laser_step,
-                       laser_event, writeback)
+                       laser_event, writeback, output_some=laser_output_some)
 
 
 # ================================================================================== opto-thermal

@@ -102,6 +102,46 @@ def cumulative(k, T, i, L, lo, gain):
 
 
 @njit(cache=True, inline="always")
+def cumulative_level(k, T, i, L, lo, gain):
+    """``(gi, gf, starts, level)``: :func:`cumulative` at tick ``k`` and :func:`level` on
+    ``[k, k + 1)`` from the same two divisions (the same integer arithmetic and float operations as
+    the two functions, so the values are identical)."""
+    m = k - T[i, T_T0]
+    mm = m if m > 0 else 0
+    if T[i, T_CW]:
+        return mm, 0.0, 0, (0.0 if m < 0 else 1.0)
+    P, Nb, B = T[i, T_P], T[i, T_NB], T[i, T_B]
+    fb, q = divmod_nonneg(mm, B)
+    inb = q < Nb * P
+    ip_, p = divmod_nonneg(q, P)
+    nfull = ip_ if inb else Nb
+    gi = (fb * Nb + nfull) * P
+    gf = 0.0
+    lev = 0.0
+    if inb:
+        part = 0.0
+        for j in range(T[i, T_K]):
+            b0 = T[i, T_EDGES + j]
+            seg = T[i, T_EDGES + j + 1] - b0
+            d = p - b0
+            if d < 0:
+                d = 0
+            if d > seg:
+                d = seg
+            part += d * L[i, lo + j]
+        gf = part * gain
+        if m >= 0 and p < T[i, T_W]:
+            j = 0
+            for r in range(1, T[i, T_K]):
+                if p >= T[i, T_EDGES + r]:
+                    j += 1
+            lev = L[i, lo + j] * gain
+    c = ip_ + (1 if p > 0 else 0)
+    starts = fb * Nb + (c if c < Nb else Nb)
+    return gi, gf, starts, lev
+
+
+@njit(cache=True, inline="always")
 def next_edge(k, T, i):
     """First edge (tick) strictly after tick k; ``BIG`` when there is none (continuous wave)."""
     m = k - T[i, T_T0]
@@ -142,6 +182,25 @@ def advance(k0, k1, T, i, L, lo, gain, C, ci):
     C[i, ci + 2] = b
     C[i, ci + 3] = float(c)
     return on, float(c) - c0
+
+
+@njit(cache=True, inline="always")
+def advance_level(k0, k1, T, i, L, lo, gain, C, ci):
+    """:func:`advance` that also returns :func:`level` on ``[k1, k1 + 1)`` (the value an output at
+    the end of the step needs), computed with the cumulative sum at ``k1``. Returns
+    (on_ticks, starts, level)."""
+    if C[i, ci] == k0:
+        gi0, gf0, c0 = C[i, ci + 1], C[i, ci + 2], C[i, ci + 3]
+    else:
+        a, b, c = cumulative(k0, T, i, L, lo, gain)
+        gi0, gf0, c0 = float(a), b, float(c)
+    a, b, c, lev = cumulative_level(k1, T, i, L, lo, gain)
+    on = float(a - np.int64(gi0)) + (b - gf0)
+    C[i, ci] = k1
+    C[i, ci + 1] = float(a)
+    C[i, ci + 2] = b
+    C[i, ci + 3] = float(c)
+    return on, float(c) - c0, lev
 
 
 @njit(cache=True)

@@ -167,6 +167,37 @@ def test_range_violation_names_block_variable_value_and_range():
         Lag().set(ctx, "tau", 0.0)
 
 
+def test_default_start_values_are_fresh_arrays_and_follow_a_changed_declaration():
+    """create_context reuses the checked conversion of a scalar start value: every context still gets
+    its own array of the right shape and dtype, and a changed start or range is checked again."""
+    class Vec(Block):
+        g = Parameter(2.0, unit="1", shape=(3,), min=0.0)
+        N = Parameter(4, type="int", min=1)
+        on = Parameter(True, type="bool")
+        y = Output(shape=(3,), depends_on=())
+
+        def output(self, s, t):
+            s.y = s.g
+
+    blk = Vec()
+    a, b = blk.create_context(2), blk.create_context(5)
+    assert a.g.shape == (2, 3) and b.g.shape == (5, 3) and a.g.dtype == np.float64
+    assert a.N.dtype == np.int64 and a.on.dtype == np.bool_ and a.N.tolist() == [4, 4] and a.on.all()
+    a.g[0, 0] = 7.0                                 # contexts never share their arrays
+    assert blk.create_context(2).g[0, 0] == 2.0 and b.g[0, 0] == 2.0
+    var = blk.variables["g"]
+    old = var.start
+    try:
+        var.start = 3.0                             # the cached conversion is keyed by the start value
+        assert blk.create_context(1).g.tolist() == [[3.0, 3.0, 3.0]]
+        var.start = -1.0                            # ... and re-checked against the range
+        with pytest.raises(ParameterError, match=r"parameter 'g' = -1.0 \[1\] is below its minimum 0.0"):
+            blk.create_context(1)
+    finally:
+        var.start = old
+    assert blk.create_context(1).g.tolist() == [[2.0, 2.0, 2.0]]
+
+
 def test_wrong_value_types_are_rejected():
     with pytest.raises(ParameterError, match=r"block 'Lag' \(Lag\): parameter 'K' is a float but got the "
                                              r"bool True"):

@@ -104,3 +104,64 @@ def test_fused_transfer_functions_equal_block_by_block_with_cut_steps():
         a = simulate(d, 2e-3, step=2e-6, record=["sum.y", "lag.y"], interval=interval)
         f = simulate(d, 2e-3, step=2e-6, record=["sum.y", "lag.y"], interval=interval, fuse=True)
         _compare(a, f, ["sum.y", "lag.y"], 1e-10)
+
+
+def _captured_call(monkeypatch, d, **kw):
+    """The arguments simulate_fused hands the compiled loop (the loop itself is not compiled)."""
+    import cosim.fuse as fz
+    got = {}
+
+    def fake_compile(plan, single=False):
+        got["plan"] = plan
+        got["src"] = fz._gen_source(plan, 0)
+
+        def loop(*args):
+            got["args"] = args
+            return 0, args[6]
+        return loop
+    monkeypatch.setattr(fz, "_compile", fake_compile)
+    simulate(d, 4e-8, step=1e-8, fuse=True, **kw)
+    return got
+
+
+def test_loop_arguments_never_share_memory(monkeypatch):
+    """The loop is compiled with non-overlapping array arguments (decision D27): every array it gets
+    is its own buffer, even where a kernel packs its states and parameters as one array."""
+    import cosim.fuse as fz
+    from cosim.library import FirstOrder as FO
+    shared = {}
+    fz._register_library()
+    original = fz._ADAPTERS[FO]
+
+    def packed_in_one(block, s):                       # x and p views of the same buffer
+        buf = np.zeros((s.n, 3))
+        buf[:, 0], buf[:, 1], buf[:, 2] = s.x, s.K, s.tau
+        shared["buf"] = buf
+        k = original(block, s)
+        k.x, k.p = buf[:, :1], buf[:, 1:]
+        return k
+    monkeypatch.setitem(fz._ADAPTERS, FO, packed_in_one)
+    bld = DiagramBuilder("lib")
+    bld.add("c", Constant(2.0))
+    bld.add("f", FO(), tau=1e-3)
+    bld.connect("c.y", "f.u")
+    got = _captured_call(monkeypatch, bld.build(), record=["f.y"], interval=1e-8)
+    arrays = [a for a in got["args"] if isinstance(a, np.ndarray)]
+    assert len(arrays) == 9 + 5 * 2
+    for i, a in enumerate(arrays):
+        assert not np.shares_memory(a, shared["buf"])
+        for b in arrays[i + 1:]:
+            assert not np.shares_memory(a, b)
+
+
+def test_outputs_nobody_reads_are_left_to_the_record_points(monkeypatch):
+    """In the ChevBot chain only the laser's irradiance is read inside the loop: the steps call the
+    laser's output_some with that port's bit, the record points the full output (decision D27; the
+    slow equality test records laser.power and laser.energy, computed only there)."""
+    got = _captured_call(monkeypatch, chevbot_1d(), record=["body.x"], interval=1e-8)
+    plan, src = got["plan"], got["src"]
+    ports = [p for p, _ in plan.kernels["laser"].outputs]
+    assert plan.need == {"laser": 1 << ports.index("irradiance")}
+    b = plan.names.index("laser")
+    assert f"OUTS{b}(t1, i, X{b}, P{b}, IP{b}, U{b}, sig, " in src and src.count(f"OUT{b}(t_eng,") == 1
+    assert f"OUT{b}(t1," not in src
