@@ -150,6 +150,11 @@ def test_internal_step_parameter_warned(capsys, tmp_path, monkeypatch):
     rc, _, err = run_cli(["run", "chevbot_1d", "--duration", "1e-5", "--step", "1e-5", "--set",
                           "body.dt_internal=5e-9", "--out", tmp_path / "o", "--no-plot", "--quiet"], capsys)
     assert rc == 0 and "body.dt_internal = 5e-09 s implies about 2e+03 internal steps" in err
+    # found: a run as short as one step divided 0 by 0 for the steady velocity (RuntimeWarning) and
+    # wrote NaN into summary.json, which is not JSON other tools read; now the last interval's velocity
+    summary = json.loads((tmp_path / "o" / "summary.json").read_text(),
+                         parse_constant=lambda c: pytest.fail(f"summary.json holds {c}"))
+    assert all(np.isfinite(v) for k, vs in summary.items() if k.startswith("steady_velocity") for v in vs)
 
 
 def test_chevbot_2d_substep_too_coarse_for_its_spring_mode_is_refused(capsys, tmp_path):

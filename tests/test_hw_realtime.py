@@ -62,13 +62,20 @@ def test_a_diagram_that_keeps_up_runs_within_two_percent_of_real_time():
     w0 = time.monotonic()
     r = simulate(d, 0.6, step=1e-3, realtime=1.0, record=["i.y"])
     wall = time.monotonic() - w0
-    assert abs(wall - 0.6) <= 0.02 * 0.6, wall
+    assert r.meta["realtime_wall_s"] == pytest.approx(0.6, rel=0.02)      # the paced part
+    assert 0.6 * 0.98 <= wall <= 0.6 + 0.05, wall                        # the call, set-up included
     assert r.meta["realtime_rate"] == 1.0 and r.meta["realtime_achieved_rate"] == pytest.approx(1.0, rel=0.02)
     assert r.meta["realtime_overruns"] < 0.25 * r.meta["realtime_points"]   # late wake-ups on a loaded machine
     assert r.batched("i.y")[-1, 0] == pytest.approx(0.6)
     w0 = time.monotonic()
-    simulate(d, 0.3, step=1e-3, realtime=2.0)           # twice as fast as the wall clock
-    assert abs((time.monotonic() - w0) - 0.15) <= 0.02 * 0.15 + 0.003
+    r2 = simulate(d, 0.3, step=1e-3, realtime=2.0, record=["i.y"])     # twice as fast as the wall clock
+    wall2 = time.monotonic() - w0
+    # the paced part (from the first paced point to the last) within 2 % of 0.15 s; the whole call
+    # adds the unpaced set-up before the first point (engine, initialization: a few ms, more when
+    # the shared machine is loaded -- once 10 ms, which a 3 ms bound on the whole call failed)
+    assert r2.meta["realtime_wall_s"] == pytest.approx(0.15, rel=0.02)
+    assert r2.meta["realtime_achieved_rate"] == pytest.approx(2.0, rel=0.02)
+    assert 0.15 * 0.98 <= wall2 <= 0.15 + 0.05
 
 
 def test_a_diagram_that_cannot_keep_up_reports_its_overruns(caplog):

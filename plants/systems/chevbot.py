@@ -110,8 +110,12 @@ def chevbot_2d(rate: float = 5e3, duty: float = 0.5, width: float = 20e-9, E_pea
 
 
 def mean_velocity(result, signal="body.x", settle=0.0):
-    """Mean velocity [m/s] from the end points after ``settle`` seconds (per instance)."""
+    """Mean velocity [m/s] from the end points after ``settle`` seconds (per instance). A run whose
+    record has no interval after ``settle`` gives the velocity over its last recorded interval;
+    one with a single sample, NaN."""
     t = result.time
     x = result.batched(signal)[:, :, ...].reshape(len(t), result.n)
-    i0 = int(np.searchsorted(t, t[0] + settle))
+    if len(t) < 2:
+        return np.full(result.n, np.nan)
+    i0 = min(int(np.searchsorted(t, t[0] + settle)), len(t) - 2)
     return (x[-1] - x[i0]) / (t[-1] - t[i0])
