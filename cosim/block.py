@@ -61,6 +61,7 @@ from __future__ import annotations
 
 import copy
 import difflib
+import math
 from typing import Any, Iterable
 
 import numpy as np
@@ -494,26 +495,40 @@ class Block:
 
 
 _SCALAR_STARTS = (float, int, bool)
+_SCALAR_CACHE_SIZE = 64
 
 
 def _checked_initial(path: str, block, var: Variable, n: int, value, given: bool) -> np.ndarray:
     """``var.initial(n, value)`` with every failure a :class:`ParameterError` naming the block.
 
-    A variable left at its scalar start value reuses that value's checked conversion (type and
-    range checked once per declaration, keyed by everything the check reads): building the
-    contexts of a diagram is then a fill per variable, not a conversion and a range check."""
-    if value is None:
-        start = var.start
-        if type(start) in _SCALAR_STARTS:
-            key = (type(start), start, var.type, var.shape, var.min, var.max, var.causality)
-            cached = var.__dict__.get("_checked_start")
-            if cached is not None and cached[0] == key:
-                out = np.empty((n,) + var.shape, cached[1].dtype)
-                out.fill(cached[1])
+    A Python scalar (the declared start value, or a value given for the variable) reuses its
+    checked conversion: the type and range check runs once per variable and value, cached on the
+    variable (any change of the declaration -- start, range, type -- drops the cache, see
+    ``Variable.__setattr__``; a value that fails is never cached). Building the contexts of a diagram is then a fill
+    per variable, not a conversion and a range check."""
+    src = var.start if value is None else value
+    if type(src) in _SCALAR_STARTS:
+        key = (value is None, given, type(src), src, math.copysign(1.0, src) if type(src) is float else 0,
+               var.causality)
+        cache = var.__dict__.get("_checked_scalars")
+        if cache is not None:
+            hit = cache.get(key)
+            if hit is not None:
+                out = np.empty((n,) + var.shape, hit.dtype)
+                out.fill(hit)
                 return out
-            arr = _checked_initial(path, block, var, 1, start, False)    # the full check, once
-            var.__dict__["_checked_start"] = (key, arr.reshape(-1)[0])
-            return np.broadcast_to(arr.reshape((1,) + var.shape), (n,) + var.shape).copy() if n != 1 else arr
+        arr = _checked_initial_full(path, block, var, n, value, given)
+        if not arr.size:
+            return arr
+        if cache is None or len(cache) >= _SCALAR_CACHE_SIZE:
+            cache = var.__dict__["_checked_scalars"] = {}
+        cache[key] = arr.reshape(-1)[0]
+        return arr
+    return _checked_initial_full(path, block, var, n, value, given)
+
+
+def _checked_initial_full(path: str, block, var: Variable, n: int, value, given: bool) -> np.ndarray:
+    """:func:`_checked_initial` without the cache: convert and check."""
     try:
         arr = var.initial(n, value)
         if given or var.causality == "parameter":

@@ -114,14 +114,14 @@ def _register_library():
     from . import library as lib
 
     def constant(block, s):
-        size = int(np.prod(block.variables["y"].shape, dtype=int))
-        if size != int(np.prod(block.variables["value"].shape, dtype=int)):
+        size = math.prod(block.variables["y"].shape)
+        if size != math.prod(block.variables["value"].shape):
             return None
         return FusedKernel((), (("y", size),), np.zeros((s.n, 1)), _rows(s.value, s.n, size),
                            np.zeros((s.n, 1), np.int64), k.const_output)
 
     def gain(block, s):
-        size = int(np.prod(block.variables["u"].shape, dtype=int))
+        size = math.prod(block.variables["u"].shape)
         return FusedKernel((("u", size),), (("y", size),), np.zeros((s.n, 1)), _rows(s.k, s.n, 1),
                            np.zeros((s.n, 1), np.int64), k.gain_output)
 
@@ -620,11 +620,14 @@ def simulate_fused(system, t_end: float, *, step: float, t0: float = 0.0, n: int
         o, size = plan.slots[src]
         rec_slots.extend(range(o, o + size))
         specs.append((name, var, o, size))
-    # signal row from the contexts after initialize
+    # signal row from the contexts after initialize: the ports connections read (every other slot
+    # is written by its block's output before anything reads it, or only at the record points)
     N = eng.n
     sig = np.zeros((N, max(plan.S, 1)))
+    read = {s for entries in plan.pulls.values() for (_, _, s, *_rest) in entries}
     for (b, p), (o, size) in plan.slots.items():
-        sig[:, o:o + size] = np.asarray(eng.contexts[b].__dict__[p], float).reshape(N, size)
+        if any(o <= s < o + size for s in read):
+            sig[:, o:o + size] = np.asarray(eng.contexts[b].__dict__[p], float).reshape(N, size)
     nh = len(plan.hist)
     maxsz = max([plan.slots[k][1] for k in plan.hist], default=1)
     HT = np.zeros((max(nh, 1), 2))

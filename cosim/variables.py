@@ -89,6 +89,13 @@ class Variable:
     _default_variability = "continuous"
     _kind = "Variable"
 
+    def __setattr__(self, name, value):
+        # any change of the declaration drops the checked conversions of scalar values that
+        # cosim.block._checked_initial keeps on the variable (keyed by the value only)
+        if name != "_checked_scalars":
+            self.__dict__.pop("_checked_scalars", None)
+        object.__setattr__(self, name, value)
+
     def __init__(self, start: Any = None, *, unit: str = "1", min: float | None = None,
                  max: float | None = None, description: str = "", shape=(), type: str = "float",
                  variability: str | None = None, source: str = "", name: str = "",
@@ -221,7 +228,7 @@ class Variable:
         return f"{self._kind}({self.start!r}, unit={self.unit!r}{extra}, name={self.name!r})"
 
     def __eq__(self, other):
-        skip = ("_owner", "_checked_start")
+        skip = ("_owner", "_checked_scalars")
         return type(self) is type(other) and {k: v for k, v in vars(self).items() if k not in skip} == \
             {k: v for k, v in vars(other).items() if k not in skip}
 

@@ -20,7 +20,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .contact import clamp_normal, point_contact, slip_update_inv, stribeck_mu, two_contact_body
+from .contact import clamp_normal, point_contact, slip_update_inv, stribeck_mu, stribeck_mu_inv, two_contact_body
 
 #: column of each 1D parameter in the packed matrix (friction pairs: [feet, dimple])
 P1D = dict(m1=0, m2=1, k=2, b=3, h_d=4, l0=5, g=6, dt_internal=7, restitution=8, mu_s=9, mu_d=11,
@@ -92,7 +92,7 @@ def body1d_advance(X, ix, Pm, i, F0, dF, h, printed, flight):
     # with the reciprocal of m + ds k_v (k_v enters the explicit force instead when printed)
     inv_mk0 = 1.0 / m1 if printed else 1.0 / (m1 + ds * kv0)
     inv_mk1 = 1.0 / m2 if printed else 1.0 / (m2 + ds * kv1)
-    # Stribeck curve mu_d + (mu_s - mu_d) exp(-(v / v_s)^2) with 1 / v_s (v_s <= 0: Coulomb mu_d)
+    # Stribeck curve mu_d + (mu_s - mu_d) exp(-(v / v_s)^2) with 1 / v_s (stribeck_mu_inv)
     ivst0 = 1.0 / vst0 if vst0 > 0.0 else 0.0
     ivst1 = 1.0 / vst1 if vst1 > 0.0 else 0.0
     D0 = math.sqrt(l0 * l0 - hd * hd)
@@ -131,13 +131,7 @@ def body1d_advance(X, ix, Pm, i, F0, dF, h, printed, flight):
         lift0 = max(lift0, l_a)
         lift1 = max(lift1, l_b)
         # contact 0: feet (mass m1)
-        if w1 == 0.0:
-            mu = mus0
-        elif vst0 > 0.0:
-            r_ = w1 * ivst0
-            mu = mud0 + (mus0 - mud0) * math.exp(-r_ * r_)
-        else:
-            mu = mud0
+        mu = mus0 if w1 == 0.0 else stribeck_mu_inv(abs(w1), mus0, mud0, vst0, ivst0)
         if printed:
             vs1 = w1 + ds_m1 * (Fh1 + kv0 * abs(w1))        # -sign(v)(-k_v v) = +k_v|v|
         else:
@@ -146,13 +140,7 @@ def body1d_advance(X, ix, Pm, i, F0, dF, h, printed, flight):
         if nw1 != 0.0 and abs(nw1) < eps0 and abs(Fh1) <= mus0 * n1:
             nw1 = 0.0
         # contact 1: dimple / frame (mass m2)
-        if w2 == 0.0:
-            mu = mus1
-        elif vst1 > 0.0:
-            r_ = w2 * ivst1
-            mu = mud1 + (mus1 - mud1) * math.exp(-r_ * r_)
-        else:
-            mu = mud1
+        mu = mus1 if w2 == 0.0 else stribeck_mu_inv(abs(w2), mus1, mud1, vst1, ivst1)
         if printed:
             vs2 = w2 + ds_m2 * (Fh2 - kv1 * abs(w2))        # -sign(v)(+k_v v) = -k_v|v|
         else:

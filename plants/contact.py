@@ -56,6 +56,15 @@ def stribeck_mu(speed, mu_s, mu_d, v_s):
     return mu_d
 
 
+@njit(cache=True, inline="always")
+def stribeck_mu_inv(speed, mu_s, mu_d, v_s, inv_v_s):
+    """:func:`stribeck_mu` with ``inv_v_s = 1 / v_s`` precomputed (any value when ``v_s <= 0``)."""
+    if v_s > 0.0:
+        r = speed * inv_v_s
+        return mu_d + (mu_s - mu_d) * math.exp(-r * r)
+    return mu_d
+
+
 def stribeck_mu_np(speed, mu_s, mu_d, v_s):
     """Vectorized :func:`stribeck_mu`."""
     speed, mu_s, mu_d, v_s = np.broadcast_arrays(*(np.asarray(a, float) for a in (speed, mu_s, mu_d, v_s)))

@@ -25,7 +25,17 @@ INV_TICK = 1e12
 
 
 def _col(a, n):
-    return np.broadcast_to(np.asarray(a, dtype=np.float64), (n,))
+    """``a`` (a scalar or one value per instance) as an (n,) float column."""
+    a = np.asarray(a, dtype=np.float64)
+    return a if a.shape == (n,) else np.broadcast_to(a, (n,))
+
+
+def _cols(n, *cols):
+    """The (n, len(cols)) float matrix of the columns (each as :func:`_col` takes it)."""
+    out = np.empty((n, len(cols)))
+    for j, c in enumerate(cols):
+        out[:, j] = c
+    return out
 
 
 def _ints(n, width=1):
@@ -173,7 +183,7 @@ def fo_step(t, h, i, X, P, IP, U, DU):
 
 def first_order_kernel(block, s):
     n = s.n
-    p = np.stack([_col(s.K, n), _col(s.tau, n), _col(s.k, n)], axis=1)
+    p = _cols(n, s.K, s.tau, s.k)
 
     def writeback(ctx, xf):
         ctx.x = xf[:, 0].copy()
@@ -198,7 +208,7 @@ def lumped_step(t, h, i, X, P, IP, U, DU):
 
 def lumped_kernel(block, s):
     n = s.n
-    p = np.stack([_col(block.gain(s), n), _col(block.time_constant(s), n), _col(s.T_inf, n)], axis=1)
+    p = _cols(n, block.gain(s), block.time_constant(s), s.T_inf)
 
     def writeback(ctx, xf):
         ctx.x = xf[:, 0].copy()

@@ -72,32 +72,9 @@ def level(k, T, i, L, lo, gain):
 @njit(cache=True, inline="always")
 def cumulative(k, T, i, L, lo, gain):
     """``(gi, gf, starts)``: integer and fractional parts of sum_{k' < k} level(k') since the start
-    (ticks; the integer part counts whole on-periods, exact) and the number of pulses started."""
-    m = k - T[i, T_T0]
-    mm = m if m > 0 else 0
-    if T[i, T_CW]:
-        return mm, 0.0, 0
-    P, Nb, B = T[i, T_P], T[i, T_NB], T[i, T_B]
-    fb, q = divmod_nonneg(mm, B)
-    inb = q < Nb * P
-    ip_, p = divmod_nonneg(q, P)
-    nfull = ip_ if inb else Nb
-    gi = (fb * Nb + nfull) * P
-    gf = 0.0
-    if inb:
-        part = 0.0
-        for j in range(T[i, T_K]):
-            b0 = T[i, T_EDGES + j]
-            seg = T[i, T_EDGES + j + 1] - b0
-            d = p - b0
-            if d < 0:
-                d = 0
-            if d > seg:
-                d = seg
-            part += d * L[i, lo + j]
-        gf = part * gain
-    c = ip_ + (1 if p > 0 else 0)           # (q + P - 1) // P
-    starts = fb * Nb + (c if c < Nb else Nb)
+    (ticks; the integer part counts whole on-periods, exact) and the number of pulses started
+    (:func:`cumulative_level` without the level, which the compiler then drops)."""
+    gi, gf, starts, _ = cumulative_level(k, T, i, L, lo, gain)
     return gi, gf, starts
 
 
@@ -168,20 +145,9 @@ def advance(k0, k1, T, i, L, lo, gain, C, ci):
     """Level-weighted on-ticks and pulses started over [k0, k1); ``C[i, ci:ci + 4]`` caches
     ``(k, gi, gf, starts)`` of the last evaluation: when the step starts where the previous one
     ended (the usual case) the start value is taken from it, so each step evaluates
-    :func:`cumulative` once. Returns (on_ticks, starts)."""
-    if C[i, ci] == k0:
-        gi0, gf0, c0 = C[i, ci + 1], C[i, ci + 2], C[i, ci + 3]
-    else:
-        a, b, c = cumulative(k0, T, i, L, lo, gain)
-        gi0, gf0, c0 = float(a), b, float(c)
-    a, b, c = cumulative(k1, T, i, L, lo, gain)
-    # integer parts differenced in integers (exact), as float afterwards
-    on = float(a - np.int64(gi0)) + (b - gf0)
-    C[i, ci] = k1
-    C[i, ci + 1] = float(a)
-    C[i, ci + 2] = b
-    C[i, ci + 3] = float(c)
-    return on, float(c) - c0
+    :func:`cumulative` once. Returns (on_ticks, starts) (:func:`advance_level` without the level)."""
+    on, starts, _ = advance_level(k0, k1, T, i, L, lo, gain, C, ci)
+    return on, starts
 
 
 @njit(cache=True, inline="always")

@@ -196,6 +196,19 @@ def test_default_start_values_are_fresh_arrays_and_follow_a_changed_declaration(
     finally:
         var.start = old
     assert blk.create_context(1).g.tolist() == [[2.0, 2.0, 2.0]]
+    # given scalar values take the same cached path: checked every time they are new, a failing
+    # one fails every time, the sign of a zero is kept
+    for _ in range(2):
+        assert blk.create_context(2, g=0.5).g.tolist() == [[0.5] * 3] * 2
+        assert np.signbit(blk.create_context(1, g=-0.0).g).all()
+        assert not np.signbit(blk.create_context(1, g=0.0).g).any()
+        with pytest.raises(ParameterError, match=r"parameter 'g' = -2.0 \[1\] is below its minimum 0.0"):
+            blk.create_context(1, g=-2.0)
+        with pytest.raises(ParameterError, match=r"parameter 'N' is an int but got the non-integer 2.5"):
+            blk.create_context(1, N=2.5)
+        with pytest.raises(ParameterError, match=r"is a float but got the bool True"):
+            blk.create_context(1, g=True)
+        assert blk.create_context(1, N=4.0).N.dtype == np.int64 and blk.create_context(1, on=0).on.dtype == np.bool_
 
 
 def test_wrong_value_types_are_rejected():
