@@ -151,7 +151,7 @@ def _serpenbot_published() -> str:
     from cosim import simulate
     from plants.eta import PRESET_LEFT, PRESET_RIGHT, beam_inertia, eta_poles, resonance_frequency, serpentine_ky
     from plants.presets import FIRST_ORDER, TABLE_VI, lumped_thermal_values
-    from plants.serpenbot import G, TABLE_VIII, SerpenBotDynamics, equal_speed_frequency
+    from plants.serpenbot import G, TABLE_VIII, LegSpeeds, SerpenBotDynamics, equal_speed_frequency
     from plants.systems.serpenbot import (CALIBRATED, DEG, DYNAMIC_CALIBRATED, ETA_SIZE, FIT_TARGETS, HELD_OUT,
                                           LEFT_LEG, LEG_ADHESION, RIGHT_LEG, THICKNESS, calibrate_kinematic,
                                           kinematic_rates, mean_rates, serpenbot)
@@ -210,7 +210,8 @@ def _serpenbot_published() -> str:
 
     # --- kinematic model: closed form of 6-8/6-9
     d28, d29 = TABLE_VIII[28], TABLE_VIII[29]
-    K0, z0 = (1e-4, 1e-4), 0.05                                     # LegSpeeds defaults (placeholder K_l)
+    # LegSpeeds defaults: K_l is not printed (6-9's gain is empirical), its default only sets the scale
+    K0, z0 = tuple(LegSpeeds.K_l.start), float(LegSpeeds.zeta.start[0])
     v28_0, _ = kinematic_rates(28, d28["forward"], K0, z0)
     v29_0, _ = kinematic_rates(29, d29["backward"], K0, z0)
     s = FIT_TARGETS["v_forward"] / v28_0                               # K_l scaled to 68 µm/s forward
@@ -230,7 +231,7 @@ def _serpenbot_published() -> str:
     p_dyn = (f"dynamic, gravity only: {um(v[0], 3)} (0.1 W), {um(v[1], 3)} (0.2 W) — vibrates in place. "
              f"Dynamic with leg adhesion {_sci(adh[1])} N: " + " / ".join(f"{x * 1e6:.1f}" for x in v[2:5])
              + f" µm/s at 0.07 / 0.1 / 0.2 W ({um(v[5])} at 0.2 W with the spot on the rear centre). "
-             f"Kinematic: {um(v28_0, 3)} with the placeholder K_l = {_sci(K0[0])} m/(s·W)")
+             f"Kinematic: {um(v28_0, 3)} with the uncalibrated default K_l = {_sci(K0[0])} m/(s·W)")
     rows = [
         ["dynamic model: step", "—", f"h = 1e-5 s; h = 2.5e-6 s changes the speed (leg adhesion, 0.1 W, centre) by "
          f"{step_dev:.1f} %", "—", "speed and turn rate over 15–30 ms of a 30 ms run (the thermal transient has "
@@ -264,7 +265,7 @@ def _serpenbot_published() -> str:
          f"{cal:g}× the printed heat gain. 6-9's K_l is empirical and not printed, so the kinematic speed is "
          "not a prediction."],
         ["Backward speed, design 29, 1100 Hz", f"{abs(HELD_OUT['v_backward']) * 1e6:g} µm/s",
-         f"kinematic {um(v29_0, 3)} (placeholder K_l). Printed 6-9 (ζ = {z0:g}) with only K_l scaled to "
+         f"kinematic {um(v29_0, 3)} (uncalibrated default K_l). Printed 6-9 (ζ = {z0:g}) with only K_l scaled to "
          f"{FIT_TARGETS['v_forward'] * 1e6:g} µm/s forward: {um(v29_s)}. Dynamic: no design-29 legs (the "
          "dynamic model has the Table V legs only)",
          f"**held out**: {um(h['v_backward'])} ({abs(h['rel_error']) * 100:.0f} % too "
@@ -393,20 +394,24 @@ def _chevbot_lumped_vs_fea() -> str:
     return md_table(["steady state at", "lumped Table II chain (ΔT → d)", "FEA gain (4-19)", "lumped / FEA"], rows)
 
 
-@table("chevbot_calibration", fast=False)
-def _chevbot_calibration() -> str:
-    """The calibrated variant (plants.systems.calibration.CALIBRATED, a fit) on all four tests."""
+def _fit_rows(v, fit):
+    """Rows of a Table IV fit: the fitted tests first, then the held-out ones (error in bold)."""
     from plants.presets import TABLE_IV
-    from plants.systems.calibration import CALIBRATED
-    fit = CALIBRATED["fit_tests"]
-    v = _burst(CALIBRATED["G"], CALIBRATED["rate"])
-    order = [i for i in TABLE_IV if i in fit] + [i for i in TABLE_IV if i not in fit]
     rows = []
-    for i in order:
+    for i in [i for i in TABLE_IV if i in fit] + [i for i in TABLE_IV if i not in fit]:
         meas, model = TABLE_IV[i]["measured"].value, abs(v[i - 1])
         err = _minus(f"{(model / meas - 1) * 100:+.1f} %")
         rows.append([f"test {i} ({'fitted' if i in fit else 'held out'})", _um(TABLE_IV[i]["measured"]),
                      f"{model * 1e6:.1f} µm/s ({_direction(v[i - 1])})", err if i in fit else f"**{err}**"])
+    return rows
+
+
+@table("chevbot_calibration", fast=False)
+def _chevbot_calibration() -> str:
+    """The calibrated variant (plants.systems.calibration.CALIBRATED, a fit) on all four tests."""
+    from plants.systems.calibration import CALIBRATED
+    fit = CALIBRATED["fit_tests"]
+    rows = _fit_rows(_burst(CALIBRATED["G"], CALIBRATED["rate"]), fit)
     head = (f"calibrated: G = {CALIBRATED['G']:g}, rate = {CALIBRATED['rate']:g} Hz, "
             f"μ_s = {CALIBRATED['mu_s']:g}")
     return md_table([f"fit on tests {' and '.join(map(str, fit))}", "measured", head, "error"], rows)
@@ -416,18 +421,11 @@ def _chevbot_calibration() -> str:
 def _chevbot_calibration_3() -> str:
     """The stored three-parameter fit (plants.systems.calibration.CALIBRATED_3) on all four tests; the
     fit itself (~5 min) is not rerun here, its stored result is evaluated."""
-    from plants.presets import TABLE_IV
     from plants.systems.calibration import CALIBRATED_3, burst_velocities
     c = CALIBRATED_3
     v = burst_velocities([c["G"]], [c["mu_s"]], rate=[c["rate"]])[0]
     fit = c["fit_tests"]
-    order = [i for i in TABLE_IV if i in fit] + [i for i in TABLE_IV if i not in fit]
-    rows = []
-    for i in order:
-        meas, model = TABLE_IV[i]["measured"].value, abs(v[i - 1])
-        err = _minus(f"{(model / meas - 1) * 100:+.1f} %")
-        rows.append([f"test {i} ({'fitted' if i in fit else 'held out'})", _um(TABLE_IV[i]["measured"]),
-                     f"{model * 1e6:.1f} µm/s ({_direction(v[i - 1])})", err if i in fit else f"**{err}**"])
+    rows = _fit_rows(v, fit)
     head = f"stored fit: G = {c['G']:g}, rate = {c['rate']:g} Hz, μ_s = {c['mu_s']:g}"
     return md_table([f"fit on tests {', '.join(map(str, fit))}", "measured", head, "error"], rows)
 

@@ -24,18 +24,11 @@ import os
 import numpy as np
 
 from ._ccache import compiled_library
+from ._stepper import FMI_CALL_TYPES
 from .cosimulation import early_stop, publish
 
-_SRC = r"""
-#include <stddef.h>
-#include <stdbool.h>
+_SRC = FMI_CALL_TYPES + r"""
 #include <math.h>
-typedef int (*set2_t)(void*, const unsigned*, size_t, const double*);
-typedef int (*get2_t)(void*, const unsigned*, size_t, double*);
-typedef int (*step2_t)(void*, double, double, int);
-typedef int (*set3_t)(void*, const unsigned*, size_t, const double*, size_t);
-typedef int (*get3_t)(void*, const unsigned*, size_t, double*, size_t);
-typedef int (*step3_t)(void*, double, double, bool, bool*, bool*, bool*, double*);
 
 typedef struct {
     void* set; void* step; void* get; void** comps; long long n;

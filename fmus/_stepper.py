@@ -10,7 +10,9 @@ import os
 
 from ._ccache import compiled_library
 
-_SRC = r"""
+#: the C types of the FMI 2 / FMI 3 calls the compiled loops make (fmi2SetReal / fmi2GetReal /
+#: fmi2DoStep and their fmi3 Float64 counterparts), shared by this module and :mod:`fmus._steploop`
+FMI_CALL_TYPES = r"""
 #include <stddef.h>
 #include <stdbool.h>
 typedef int (*set2_t)(void*, const unsigned*, size_t, const double*);
@@ -19,6 +21,9 @@ typedef int (*step2_t)(void*, double, double, int);
 typedef int (*set3_t)(void*, const unsigned*, size_t, const double*, size_t);
 typedef int (*get3_t)(void*, const unsigned*, size_t, double*, size_t);
 typedef int (*step3_t)(void*, double, double, bool, bool*, bool*, bool*, double*);
+"""
+
+_SRC = FMI_CALL_TYPES + r"""
 
 int mc_step2(void* set, void* step, void** comps, size_t n, const unsigned* vin, size_t nu,
              const double* U, double t, double h, int* bad) {

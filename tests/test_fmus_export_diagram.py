@@ -10,7 +10,8 @@ import pytest
 from cosim import DiagramBuilder, simulate
 from fmus import FmuBlock, FmuError, SymbolicBlock, export_native
 from fmus.composite import compose, symbolic_of
-from plants.eta import ETA
+from fmu_models import ball as _ball
+from fmu_models import heat_eta
 from plants.thermal import OptoThermalLumped
 
 fmpy = pytest.importorskip("fmpy")
@@ -18,16 +19,6 @@ fmpy = pytest.importorskip("fmpy")
 P0, T_END, STEP, SUB = 0.01, 2e-5, 1e-6, 2e-8
 
 
-def heat_eta():
-    """Laser power -> lumped heat balance (eq. 4-2) -> ETA mechanics (eqs. 5-1 .. 5-7)."""
-    b = DiagramBuilder("heat_eta")
-    b.add("heat", OptoThermalLumped(input="P"))
-    b.add("eta", ETA(), zeta=0.1)
-    b.connect("heat.dT", "eta.dT")
-    b.export_input("P", "heat.P")
-    b.export_output("d", "eta.d")
-    b.export_output("T", "heat.T")
-    return b.build()
 
 
 def fmpy_run(path, stop, step, inputs=None, outputs=("d", "T"), start_values=None, fmi_type="CoSimulation"):
@@ -108,18 +99,10 @@ def push():
     return s
 
 
+
+
 def ball():
-    b = SymbolicBlock("ball", max_substep=1e-3)
-    h = b.state("h", H0, "m")
-    v = b.state("v", 0.0, "m/s")
-    g = b.parameter("g", G, "m/s^2")
-    e = b.parameter("e", E, "1", min=0.0, max=1.0)
-    F = b.input("F", 0.0, "m/s^2")
-    b.der(h, v)
-    b.der(v, -g + F)
-    b.out("height", h, "m")
-    b.event(h, reset={v: -e * v}, direction=-1)
-    return b
+    return _ball(h0=H0, g=G, e=E)
 
 
 def ball_diagram():

@@ -23,35 +23,14 @@ import hosts  # noqa: E402
 
 from cosim import DiagramBuilder, simulate  # noqa: E402
 from fmus import SymbolicBlock, export_native, export_python, read_ssp, validate_ssp, write_ssp  # noqa: E402
-from plants.eta import ETA  # noqa: E402
+from fmu_models import ball, heat_eta  # noqa: E402
 from plants.thermal import OptoThermalLumped  # noqa: E402
 
 STOP, STEP = 0.5, 0.01
 
 
-def ball():
-    b = SymbolicBlock("ball", max_substep=1e-3)
-    h = b.state("h", 1.0, "m")
-    v = b.state("v", 0.0, "m/s")
-    g = b.parameter("g", 9.81, "m/s^2")
-    e = b.parameter("e", 0.8, "1", min=0.0, max=1.0)
-    F = b.input("F", 0.0, "m/s^2")
-    b.der(h, v)
-    b.der(v, -g + F)
-    b.out("height", h, "m")
-    b.event(h, reset={v: -e * v}, direction=-1)
-    return b
 
 
-def heat_eta():
-    b = DiagramBuilder("heat_eta")
-    b.add("heat", OptoThermalLumped(input="P"))
-    b.add("eta", ETA(), zeta=0.1)
-    b.connect("heat.dT", "eta.dT")
-    b.export_input("P", "heat.P")
-    b.export_output("d", "eta.d")
-    b.export_output("T", "heat.T")
-    return b.build()
 
 
 # name -> (outputs, start values, stop, step)

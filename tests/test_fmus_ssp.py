@@ -9,20 +9,13 @@ from cosim import DiagramBuilder, simulate
 from cosim.library import FirstOrder
 from fmus import FmuBlock, SymbolicBlock, read_ssp, validate_ssp, write_ssp
 from fmus.safety import FmuError, UnsafeArchiveError
+from fmu_models import ball as _ball
+
+
 
 
 def ball():
-    b = SymbolicBlock("ball", max_substep=1e-2)
-    h = b.state("h", 1.0, "m")
-    v = b.state("v", 0.0, "m/s")
-    g = b.parameter("g", 9.81, "m/s^2")
-    e = b.parameter("e", 0.8, "1", min=0.0, max=1.0)
-    F = b.input("F", 0.0, "m/s^2")
-    b.der(h, v)
-    b.der(v, -g + F)
-    b.out("height", h, "m")
-    b.event(h, reset={v: -e * v}, direction=-1)
-    return b
+    return _ball(max_substep=1e-2)
 
 
 def oscillator():

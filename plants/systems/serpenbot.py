@@ -273,8 +273,8 @@ def serpenbot_kinematic(design: int = 28, rate: float | None = None, P_avg: floa
     if calibrated:
         K_l = CALIBRATED["K_l"] if K_l is None else K_l
         zeta = CALIBRATED["zeta"] if zeta is None else zeta
-    K = np.abs(np.broadcast_to(np.asarray(1e-4 if K_l is None else K_l, float), (2,))) * d["direction"]
-    z = np.broadcast_to(np.asarray(0.05 if zeta is None else zeta, float), (2,)).copy()
+    K = np.abs(np.broadcast_to(np.asarray(LegSpeeds.K_l.start if K_l is None else K_l, float), (2,))) * d["direction"]
+    z = np.broadcast_to(np.asarray(LegSpeeds.zeta.start if zeta is None else zeta, float), (2,)).copy()
     b = DiagramBuilder(f"serpenbot_kinematic_{design}")
     laser = LaserSource(regions=REGIONS, mode="cw")
     _laser(b, laser, P_avg, offset if controller is None else None, spot_size)
