@@ -501,11 +501,29 @@ _SCALAR_CACHE_SIZE = 64
 def _checked_initial(path: str, block, var: Variable, n: int, value, given: bool) -> np.ndarray:
     """``var.initial(n, value)`` with every failure a :class:`ParameterError` naming the block.
 
-    A Python scalar (the declared start value, or a value given for the variable) reuses its
+    The declared start value, when immutable (None, a Python scalar, a tuple of them), is converted
+    and checked once per variable and batch size: later contexts get a copy of those rows. A
+    Python scalar (the declared start value, or a value given for the variable) reuses its
     checked conversion: the type and range check runs once per variable and value, cached on the
     variable (any change of the declaration -- start, range, type -- drops the cache, see
-    ``Variable.__setattr__``; a value that fails is never cached). Building the contexts of a diagram is then a fill
-    per variable, not a conversion and a range check."""
+    ``Variable.__setattr__``; a value that fails is never cached). Building the contexts of a
+    diagram is then a copy or a fill per variable, not a conversion and a range check (D28)."""
+    if value is None and not given:
+        rows = var.__dict__.get("_default_rows")
+        if rows is not None and rows.shape[0] == n:
+            return rows.copy()
+        arr = _checked_initial_scalar(path, block, var, n, None, False)
+        start = var.start
+        if start is None or type(start) in _SCALAR_STARTS or (
+                type(start) is tuple and all(type(e) in _SCALAR_STARTS for e in start)):
+            # an immutable start: its checked rows serve every later context of this size
+            var.__dict__["_default_rows"] = arr.copy()
+        return arr
+    return _checked_initial_scalar(path, block, var, n, value, given)
+
+
+def _checked_initial_scalar(path: str, block, var: Variable, n: int, value, given: bool) -> np.ndarray:
+    """:func:`_checked_initial` past the default rows: scalars through the cache of checked values."""
     src = var.start if value is None else value
     if type(src) in _SCALAR_STARTS:
         key = (value is None, given, type(src), src, math.copysign(1.0, src) if type(src) is float else 0,

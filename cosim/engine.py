@@ -229,7 +229,8 @@ class Engine:
     def initialize(self, t0: float = 0.0, *, k0: int | None = None):
         """Initialize every block at ``t0`` seconds (or exactly at tick ``k0``), in output order,
         each block's outputs computed right after its ``init``, so that every block's ``init`` sees
-        its sources' initial outputs (not their declared start values); then evaluate all outputs."""
+        its sources' initial outputs (not their declared start values). With algebraic loops all
+        outputs are evaluated again once the loops are solved."""
         k0 = to_ticks(t0) if k0 is None else int(k0)
         t0 = k0 * TICK
         done: set = set()
@@ -259,7 +260,18 @@ class Engine:
                 self._solve_loop(entry[1], entry[2], t0)
         for name in self._blocks:
             init(name)
-        self.evaluate_outputs(t0)
+        if all(entry[0] == "block" for entry in self.diagram.output_plan):
+            # no algebraic loop: every output was computed above in dependency order, after its
+            # block's init, from sources already computed -- a second pass would repeat the same
+            # values (and read a hardware block's sensor twice). A block whose outputs do not
+            # depend on its inputs may come before its sources: pull again, so that every
+            # context holds its sources' initial outputs; note the extrapolation histories (D28).
+            for name in self._blocks:
+                self.pull(name, t0)
+            for name in self._hist_ports:
+                self._note_outputs(name, t0)
+        else:
+            self.evaluate_outputs(t0)
         self.k = k0
 
     def evaluate_outputs(self, t: float):

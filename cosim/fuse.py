@@ -35,10 +35,12 @@ part of a port, blocks that return early, recorded signals that are not kernel o
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import logging
 import math
 import os
+import weakref
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -183,6 +185,11 @@ class _Plan:
     #: block -> bit mask of its output ports read by connections, for kernels with ``output_some``
     #: whose connections read only some ports (the rest is computed at the record points)
     need: dict = field(default_factory=dict)
+    #: (block, port, offset, size) of the output ports some connection reads: the signal row's
+    #: start values, taken from the contexts after initialization
+    read_ports: tuple = ()
+    #: everything :func:`_gen_source` reads, as a hashable key of the compiled loop
+    key: "_Key | None" = None
 
 
 def fusable(system, n: int = 1, values: dict | None = None) -> tuple[bool, str]:
@@ -199,6 +206,28 @@ def fusable(system, n: int = 1, values: dict | None = None) -> tuple[bool, str]:
     return True, ""
 
 
+class _Key:
+    """A hashable tuple that hashes once (a plan's key is looked up at every run)."""
+
+    __slots__ = ("value", "_hash")
+
+    def __init__(self, value: tuple):
+        self.value = value
+        self._hash = hash(value)
+
+    def __hash__(self):
+        return self._hash
+
+    def __eq__(self, other):
+        return self is other or (type(other) is _Key and self._hash == other._hash and self.value == other.value)
+
+
+#: diagram -> {kernel signatures: _Plan without kernels}: the structure of a fused loop follows
+#: from the (immutable) diagram and the kernels' signatures alone, so runs of one diagram share it
+#: (decision D28)
+_STRUCTURES: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
 def _plan(d, eng) -> _Plan:
     from .diagram import Diagram
     if d.loops:
@@ -206,7 +235,7 @@ def _plan(d, eng) -> _Plan:
     if d.exported_inputs:
         raise FusionError(f"diagram {d.name!r} has exported inputs {sorted(d.exported_inputs)}; "
                           f"fusion needs a closed diagram")
-    kernels, slots, S = {}, {}, 0
+    kernels = {}
     for name, blk in d.blocks.items():
         if isinstance(blk, Diagram):
             raise FusionError(f"block {name!r} is a nested diagram; fusion needs a flat diagram")
@@ -218,6 +247,27 @@ def _plan(d, eng) -> _Plan:
             raise FusionError(f"block {name!r} ({blk.type_name}) provides no compiled kernel "
                               f"(fused_kernel); run it block by block (fuse=False)")
         kernels[name] = k
+    signature = tuple((name, k.inputs, k.outputs, k.output, k.output_some, k.step, k.event, k.key)
+                      for name, k in kernels.items())
+    known = _STRUCTURES.get(d)
+    if known is None:
+        known = _STRUCTURES[d] = {}
+    plan = known.get(signature)
+    if plan is None:
+        plan = _structure(d, kernels, signature)
+        if len(known) >= 16:
+            known.clear()
+        known[signature] = plan
+    plan = copy.copy(plan)
+    plan.kernels = kernels
+    return plan
+
+
+def _structure(d, kernels, signature) -> _Plan:
+    """The plan of a fused loop from the diagram and its blocks' kernels (``kernels`` only as far
+    as ``signature`` -- ports, functions, structural options -- describes them)."""
+    slots, S = {}, 0
+    for name, k in kernels.items():
         for port, size in k.outputs:
             slots[(name, port)] = (S, size)
             S += size
@@ -286,8 +336,15 @@ def _plan(d, eng) -> _Plan:
         mask = sum(1 << j for j, (port, _) in enumerate(k.outputs) if (name, port) in read)
         if mask != (1 << len(k.outputs)) - 1:
             need[name] = mask
-    return _Plan(list(d.blocks), kernels, slots, S, pulls, hist, list(d.step_order),
-                 [e[1] for e in d.output_plan], bool(d.gs_outputs_final), lazy, need)
+    read_slots = {s for entries in pulls.values() for (_, _, s, *_rest) in entries}
+    read_ports = tuple((b, p, o, size) for (b, p), (o, size) in slots.items()
+                       if any(o <= s < o + size for s in read_slots))
+    names, step_order, output_plan = list(d.blocks), list(d.step_order), [e[1] for e in d.output_plan]
+    key = _Key((tuple(names), S, tuple(step_order), tuple(output_plan), bool(d.gs_outputs_final),
+                tuple(sorted(lazy)), tuple(sorted(need.items())), tuple(hist), tuple(sorted(slots.items())),
+                tuple((nm, tuple(pulls[nm])) for nm in names), signature))
+    return _Plan(names, None, slots, S, pulls, hist, step_order, output_plan, bool(d.gs_outputs_final), lazy,
+                 need, read_ports, key)
 
 
 # ----------------------------------------------------------------------------- code generation
@@ -521,15 +578,7 @@ def _compile(plan: _Plan, single: bool = False):
     later processes skip the compilation. ``single``: one instance, so every loop over the
     instances has the constant trip count 1 (the compiler then drops it and folds the row index)."""
     import importlib.util
-    # everything _gen_source reads, as a hashable key: a repeated run of the same structure skips
-    # the source generation and hashing (the kernel functions are held by the key, so their ids
-    # stay unique)
-    sig = (single, tuple(plan.names), plan.S, tuple(plan.step_order), tuple(plan.output_plan), plan.gs_final,
-           tuple(sorted(plan.lazy)), tuple(sorted(plan.need.items())), tuple(plan.hist),
-           tuple(sorted(plan.slots.items())),
-           tuple((nm, tuple(plan.pulls[nm])) for nm in plan.names),
-           tuple((nm, k.output, k.output_some, k.step, k.event, k.inputs, k.outputs, k.key)
-                 for nm, k in plan.kernels.items()))
+    sig = (single, plan.key)
     fn = _COMPILED.get(sig)
     if fn is not None:
         return fn
@@ -624,10 +673,8 @@ def simulate_fused(system, t_end: float, *, step: float, t0: float = 0.0, n: int
     # is written by its block's output before anything reads it, or only at the record points)
     N = eng.n
     sig = np.zeros((N, max(plan.S, 1)))
-    read = {s for entries in plan.pulls.values() for (_, _, s, *_rest) in entries}
-    for (b, p), (o, size) in plan.slots.items():
-        if any(o <= s < o + size for s in read):
-            sig[:, o:o + size] = np.asarray(eng.contexts[b].__dict__[p], float).reshape(N, size)
+    for b, p, o, size in plan.read_ports:
+        sig[:, o:o + size] = np.asarray(eng.contexts[b].__dict__[p], float).reshape(N, size)
     nh = len(plan.hist)
     maxsz = max([plan.slots[k][1] for k in plan.hist], default=1)
     HT = np.zeros((max(nh, 1), 2))

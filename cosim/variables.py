@@ -79,6 +79,10 @@ def _owner_name(owner) -> str:
     return owner.__name__ if isinstance(owner, type) else type(owner).__name__
 
 
+#: attributes cosim.block._checked_initial caches on a variable (not part of the declaration)
+_CACHES = ("_checked_scalars", "_default_rows")
+
+
 class Variable:
     """One declared variable of a block (structure only; values live in a :class:`Context`).
 
@@ -90,10 +94,11 @@ class Variable:
     _kind = "Variable"
 
     def __setattr__(self, name, value):
-        # any change of the declaration drops the checked conversions of scalar values that
-        # cosim.block._checked_initial keeps on the variable (keyed by the value only)
-        if name != "_checked_scalars":
+        # any change of the declaration drops the checked conversions of scalar values and the
+        # default rows that cosim.block._checked_initial keeps on the variable
+        if name not in _CACHES:
             self.__dict__.pop("_checked_scalars", None)
+            self.__dict__.pop("_default_rows", None)
         object.__setattr__(self, name, value)
 
     def __init__(self, start: Any = None, *, unit: str = "1", min: float | None = None,
@@ -227,8 +232,16 @@ class Variable:
         extra = f", shape={self.shape}" if self.shape else ""
         return f"{self._kind}({self.start!r}, unit={self.unit!r}{extra}, name={self.name!r})"
 
+    def __getstate__(self):
+        """Pickled and copied without the caches of checked values (derived, rebuilt on use): a
+        declaration pickles to the same bytes before and after a run."""
+        state = self.__dict__.copy()
+        for k in _CACHES:
+            state.pop(k, None)
+        return state
+
     def __eq__(self, other):
-        skip = ("_owner", "_checked_scalars")
+        skip = ("_owner",) + _CACHES
         return type(self) is type(other) and {k: v for k, v in vars(self).items() if k not in skip} == \
             {k: v for k, v in vars(other).items() if k not in skip}
 

@@ -188,13 +188,11 @@ class ChevBot1D(Block):
                                            description="1 = contact airborne during the last step"))
 
     def init(self, s, t0):
-        if np.any(s.l0 <= s.h_d):
+        if (s.l0 <= s.h_d).any():
             raise ParameterError(f"block {s._path!r}: ChevBot1D needs l0 > h_d (got l0 = "
                                  f"{float(np.min(s.l0))!r} m, h_d = {float(np.max(s.h_d))!r} m)")
         n = s.n
-        variables = self.variables
-        shapes = {k: math.prod(variables[k].shape) for k in P1D if k in variables}
-        s.par = pack(s, P1D, NP1D, shapes, n)          # packed once per run (fixed parameters)
+        s.par = pack(s, P1D, NP1D, n)          # packed once per run (fixed parameters)
         D = np.sqrt(s.l0 ** 2 - s.h_d ** 2) + s.u2 - s.u1
         L = np.sqrt(D ** 2 + s.h_d ** 2)
         P = -s.k * (L - s.l0)
@@ -403,8 +401,7 @@ class ChevBot2D(Block):
 
     def init(self, s, t0):
         n = s.n
-        shapes = {k: int(np.prod(self.variables[k].shape, dtype=int)) for k in P2D}
-        s.par = pack(s, P2D, NP2D, shapes, n)          # packed once per run (fixed parameters)
+        s.par = pack(s, P2D, NP2D, n)          # packed once per run (fixed parameters)
         s.normal_k = np.stack([s.m11 * s.g, s.m12 * s.g, s.m2 * s.g], 1) * np.ones((n, 3))
         s.lift_k = np.zeros((n, 3))
 

@@ -32,15 +32,20 @@ P2D = dict(m11=0, m12=1, m2=2, k=3, b=4, h_d=5, l0=6, I=7, g=8, dt_internal=9, r
 NP2D = 26
 
 
-def pack(s, layout, width, shapes, n):
-    """The ``(n, width)`` parameter matrix of context ``s`` in column layout ``layout``
-    (``shapes``: name -> per-instance size; missing names stay 0)."""
+def pack(s, layout, width, n):
+    """The ``(n, width)`` parameter matrix of context ``s`` in column layout ``layout`` (each
+    variable's ``(n,) + shape`` array flattened per instance from its column on; names the block
+    does not declare stay 0)."""
     out = np.zeros((n, width))
+    d = s.__dict__
     for name, col in layout.items():
-        if name not in shapes:
+        a = d.get(name)
+        if a is None:
             continue
-        size = shapes[name]
-        out[:, col:col + size] = np.asarray(s[name], float).reshape(n, size)
+        if a.ndim == 1:
+            out[:, col] = a
+        else:
+            out[:, col:col + a.size // n] = a.reshape(n, -1)
     return out
 
 

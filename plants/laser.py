@@ -187,50 +187,35 @@ class LaserSource(Block):
     # ------------------------------------------------------------------ timing on the tick grid
     def init(self, s, t0):
         n = s.n
-        mode = s.mode.astype(np.int64)
-        rate = s.rate
-        pulsed = mode != CW
-        w = np.where(s.duty > 0, s.duty / np.where(rate > 0, rate, 1.0), s.width)
-        if np.any(pulsed & ~(rate > 0)):
-            raise ParameterError(f"{s._path}: pulsed/burst instances need rate > 0")
-        P = np.where(pulsed, np.rint(1.0 / np.where(rate > 0, rate, 1.0) / TICK), 1).astype(np.int64)
-        W = np.where(pulsed, np.rint(w / TICK), 1).astype(np.int64)
         K = self.levels.size
-        if np.any(pulsed & (W < K)):
-            raise ParameterError(f"{s._path}: pulse width must be >= {K} ps (one tick per shape level)")
-        if np.any(pulsed & (W > P)):
-            raise ParameterError(f"{s._path}: pulse width exceeds the period (duty > 1)")
-        if self.check_rig_limits:
-            lo, hi = LASER_RIG["rate_min"].value, LASER_RIG["rate_max"].value
-            bad = pulsed & ((rate < lo * (1 - 1e-12)) | (rate > hi * (1 + 1e-12)))
-            if np.any(bad):
-                raise ParameterError(f"{s._path}: rate {rate[bad][0]!r} Hz outside the rig's 0.5-60 kHz "
-                                     f"(LaserSource(check_rig_limits=False) to allow)")
-            wl, wh = LASER_RIG["width_min"].value, LASER_RIG["width_max"].value
-            bad = pulsed & (s.duty == 0) & ((s.width < wl * (1 - 1e-9)) | (s.width > wh * (1 + 1e-9)))
-            if np.any(bad):
-                raise ParameterError(f"{s._path}: width {s.width[bad][0]!r} s outside the rig's 10-40 ns "
-                                     f"(set duty, or LaserSource(check_rig_limits=False))")
-        Nb = np.where(mode == BURST, s.pulses_per_burst, 1).astype(np.int64)
-        D = np.where(mode == BURST, np.rint(s.burst_delay / TICK), 0).astype(np.int64)
-        j = np.arange(K + 1, dtype=np.int64)
-        bnd = (j[None, :] * W[:, None]) // K                     # (n, K+1) sub-interval boundaries
-        seg = np.diff(bnd, axis=1).astype(float)                # (n, K)
-        S = seg @ self.levels                                   # level-weighted on-ticks per pulse
-        tm = np.zeros((n, lt.T_EDGES + K + 1), np.int64)
-        tm[:, lt.T_P], tm[:, lt.T_W], tm[:, lt.T_NB], tm[:, lt.T_B] = P, W, Nb, Nb * P + D
-        tm[:, lt.T_T0] = np.rint(np.broadcast_to(s.t_start, (n,)) / TICK).astype(np.int64)
-        tm[:, lt.T_CW] = ~pulsed
-        tm[:, lt.T_K] = K
-        tm[:, lt.T_EDGES:] = bnd
+        tm = np.empty((n, lt.T_EDGES + K + 1), np.int64)
+        gain = np.empty(n)
+        rig = _RIG_LIMITS if self.check_rig_limits else _NO_RIG
+        code, i = lt.timing_table(_i64(s.mode, n), _f64(s.rate, (n,)), _f64(s.duty, (n,)), _f64(s.width, (n,)),
+                                  _f64(s.t_start, (n,)), _i64(s.pulses_per_burst, n), _f64(s.burst_delay, (n,)),
+                                  self.levels, TICK, rig, tm, gain)
+        if code != lt.TT_OK:
+            raise ParameterError(f"{s._path}: " + {
+                lt.TT_RATE: "pulsed/burst instances need rate > 0",
+                lt.TT_SHORT: f"pulse width must be >= {K} ps (one tick per shape level)",
+                lt.TT_LONG: "pulse width exceeds the period (duty > 1)",
+                lt.TT_RIG_RATE: f"rate {float(np.ravel(s.rate)[i])!r} Hz outside the rig's 0.5-60 kHz "
+                                f"(LaserSource(check_rig_limits=False) to allow)",
+                lt.TT_RIG_WIDTH: f"width {float(np.ravel(s.width)[i])!r} s outside the rig's 10-40 ns "
+                                 f"(set duty, or LaserSource(check_rig_limits=False))"}[code]
+                + (f" (instance {i})" if n > 1 else ""))
         s.timing = tm
-        s.level_tab = np.broadcast_to(self.levels, (n, K)).copy()
-        s.gain = np.where(pulsed, P / np.where(S > 0, S, 1.0), 1.0)   # mean 1 over a period
-        s.cum = np.full((n, 4), -1.0)          # (k, gi, gf, starts) of the last step end: none yet
-        s.cum[:, 0] = np.nan
+        s.level_tab = np.empty((n, K))
+        s.level_tab[:] = self.levels
+        s.gain = gain
+        cum = np.empty((n, 4))                 # (k, gi, gf, starts) of the last step end: none yet
+        cum.fill(-1.0)
+        cum[:, 0] = np.nan
+        s.cum = cum
         s.edge_cache = np.zeros((n, 2), np.int64)
         s.edge_cache[0] = (1, 0)               # [k_from, edge]: empty
-        s.frac_geom = np.full((n, 5), np.nan)  # spot-to-robot geometry of the cached fractions
+        s.frac_geom = np.empty((n, 5))         # spot-to-robot geometry of the cached fractions
+        s.frac_geom.fill(np.nan)
 
     def fused_kernel(self, s):
         """Compiled per-instance kernel for fused runs (:mod:`cosim.fuse`, :mod:`plants.fused_kernels`)."""
@@ -288,6 +273,20 @@ class LaserSource(Block):
         if e == lt.BIG:
             return None
         return to_seconds(e)
+
+
+#: (rate_min, rate_max, width_min, width_max) of the rig, for :func:`plants.laser_timing.timing_table`
+_RIG_LIMITS = np.array([LASER_RIG["rate_min"].value, LASER_RIG["rate_max"].value,
+                        LASER_RIG["width_min"].value, LASER_RIG["width_max"].value])
+_NO_RIG = np.zeros(0)
+
+
+def _i64(a, n):
+    """``a`` as a C-contiguous int64 array of shape (n,)."""
+    a = np.asarray(a)
+    if a.dtype != np.int64 or a.shape != (n,):
+        a = np.broadcast_to(a.astype(np.int64), (n,))
+    return np.ascontiguousarray(a)
 
 
 def _f64(a, shape):

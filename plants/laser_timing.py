@@ -198,6 +198,62 @@ def next_edge_batch(k, T, cache):
     return e
 
 
+# ------------------------------------------------------------------ timing table (block init)
+#: :func:`timing_table` codes: the checks of :meth:`plants.laser.LaserSource.init`, in its order
+TT_OK, TT_RATE, TT_SHORT, TT_LONG, TT_RIG_RATE, TT_RIG_WIDTH = range(6)
+
+
+@njit(cache=True)
+def timing_table(mode, rate, duty, width, t_start, ppb, burst_delay, levels, tick, rig, T, gain):
+    """Fill the timing rows ``T`` (n, T_EDGES + K + 1) and ``gain`` (n,) of every instance from its
+    parameters (mode 0 CW, 1 pulsed, 2 burst; the pulse width is ``duty / rate`` where ``duty > 0``,
+    else ``width``; periods and widths rounded to whole ticks, half to even). ``rig`` = (rate_min,
+    rate_max, width_min, width_max), or an empty array for no rig limits. Returns ``(code, i)``:
+    ``TT_OK``, or the first failed check (each over the whole batch, in the order of the TT_ codes)
+    and the first instance failing it."""
+    n = T.shape[0]
+    K = levels.shape[0]
+    for i in range(n):
+        if mode[i] != 0 and not (rate[i] > 0):
+            return TT_RATE, i
+    for i in range(n):
+        pulsed = mode[i] != 0
+        r = rate[i] if rate[i] > 0 else 1.0
+        w = duty[i] / r if duty[i] > 0 else width[i]
+        P = np.int64(np.rint(1.0 / r / tick)) if pulsed else np.int64(1)
+        W = np.int64(np.rint(w / tick)) if pulsed else np.int64(1)
+        burst = mode[i] == 2
+        Nb = np.int64(ppb[i]) if burst else np.int64(1)
+        D = np.int64(np.rint(burst_delay[i] / tick)) if burst else np.int64(0)
+        T[i, T_P] = P
+        T[i, T_W] = W
+        T[i, T_NB] = Nb
+        T[i, T_B] = Nb * P + D
+        T[i, T_T0] = np.int64(np.rint(t_start[i] / tick))
+        T[i, T_CW] = 0 if pulsed else 1
+        T[i, T_K] = K
+        S = 0.0
+        for j in range(K + 1):
+            T[i, T_EDGES + j] = (j * W) // K
+            if j:
+                S += float(T[i, T_EDGES + j] - T[i, T_EDGES + j - 1]) * levels[j - 1]
+        gain[i] = (P / (S if S > 0 else 1.0)) if pulsed else 1.0     # mean level 1 over a period
+    for i in range(n):
+        if mode[i] != 0 and T[i, T_W] < K:
+            return TT_SHORT, i
+    for i in range(n):
+        if mode[i] != 0 and T[i, T_W] > T[i, T_P]:
+            return TT_LONG, i
+    if rig.shape[0]:
+        for i in range(n):
+            if mode[i] != 0 and (rate[i] < rig[0] * (1 - 1e-12) or rate[i] > rig[1] * (1 + 1e-12)):
+                return TT_RIG_RATE, i
+        for i in range(n):
+            if mode[i] != 0 and duty[i] == 0 and (width[i] < rig[2] * (1 - 1e-9) or width[i] > rig[3] * (1 + 1e-9)):
+                return TT_RIG_WIDTH, i
+    return TT_OK, 0
+
+
 # ------------------------------------------------------------------ emitted power (block outputs)
 @njit(cache=True)
 def power_batch(k, T, L, gain, pa, shutter, P_max, spot_dx, spot_dy, frac, areas, power, irr, Pr, Er):

@@ -209,6 +209,28 @@ def test_default_start_values_are_fresh_arrays_and_follow_a_changed_declaration(
         with pytest.raises(ParameterError, match=r"is a float but got the bool True"):
             blk.create_context(1, g=True)
         assert blk.create_context(1, N=4.0).N.dtype == np.int64 and blk.create_context(1, on=0).on.dtype == np.bool_
+    # a default start is reused as checked rows only when it cannot change in place: an array
+    # start mutated after a first context is seen by the next one, a tuple start is copied
+    class Arr(Block):
+        a = Parameter(np.array([1.0, 2.0]), unit="1", shape=(2,))
+        b = State((0.5, 1.5), unit="1", shape=(2,))
+    arr = Arr()
+    first = arr.create_context(3)
+    assert first.a.tolist() == [[1.0, 2.0]] * 3 and first.b.tolist() == [[0.5, 1.5]] * 3
+    arr.variables["a"].start[0] = 9.0
+    first.b[0, 0] = -1.0
+    again = arr.create_context(3)
+    assert again.a.tolist() == [[9.0, 2.0]] * 3 and again.b.tolist() == [[0.5, 1.5]] * 3
+    assert not np.shares_memory(again.b, first.b)
+    # the caches are not part of the declaration: a block pickles to the same bytes after a run
+    import pickle
+
+    from cosim.library import FirstOrder
+    lag = FirstOrder()
+    lag.create_context(1)
+    before = pickle.dumps(lag)
+    lag.create_context(2, K=2.0)
+    assert pickle.dumps(lag) == before
 
 
 def test_wrong_value_types_are_rejected():

@@ -365,3 +365,58 @@ def test_undeclared_early_return_is_a_clear_error():
     b.connect("bo.y", "i.u")
     with pytest.raises(StepRejectedError, match=r"block 'bo' \(Sneaky\) returned early .* can_return_early"):
         simulate(b.build(), 1.5, step=0.4)
+
+
+def test_initialize_computes_each_output_once_in_dependency_order():
+    """Without algebraic loops ``Engine.initialize`` computes every output once, after the block's
+    init, from sources already computed (a hardware sensor is read once); a block whose outputs do
+    not depend on its inputs may come before its source, and still holds the source's initial
+    output afterwards; the linear extrapolation's history starts at t0. With a loop the outputs
+    are evaluated again after the loop is solved."""
+    from cosim.engine import Engine
+    calls = []
+
+    class Counted(Block):
+        u = Input(0.0)
+        y = Output(depends_on=("u",))
+
+        def output(self, s, t):
+            calls.append(s._path)
+            s.y = 2.0 * s.u + 1.0
+
+    class Held(Block):           # output from the state only: may be ordered before its source
+        u = Input(-7.0)
+        x = State(3.0)
+        y = Output(depends_on=())
+
+        def init(self, s, t0):
+            calls.append(("init", s._path, float(s.u[0])))
+
+        def output(self, s, t):
+            calls.append(s._path)
+            s.y = s.x.copy()
+
+    b = DiagramBuilder("chain")
+    b.add("h", Held())
+    b.add("c1", Counted())
+    b.add("c2", Counted())
+    b.connect("h.y", "c1.u")
+    b.connect("c1.y", "c2.u", extrapolation="linear")
+    b.connect("c2.y", "h.u")
+    eng = Engine(b.build())
+    eng.initialize(0.25)
+    assert sorted(c for c in calls if isinstance(c, str)) == ["c1", "c2", "h"]
+    assert eng.contexts["c2"].y[0] == 2.0 * (2.0 * 3.0 + 1.0) + 1.0
+    assert eng.contexts["h"].u[0] == eng.contexts["c2"].y[0]        # pulled after its source ran
+    assert eng._hist[("c1", "y")][2:] == [0.25, eng.contexts["c1"].y]
+
+    calls.clear()
+    loop = DiagramBuilder("loop")
+    loop.add("a", Counted())
+    loop.add("g", Gain(), k=-0.5)
+    loop.connect("a.y", "g.u")
+    loop.connect("g.y", "a.u")
+    eng = Engine(loop.build(loops="solve"))
+    eng.initialize(0.0)
+    assert calls.count("a") >= 2
+    np.testing.assert_allclose(eng.contexts["a"].y, 2.0 * (-0.5 * eng.contexts["a"].y) + 1.0)

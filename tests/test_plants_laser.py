@@ -303,3 +303,83 @@ def test_cached_bookkeeping_equals_stateless_reference(shape):
 def test_gaussian_rect_power_refuses_mismatched_batch_sizes():
     with pytest.raises(ValueError, match="cy has 2 values; expected 1 or 3"):
         gaussian_rect_power(1.0, np.zeros(3), np.zeros(2), 1e-4, 1e-4, [(0.0, 0.0, 1e-4, 1e-4)])
+
+
+def _timing_reference(block, s):
+    """The timing rows and gains written with numpy, whole-batch (the block's former ``init``), as
+    an independent implementation of :func:`plants.laser_timing.timing_table`; the checks raise in
+    the block's order."""
+    from cosim.timebase import TICK
+    from plants import laser_timing as lt
+    n, mode, rate = s.n, s.mode.astype(np.int64), s.rate
+    pulsed = mode != CW
+    w = np.where(s.duty > 0, s.duty / np.where(rate > 0, rate, 1.0), s.width)
+    if np.any(pulsed & ~(rate > 0)):
+        raise ParameterError("need rate > 0")
+    P = np.where(pulsed, np.rint(1.0 / np.where(rate > 0, rate, 1.0) / TICK), 1).astype(np.int64)
+    W = np.where(pulsed, np.rint(w / TICK), 1).astype(np.int64)
+    K = block.levels.size
+    if np.any(pulsed & (W < K)):
+        raise ParameterError("one tick per shape level")
+    if np.any(pulsed & (W > P)):
+        raise ParameterError("exceeds the period (duty > 1)")
+    if block.check_rig_limits:
+        bad = pulsed & ((rate < 500.0 * (1 - 1e-12)) | (rate > 60e3 * (1 + 1e-12)))
+        if np.any(bad):
+            raise ParameterError(f"rate {float(rate[bad][0])!r} Hz outside the rig")
+        bad = pulsed & (s.duty == 0) & ((s.width < 10e-9 * (1 - 1e-9)) | (s.width > 40e-9 * (1 + 1e-9)))
+        if np.any(bad):
+            raise ParameterError(f"width {float(s.width[bad][0])!r} s outside the rig")
+    Nb = np.where(mode == BURST, s.pulses_per_burst, 1).astype(np.int64)
+    D = np.where(mode == BURST, np.rint(s.burst_delay / TICK), 0).astype(np.int64)
+    bnd = (np.arange(K + 1)[None, :] * W[:, None]) // K
+    S = np.diff(bnd, axis=1).astype(float) @ block.levels
+    tm = np.zeros((n, lt.T_EDGES + K + 1), np.int64)
+    tm[:, lt.T_P], tm[:, lt.T_W], tm[:, lt.T_NB], tm[:, lt.T_B] = P, W, Nb, Nb * P + D
+    tm[:, lt.T_T0] = np.rint(s.t_start / TICK).astype(np.int64)
+    tm[:, lt.T_CW] = ~pulsed
+    tm[:, lt.T_K] = K
+    tm[:, lt.T_EDGES:] = bnd
+    return tm, np.where(pulsed, P / np.where(S > 0, S, 1.0), 1.0)
+
+
+@pytest.mark.parametrize("shape", [None, (1.0, 3.0, 2.0), (0.5, 1.0, 1.0, 1.0, 0.25)])
+@pytest.mark.parametrize("rig", [True, False])
+def test_compiled_timing_table_equals_numpy_reference(shape, rig):
+    from cosim.variables import per_instance
+    from plants.presets import LASER_RIG
+    assert (LASER_RIG["rate_min"].value, LASER_RIG["rate_max"].value) == (500.0, 60e3)
+    assert (LASER_RIG["width_min"].value, LASER_RIG["width_max"].value) == (10e-9, 40e-9)
+    L = LaserSource(check_rig_limits=rig, **({} if shape is None else {"shape": shape}))
+    rng = np.random.default_rng(7)
+    n = 64
+    base = dict(mode=rng.integers(0, 3, n), rate=rng.uniform(0.5e3, 60e3, n), width=rng.uniform(10e-9, 40e-9, n),
+                duty=np.where(rng.random(n) < 0.5, 0.0, rng.uniform(1e-4, 0.9, n)), t_start=rng.uniform(0, 1e-3, n),
+                burst_delay=rng.uniform(0, 1e-3, n), pulses_per_burst=rng.integers(1, 9, n))
+    # the random batch, then one pulsed instance per failure the checks catch
+    cases = [base]
+    for j, (k, v) in enumerate([("rate", 0.0), ("rate", 100.0), ("width", 1e-13), ("rate", 90e3),
+                                ("width", 100e-9), ("width", 50e-6)], start=5):
+        case = {name: a.copy() for name, a in base.items()}
+        case[k][j] = v
+        case["mode"][j] = PULSED
+        if k == "width":
+            case["duty"][j] = 0.0
+        cases.append(case)
+    failed = []
+    for values in cases:
+        values = {name: per_instance(a) for name, a in values.items()}
+        s = L.create_context(n, P_avg=1.0, **values)
+        try:
+            ref = _timing_reference(L, s)
+        except ParameterError as e:
+            with pytest.raises(ParameterError) as got:
+                L.init(s, 0.0)
+            assert str(e) in str(got.value)
+            failed.append(str(e))
+            continue
+        L.init(s, 0.0)
+        np.testing.assert_array_equal(s.timing, ref[0])
+        np.testing.assert_allclose(s.gain, ref[1], rtol=1e-15)
+    # rate 0, too short, too long; with the rig's limits also the rates 100 Hz and 90 kHz, 100 ns
+    assert len(failed) == (6 if rig else 3), failed
