@@ -35,7 +35,6 @@ part of a port, blocks that return early, recorded signals that are not kernel o
 
 from __future__ import annotations
 
-import copy
 import hashlib
 import logging
 import math
@@ -258,9 +257,10 @@ def _plan(d, eng) -> _Plan:
         if len(known) >= 16:
             known.clear()
         known[signature] = plan
-    plan = copy.copy(plan)
-    plan.kernels = kernels
-    return plan
+    run = object.__new__(_Plan)           # a shallow copy with this run's kernels (their arrays)
+    run.__dict__.update(plan.__dict__)
+    run.kernels = kernels
+    return run
 
 
 def _structure(d, kernels, signature) -> _Plan:

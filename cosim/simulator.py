@@ -545,8 +545,11 @@ def simulate(system: Block, t_end: float, *, step: float | None = None, master="
         # prevents it, fuse="auto" falls back to the block-by-block run
         from .fuse import FusionError, simulate_fused
         try:
-            if output_dir is not None or options:
-                raise FusionError(f"fused runs take no output_dir or master options ({sorted(options)})")
+            given = sorted(k for k, v in (("output_dir", output_dir), ("inputs", inputs), ("check", check))
+                           if v is not None and v is not False) + sorted(options)
+            if given:
+                raise FusionError(f"fused runs take none of {given} (inputs drive a block-by-block run; "
+                                  f"fuse='auto' falls back to it)")
             return simulate_fused(system, t_end, step=step, t0=t0, n=n, values=values, record=record,
                                   interval=interval, master=master)
         except FusionError as e:

@@ -99,6 +99,11 @@ class Variable:
         if name not in _CACHES:
             self.__dict__.pop("_checked_scalars", None)
             self.__dict__.pop("_default_rows", None)
+        if name == "start" and type(value) is np.ndarray:
+            # a declared array start is the declaration's own read-only copy: changed by assigning
+            # a new start (which drops the caches), never in place behind the caches' back
+            value = value.copy()
+            value.flags.writeable = False
         object.__setattr__(self, name, value)
 
     def __init__(self, start: Any = None, *, unit: str = "1", min: float | None = None,

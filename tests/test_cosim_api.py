@@ -210,18 +210,28 @@ def test_default_start_values_are_fresh_arrays_and_follow_a_changed_declaration(
             blk.create_context(1, g=True)
         assert blk.create_context(1, N=4.0).N.dtype == np.int64 and blk.create_context(1, on=0).on.dtype == np.bool_
     # a default start is reused as checked rows only when it cannot change in place: an array
-    # start mutated after a first context is seen by the next one, a tuple start is copied
+    # start is the declaration's read-only copy (a new start is assigned, dropping the rows), a
+    # list start is converted every time; contexts never share the rows
+    given = np.array([1.0, 2.0])
+
     class Arr(Block):
-        a = Parameter(np.array([1.0, 2.0]), unit="1", shape=(2,))
+        a = Parameter(given, unit="1", shape=(2,))
         b = State((0.5, 1.5), unit="1", shape=(2,))
+        c = Parameter([3.0, 4.0], unit="1", shape=(2,))
     arr = Arr()
     first = arr.create_context(3)
     assert first.a.tolist() == [[1.0, 2.0]] * 3 and first.b.tolist() == [[0.5, 1.5]] * 3
-    arr.variables["a"].start[0] = 9.0
+    given[0] = 5.0                                  # the caller's array is not the declaration
+    with pytest.raises(ValueError, match="read-only"):
+        arr.variables["a"].start[0] = 9.0
+    arr.variables["c"].start[0] = 7.0
     first.b[0, 0] = -1.0
     again = arr.create_context(3)
-    assert again.a.tolist() == [[9.0, 2.0]] * 3 and again.b.tolist() == [[0.5, 1.5]] * 3
-    assert not np.shares_memory(again.b, first.b)
+    assert again.a.tolist() == [[1.0, 2.0]] * 3 and again.b.tolist() == [[0.5, 1.5]] * 3
+    assert again.c.tolist() == [[7.0, 4.0]] * 3
+    assert not np.shares_memory(again.b, first.b) and not np.shares_memory(again.a, first.a)
+    arr.variables["a"].start = np.array([9.0, 2.0])
+    assert arr.create_context(1).a.tolist() == [[9.0, 2.0]]
     # the caches are not part of the declaration: a block pickles to the same bytes after a run
     import pickle
 

@@ -68,6 +68,17 @@ def test_refusal_names_the_block():
     assert not r.meta.get("fused") and r.batched("body.x").shape == (3, 1)
 
 
+def test_arguments_a_fused_run_cannot_honour_are_refused_not_ignored():
+    """``inputs`` (and the contract check, an output folder) need the block-by-block run: fuse=True
+    refuses them naming them, fuse="auto" runs block by block with the inputs applied."""
+    for kw in (dict(inputs={"u": 2.0}), dict(check=True)):
+        with pytest.raises(FusionError, match=f"fused runs take none of \\['{next(iter(kw))}'\\]"):
+            simulate(FirstOrder(), 1e-3, step=1e-4, values={"tau": 1e-3}, fuse=True, **kw)
+    r = simulate(FirstOrder(), 5e-3, step=1e-4, values={"tau": 1e-3}, inputs={"u": 2.0}, fuse="auto")
+    assert not r.meta.get("fused")
+    np.testing.assert_allclose(r.single("y")[-1], 2.0 * (1 - np.exp(-5.0)), rtol=1e-9)
+
+
 def test_refusal_of_geometry_inputs_and_unrecordable_signals():
     d = chevbot_2d(tracking=True)
     ok, why = fusable(d)
