@@ -621,16 +621,28 @@ def _compile(plan: _Plan, single: bool = False):
 
 
 # ----------------------------------------------------------------------------- run
+#: steps of a fused run's first call of the compiled loop; later calls are sized to take about
+#: CHUNK_WALL_S each (between calls the run shows progress and can be interrupted, keeping what
+#: it computed). A call always ends at a record point, so the schedule is that of one call (D29).
+CHUNK_STEPS = 1 << 17
+CHUNK_WALL_S = 0.25
+
+
 def simulate_fused(system, t_end: float, *, step: float, t0: float = 0.0, n: int = 1,
                    values: dict | None = None, record=None, interval: float | None = None,
-                   master="gauss-seidel"):
+                   master="gauss-seidel", progress=None):
     """Run ``system`` as one compiled loop with the Gauss-Seidel master's schedule; same arguments
     and :class:`~cosim.recording.Result` as :func:`cosim.simulate`. Raises :class:`FusionError`
-    naming the block that prevents fusion."""
+    naming the block that prevents fusion. A long run calls the loop in pieces that end at record
+    points (a progress bar between them, as :func:`cosim.simulate` shows); an interrupted run
+    (``KeyboardInterrupt``) or one that records a non-finite value raises with the result
+    computed so far in the error's ``result``."""
+    import time as _time
+
     from .engine import Engine
     from .masters import GaussSeidel
     from .recording import Result
-    from .simulator import _fp_guard, _nest_values, as_diagram
+    from .simulator import _fp_guard, _nest_values, _progress, as_diagram
     if not (master == "gauss-seidel" or type(master) is GaussSeidel):
         raise FusionError(f"fusion replays the Gauss-Seidel master; got master {master!r}")
     if isinstance(master, GaussSeidel) and master.step is not None:
@@ -719,30 +731,59 @@ def simulate_fused(system, t_end: float, *, step: float, t0: float = 0.0, n: int
     rec_t = np.zeros(n_rec)
     rec_v = np.zeros((n_rec, N, max(len(rec_slots), 1)))
     ev_cache = np.array([1, 0], np.int64)
-    times, rows = [eng.t], [[np.array(eng.contexts[s[0].partition('.')[0]].__dict__[s[0].partition('.')[2]]
-                                      if s[0] not in d.exported_outputs else eng.exported_output(s[0]), float)
-                             for s in specs]]
-    nrec, t_last = fn(float(t_end), k_end, H, k0, k0, k_rec, float(eng.t), sig, HT, HV, HY0, HY1,
-                      np.asarray(rec_slots, np.int64), rec_t, rec_v, ev_cache, *arrays)
-    signals = {}
-    for j, (name, var, o, size) in enumerate(specs):
-        c0 = sum(s[3] for s in specs[:j])
-        vals = rec_v[:nrec, :, c0:c0 + size].reshape((nrec, N) + tuple(var.shape))
-        first = np.asarray(rows[0][j], float).reshape((1, N) + tuple(var.shape))
-        signals[name] = np.concatenate([first, vals], axis=0)
-    if nrec and not np.all(np.isfinite(rec_v[:nrec])):
+    first = [np.array(eng.contexts[s[0].partition('.')[0]].__dict__[s[0].partition('.')[2]]
+                      if s[0] not in d.exported_outputs else eng.exported_output(s[0]), float) for s in specs]
+    t_first = eng.t
+    units = {s[0]: (s[1].unit if s[1] is not None else "1") for s in specs}
+
+    def result(nrec):
+        """The run's result with its first ``nrec`` record points (the states written back)."""
+        for b, name in enumerate(plan.names):        # final states back into the contexts
+            k = plan.kernels[name]
+            if k.writeback is not None:
+                k.writeback(eng.contexts[name], arrays[5 * b])
+        signals = {}
+        c0 = 0
+        for j, (name, var, o, size) in enumerate(specs):
+            vals = rec_v[:nrec, :, c0:c0 + size].reshape((nrec, N) + tuple(var.shape))
+            signals[name] = np.concatenate([first[j].reshape((1, N) + tuple(var.shape)), vals], axis=0)
+            c0 += size
+        t_all = np.concatenate([np.array([t_first]), rec_t[:nrec]])
+        return Result(t_all, signals, units, N, {"diagram": d.name, "master": "gauss-seidel", "n": N,
+                                                 "fused": True})
+
+    slots = np.asarray(rec_slots, np.int64)
+    nrec, t_eng, k_at = 0, float(eng.t), k0
+    per_call = max(1, CHUNK_STEPS * H // k_rec)          # record intervals in the first call
+    bar = _progress(progress, t_end - t0) if (k_end - k0) // H > CHUNK_STEPS else None
+    try:
+        while True:
+            k_stop = min(k_end, k0 + ((k_at - k0) // k_rec + per_call) * k_rec)
+            w0 = _time.perf_counter()
+            got, t_eng = fn(float(t_end), k_stop, H, k0, k0, k_rec, t_eng, sig, HT, HV, HY0, HY1,
+                            slots, rec_t[nrec:], rec_v[nrec:], ev_cache, *arrays)
+            nrec += got
+            if bar is not None:
+                bar.update((k_stop - k_at) * 1e-12)
+            if k_stop >= k_end or got == 0:
+                break
+            # the next call sized to take about CHUNK_WALL_S (at most 8 times this one)
+            wall = max(_time.perf_counter() - w0, 1e-6)
+            per_call = max(1, min(8 * per_call, int(per_call * CHUNK_WALL_S / wall)))
+            k_at = k_stop
+    except KeyboardInterrupt as exc:
+        exc.result = result(nrec)
+        raise
+    finally:
+        if bar is not None:
+            bar.close()
+    if nrec and not np.isfinite(rec_v[:nrec]).all():
         bad = np.argwhere(~np.isfinite(rec_v[:nrec]))[0]
         slot = rec_slots[bad[2]]
         name = next(s[0] for s in specs if s[2] <= slot < s[2] + s[3])
-        raise NonFiniteError(f"non-finite value in recorded signal {name} at t={rec_t[bad[0]]:.12g} s, "
+        err = NonFiniteError(f"non-finite value in recorded signal {name} at t={rec_t[bad[0]]:.12g} s, "
                              f"instance {int(bad[1])} (fused run)", block=name.partition(".")[0],
                              port=name.partition(".")[2], time=float(rec_t[bad[0]]))
-    # final states back into the contexts (for callers that inspect them)
-    for b, name in enumerate(plan.names):
-        k = plan.kernels[name]
-        if k.writeback is not None:
-            k.writeback(eng.contexts[name], arrays[5 * b])
-    t_all = np.concatenate([np.array(times), rec_t[:nrec]])
-    units = {s[0]: (s[1].unit if s[1] is not None else "1") for s in specs}
-    return Result(t_all, signals, units, N, {"diagram": d.name, "master": "gauss-seidel", "n": N,
-                                             "fused": True})
+        err.result = result(int(bad[0]))                 # the record points before it
+        raise err
+    return result(nrec)

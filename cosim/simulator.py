@@ -551,7 +551,7 @@ def simulate(system: Block, t_end: float, *, step: float | None = None, master="
                 raise FusionError(f"fused runs take none of {given} (inputs drive a block-by-block run; "
                                   f"fuse='auto' falls back to it)")
             return simulate_fused(system, t_end, step=step, t0=t0, n=n, values=values, record=record,
-                                  interval=interval, master=master)
+                                  interval=interval, master=master, progress=progress)
         except FusionError as e:
             if fuse != "auto":
                 raise

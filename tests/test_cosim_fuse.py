@@ -23,7 +23,7 @@ def _compare(a, b, names, rtol):
 @pytest.mark.slow
 @pytest.mark.parametrize("kw", [dict(), dict(physics="lumped", contact="flight"),
                                 dict(duty=0.0, width=20e-9, mode=2, pulses_per_burst=3, burst_delay=2e-4)])
-def test_fused_chevbot_1d_equals_block_by_block(kw):
+def test_fused_chevbot_1d_equals_block_by_block(kw, monkeypatch):
     """Laser (events) -> actuator (linear extrapolation into the body) -> ChevBot 1D, two instances
     with different friction, record interval not a multiple of the step: the fused loop replays
     the Gauss-Seidel schedule (event steps Jacobi-style) with the same float operations. The
@@ -37,6 +37,12 @@ def test_fused_chevbot_1d_equals_block_by_block(kw):
     b = simulate(d, 1.2e-3, step=1e-6, n=2, values=vals, record=rec, interval=7e-6, fuse=True)
     assert b.meta.get("fused") and not a.meta.get("fused")
     _compare(a, b, rec, 1e-8)
+    import cosim.fuse as fz                        # in pieces (events across their ends): bit-equal
+    monkeypatch.setattr(fz, "CHUNK_STEPS", 100)
+    monkeypatch.setattr(fz, "CHUNK_WALL_S", 1e-9)
+    c = simulate(d, 1.2e-3, step=1e-6, n=2, values=vals, record=rec, interval=7e-6, fuse=True)
+    for name in rec:
+        np.testing.assert_array_equal(c.batched(name), b.batched(name), err_msg=name)
     assert a.batched("laser.energy")[-1].min() > 0
     if not kw:
         assert np.ptp(a.batched("body.x")) > 0          # the square wave moves the body
@@ -55,6 +61,81 @@ def test_library_chain_fused_exactly():
     b = simulate(d, 5e-3, step=1e-4, record=["f.y", "g.y"], interval=3e-4, fuse=True)
     _compare(a, b, ["f.y", "g.y"], 1e-14)      # numpy vs libm exp: last bit
     np.testing.assert_allclose(a.batched("f.y")[-1, 0], 6.0 * (1 - np.exp(-5.0)), rtol=1e-12)
+
+
+def _lag_chain(value=2.0, K=3.0):
+    bld = DiagramBuilder("lag")
+    bld.add("c", Constant(value))
+    bld.add("f", FirstOrder(), tau=1e-3, K=K)
+    bld.connect("c.y", "f.u", extrapolation="linear")
+    return bld.build()
+
+
+def test_a_run_in_pieces_equals_one_call(monkeypatch):
+    """A long fused run calls the compiled loop in pieces ending at record points (progress and
+    interruption between them): the same steps, so the same numbers to the bit."""
+    import cosim.fuse as fz
+    d = _lag_chain()
+    kw = dict(step=1e-5, record=["f.y", "c.y"], interval=3e-5, fuse=True)
+    whole = simulate(d, 5e-3, **kw)
+    monkeypatch.setattr(fz, "CHUNK_STEPS", 7)
+    monkeypatch.setattr(fz, "CHUNK_WALL_S", 1e-9)       # every later piece one record interval
+    calls = []
+    bars = []
+
+    class Bar:
+        def update(self, dt):
+            calls.append(dt)
+
+        def close(self):
+            bars.append(len(calls))
+    monkeypatch.setattr("cosim.simulator._progress", lambda flag, total: Bar())
+    pieces = simulate(d, 5e-3, **kw)
+    assert len(calls) > 20 and bars == [len(calls)]
+    assert sum(calls) == pytest.approx(5e-3, rel=1e-12)
+    np.testing.assert_array_equal(pieces.time, whole.time)
+    for name in ("f.y", "c.y"):
+        np.testing.assert_array_equal(pieces.batched(name), whole.batched(name))
+
+
+def test_an_interrupted_fused_run_keeps_what_it_computed(monkeypatch):
+    """Ctrl-C during a fused run: the KeyboardInterrupt carries the result up to the last
+    completed piece (the record points computed), equal to the start of the whole run."""
+    import cosim.fuse as fz
+    d = _lag_chain()
+    kw = dict(step=1e-5, record=["f.y"], interval=1e-4, fuse=True)
+    whole = simulate(d, 1e-2, **kw)
+    monkeypatch.setattr(fz, "CHUNK_STEPS", 50)
+    monkeypatch.setattr(fz, "CHUNK_WALL_S", 1e-9)
+    seen = []
+
+    class Bar:
+        def update(self, dt):
+            seen.append(dt)
+            if len(seen) == 3:
+                raise KeyboardInterrupt
+
+        def close(self):
+            pass
+    monkeypatch.setattr("cosim.simulator._progress", lambda flag, total: Bar())
+    with pytest.raises(KeyboardInterrupt) as got:
+        simulate(d, 1e-2, **kw)
+    part = got.value.result
+    m = part.time.size
+    assert 3 <= m < whole.time.size
+    np.testing.assert_array_equal(part.time, whole.time[:m])
+    np.testing.assert_array_equal(part.batched("f.y"), whole.batched("f.y")[:m])
+
+
+def test_a_non_finite_record_fails_naming_signal_and_time_and_keeps_the_records_before():
+    """The lag's state overflows to inf at t = tau ln(4 / (4 - 1.797)) ~ 0.6 ms: the error names the
+    signal, the time and the instance; its result holds the finite record points before it."""
+    from cosim.errors import NonFiniteError
+    with pytest.raises(NonFiniteError, match=r"recorded signal f\.y at t=0\.0006 s, instance 0") as got:
+        simulate(_lag_chain(value=1e308, K=4.0), 2e-3, step=1e-5, record=["f.y"], interval=1e-4, fuse=True)
+    part = got.value.result
+    assert part.time[-1] == pytest.approx(5e-4) and np.isfinite(part.batched("f.y")).all()
+    assert part.batched("f.y")[-1, 0] > 1e308
 
 
 def test_refusal_names_the_block():
