@@ -501,9 +501,8 @@ _SCALAR_CACHE_SIZE = 64
 def _checked_initial(path: str, block, var: Variable, n: int, value, given: bool) -> np.ndarray:
     """``var.initial(n, value)`` with every failure a :class:`ParameterError` naming the block.
 
-    The declared start value, when immutable (None, a Python scalar, a tuple of them, the
-    declaration's read-only copy of an array), is converted
-    and checked once per variable and batch size: later contexts get a copy of those rows. A
+    The declared start value, when immutable (:func:`_immutable_start`), is converted and
+    checked once per variable and batch size: later contexts get a copy of those rows. A
     Python scalar (the declared start value, or a value given for the variable) reuses its
     checked conversion: the type and range check runs once per variable and value, cached on the
     variable (any change of the declaration -- start, range, type -- drops the cache, see
@@ -514,14 +513,20 @@ def _checked_initial(path: str, block, var: Variable, n: int, value, given: bool
         if rows is not None and rows.shape[0] == n:
             return rows.copy()
         arr = _checked_initial_scalar(path, block, var, n, None, False)
-        start = var.start
-        if start is None or type(start) in _SCALAR_STARTS or (type(start) is np.ndarray and not start.flags.writeable
-                                                             and start.base is None) or (
-                type(start) is tuple and all(type(e) in _SCALAR_STARTS for e in start)):
-            # an immutable start: its checked rows serve every later context of this size
+        if _immutable_start(var.start):     # its checked rows serve every later context of this size
             var.__dict__["_default_rows"] = arr.copy()
         return arr
     return _checked_initial_scalar(path, block, var, n, value, given)
+
+
+def _immutable_start(start) -> bool:
+    """Whether a declared start value cannot change in place: None, a Python scalar, a tuple of
+    them, or the declaration's own read-only copy of an array (``Variable.__setattr__``)."""
+    if start is None or type(start) in _SCALAR_STARTS:
+        return True
+    if type(start) is tuple:
+        return all(type(e) in _SCALAR_STARTS for e in start)
+    return type(start) is np.ndarray and not start.flags.writeable and start.base is None
 
 
 def _checked_initial_scalar(path: str, block, var: Variable, n: int, value, given: bool) -> np.ndarray:

@@ -39,6 +39,7 @@ import hashlib
 import logging
 import math
 import os
+import time
 import weakref
 from dataclasses import dataclass, field
 from typing import Callable
@@ -637,8 +638,6 @@ def simulate_fused(system, t_end: float, *, step: float, t0: float = 0.0, n: int
     points (a progress bar between them, as :func:`cosim.simulate` shows); an interrupted run
     (``KeyboardInterrupt``) or one that records a non-finite value raises with the result
     computed so far in the error's ``result``."""
-    import time as _time
-
     from .engine import Engine
     from .masters import GaussSeidel
     from .recording import Result
@@ -759,7 +758,7 @@ def simulate_fused(system, t_end: float, *, step: float, t0: float = 0.0, n: int
     try:
         while True:
             k_stop = min(k_end, k0 + ((k_at - k0) // k_rec + per_call) * k_rec)
-            w0 = _time.perf_counter()
+            w0 = time.perf_counter()
             got, t_eng = fn(float(t_end), k_stop, H, k0, k0, k_rec, t_eng, sig, HT, HV, HY0, HY1,
                             slots, rec_t[nrec:], rec_v[nrec:], ev_cache, *arrays)
             nrec += got
@@ -768,7 +767,7 @@ def simulate_fused(system, t_end: float, *, step: float, t0: float = 0.0, n: int
             if k_stop >= k_end or got == 0:
                 break
             # the next call sized to take about CHUNK_WALL_S (at most 8 times this one)
-            wall = max(_time.perf_counter() - w0, 1e-6)
+            wall = max(time.perf_counter() - w0, 1e-6)
             per_call = max(1, min(8 * per_call, int(per_call * CHUNK_WALL_S / wall)))
             k_at = k_stop
     except KeyboardInterrupt as exc:

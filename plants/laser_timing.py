@@ -62,6 +62,13 @@ def level(k, T, i, L, lo, gain):
     p = divmod_nonneg(q, P)[1]
     if p >= T[i, T_W]:
         return 0.0
+    return _shape_level(p, T, i, L, lo, gain)
+
+
+@njit(cache=True, inline="always")
+def _shape_level(p, T, i, L, lo, gain):
+    """The pulse shape's level at tick ``p`` (0 <= p < W) of a pulse: the level of the
+    sub-interval holding it, times ``gain``."""
     j = 0
     for r in range(1, T[i, T_K]):
         if p >= T[i, T_EDGES + r]:
@@ -108,11 +115,7 @@ def cumulative_level(k, T, i, L, lo, gain):
             part += d * L[i, lo + j]
         gf = part * gain
         if m >= 0 and p < T[i, T_W]:
-            j = 0
-            for r in range(1, T[i, T_K]):
-                if p >= T[i, T_EDGES + r]:
-                    j += 1
-            lev = L[i, lo + j] * gain
+            lev = _shape_level(p, T, i, L, lo, gain)
     c = ip_ + (1 if p > 0 else 0)
     starts = fb * Nb + (c if c < Nb else Nb)
     return gi, gf, starts, lev

@@ -37,9 +37,7 @@ def test_fused_chevbot_1d_equals_block_by_block(kw, monkeypatch):
     b = simulate(d, 1.2e-3, step=1e-6, n=2, values=vals, record=rec, interval=7e-6, fuse=True)
     assert b.meta.get("fused") and not a.meta.get("fused")
     _compare(a, b, rec, 1e-8)
-    import cosim.fuse as fz                        # in pieces (events across their ends): bit-equal
-    monkeypatch.setattr(fz, "CHUNK_STEPS", 100)
-    monkeypatch.setattr(fz, "CHUNK_WALL_S", 1e-9)
+    _in_pieces(monkeypatch, 100)                   # in pieces (events across their ends): bit-equal
     c = simulate(d, 1.2e-3, step=1e-6, n=2, values=vals, record=rec, interval=7e-6, fuse=True)
     for name in rec:
         np.testing.assert_array_equal(c.batched(name), b.batched(name), err_msg=name)
@@ -71,25 +69,34 @@ def _lag_chain(value=2.0, K=3.0):
     return bld.build()
 
 
-def test_a_run_in_pieces_equals_one_call(monkeypatch):
-    """A long fused run calls the compiled loop in pieces ending at record points (progress and
-    interruption between them): the same steps, so the same numbers to the bit."""
+def _in_pieces(monkeypatch, steps, interrupt_at=None):
+    """Fused runs in pieces: ``steps`` in the first, one record interval in every later one; a
+    progress bar that notes its updates (and raises KeyboardInterrupt at update ``interrupt_at``)
+    and the number of updates when it closed."""
     import cosim.fuse as fz
-    d = _lag_chain()
-    kw = dict(step=1e-5, record=["f.y", "c.y"], interval=3e-5, fuse=True)
-    whole = simulate(d, 5e-3, **kw)
-    monkeypatch.setattr(fz, "CHUNK_STEPS", 7)
-    monkeypatch.setattr(fz, "CHUNK_WALL_S", 1e-9)       # every later piece one record interval
-    calls = []
-    bars = []
+    monkeypatch.setattr(fz, "CHUNK_STEPS", steps)
+    monkeypatch.setattr(fz, "CHUNK_WALL_S", 1e-9)
+    updates, closed = [], []
 
     class Bar:
         def update(self, dt):
-            calls.append(dt)
+            updates.append(dt)
+            if len(updates) == interrupt_at:
+                raise KeyboardInterrupt
 
         def close(self):
-            bars.append(len(calls))
+            closed.append(len(updates))
     monkeypatch.setattr("cosim.simulator._progress", lambda flag, total: Bar())
+    return updates, closed
+
+
+def test_a_run_in_pieces_equals_one_call(monkeypatch):
+    """A long fused run calls the compiled loop in pieces ending at record points (progress and
+    interruption between them): the same steps, so the same numbers to the bit."""
+    d = _lag_chain()
+    kw = dict(step=1e-5, record=["f.y", "c.y"], interval=3e-5, fuse=True)
+    whole = simulate(d, 5e-3, **kw)
+    calls, bars = _in_pieces(monkeypatch, 7)
     pieces = simulate(d, 5e-3, **kw)
     assert len(calls) > 20 and bars == [len(calls)]
     assert sum(calls) == pytest.approx(5e-3, rel=1e-12)
@@ -101,23 +108,10 @@ def test_a_run_in_pieces_equals_one_call(monkeypatch):
 def test_an_interrupted_fused_run_keeps_what_it_computed(monkeypatch):
     """Ctrl-C during a fused run: the KeyboardInterrupt carries the result up to the last
     completed piece (the record points computed), equal to the start of the whole run."""
-    import cosim.fuse as fz
     d = _lag_chain()
     kw = dict(step=1e-5, record=["f.y"], interval=1e-4, fuse=True)
     whole = simulate(d, 1e-2, **kw)
-    monkeypatch.setattr(fz, "CHUNK_STEPS", 50)
-    monkeypatch.setattr(fz, "CHUNK_WALL_S", 1e-9)
-    seen = []
-
-    class Bar:
-        def update(self, dt):
-            seen.append(dt)
-            if len(seen) == 3:
-                raise KeyboardInterrupt
-
-        def close(self):
-            pass
-    monkeypatch.setattr("cosim.simulator._progress", lambda flag, total: Bar())
+    _in_pieces(monkeypatch, 50, interrupt_at=3)
     with pytest.raises(KeyboardInterrupt) as got:
         simulate(d, 1e-2, **kw)
     part = got.value.result
